@@ -1,0 +1,187 @@
+!> The f2py-facing layer: plain arrays, c_double/c_int arguments, an `ierr` on every
+!> call that can fail (the message is read with `api_error_message`).  No physics here.
+module asph_api
+  use, intrinsic :: iso_c_binding, only: c_double, c_int
+  implicit none
+  private
+  public :: api_init, api_load_gas, api_evolve, api_counts, api_get_gas, api_clock, &
+            api_timers, api_phase_names, api_error_message, api_write_resolved, api_pairs, &
+            api_physics, api_release
+
+contains
+
+  !> Read the resolved scene and attach to the communicator (mpi4py's comm.py2f()).
+  subroutine api_init(fcomm, scene_path, ierr)
+    use asph_session, only: sim
+    use asph_state, only: state_t
+    use asph_scene, only: read_scene
+    use asph_domain, only: domain_init
+    use asph_errors, only: clear_error
+    integer(c_int), intent(in) :: fcomm
+    character(len=*), intent(in) :: scene_path
+    integer(c_int), intent(out) :: ierr
+    integer :: e
+    call clear_error()
+    call api_release()
+    call read_scene(scene_path, sim%cfg, e)
+    if (e == 0) call domain_init(sim%dom, int(fcomm), e)
+    ierr = e
+  end subroutine api_init
+
+  !> Hand the gas particles to the engine (copied).
+  subroutine api_load_gas(ndim, n, x, v, m, u, h, ids, ierr)
+    use asph_session, only: sim
+    use asph_particles, only: allocate_gas
+    use asph_errors, only: raise_error, ERR_INPUT
+    integer(c_int), intent(in) :: ndim, n
+    real(c_double), intent(in) :: x(ndim, n), v(ndim, n), m(n), u(n), h(n)
+    integer(8), intent(in) :: ids(n)
+    integer(c_int), intent(out) :: ierr
+    integer :: e
+    ierr = 0
+    if (ndim /= sim%cfg%ndim) then
+      call raise_error(ERR_INPUT, 'gas positions have the wrong number of dimensions for the scene', e)
+      ierr = e
+      return
+    end if
+    if (n < 1) then
+      call raise_error(ERR_INPUT, 'no gas particles', e)
+      ierr = e
+      return
+    end if
+    call allocate_gas(sim%gas, ndim, n)
+    sim%gas%x = x
+    sim%gas%v = v
+    sim%gas%m = m
+    sim%gas%u = u
+    sim%gas%h = h
+    sim%gas%id = ids
+    sim%forces_ready = .false.
+  end subroutine api_load_gas
+
+  !> Advance toward t_target, at most max_steps steps; reached = 1 once there.
+  subroutine api_evolve(t_target, max_steps, reached, ierr)
+    use asph_session, only: sim
+    use asph_integrator, only: evolve
+    use asph_kinds, only: dp
+    real(c_double), intent(in) :: t_target
+    integer(c_int), intent(in) :: max_steps
+    integer(c_int), intent(out) :: reached, ierr
+    logical :: done
+    integer :: e
+    call evolve(sim, real(t_target, dp), int(max_steps), done, e)
+    ierr = e
+    reached = merge(1, 0, done)
+  end subroutine api_evolve
+
+  subroutine api_counts(ngas, ndm, ndim)
+    use asph_session, only: sim
+    integer(c_int), intent(out) :: ngas, ndm, ndim
+    ngas = sim%gas%n
+    ndm = sim%dm%n
+    ndim = sim%cfg%ndim
+  end subroutine api_counts
+
+  !> Copy the gas state out (n and ndim from api_counts).
+  subroutine api_get_gas(ndim, n, x, v, m, u, h, rho, pres, dudt, visc_on, ids)
+    use asph_session, only: sim
+    integer(c_int), intent(in) :: ndim, n
+    real(c_double), intent(out) :: x(ndim, n), v(ndim, n), m(n), u(n), h(n), rho(n), pres(n), &
+                                   dudt(n), visc_on(n)
+    integer(8), intent(out) :: ids(n)
+    x = sim%gas%x
+    v = sim%gas%v
+    m = sim%gas%m
+    u = sim%gas%u
+    h = sim%gas%h
+    rho = sim%gas%rho
+    pres = sim%gas%pres
+    dudt = sim%gas%dudt
+    visc_on = sim%gas%visc_on
+    ids = sim%gas%id
+  end subroutine api_get_gas
+
+  subroutine api_clock(t, dt, step)
+    use asph_session, only: sim
+    real(c_double), intent(out) :: t, dt
+    integer(8), intent(out) :: step
+    t = sim%t
+    dt = sim%dt
+    step = sim%step
+  end subroutine api_clock
+
+  !> Seconds spent in each phase (names from api_phase_names).
+  subroutine api_timers(nphase, seconds)
+    use asph_session, only: sim
+    use asph_timers, only: n_phases
+    integer(c_int), intent(in) :: nphase
+    real(c_double), intent(out) :: seconds(nphase)
+    seconds = 0.0_c_double
+    seconds(1:min(nphase, n_phases)) = sim%timers%seconds(1:min(nphase, n_phases))
+  end subroutine api_timers
+
+  !> The phase names, blank-separated, and how many there are.
+  subroutine api_phase_names(nphase, names)
+    use asph_timers, only: n_phases, phase_names
+    integer(c_int), intent(out) :: nphase
+    character(len=256), intent(out) :: names
+    integer :: k
+    nphase = n_phases
+    names = ''
+    do k = 1, n_phases
+      names = trim(names)//' '//trim(phase_names(k))
+    end do
+  end subroutine api_phase_names
+
+  subroutine api_error_message(message)
+    use asph_errors, only: last_error_message
+    character(len=512), intent(out) :: message
+    message = last_error_message()
+  end subroutine api_error_message
+
+  !> Write the configuration the engine uses, every value resolved (tests compare it
+  !> with the Python driver's defaults).
+  subroutine api_write_resolved(path, ierr)
+    use asph_session, only: sim
+    use asph_scene, only: write_resolved_scene
+    character(len=*), intent(in) :: path
+    integer(c_int), intent(out) :: ierr
+    integer :: e
+    call write_resolved_scene(path, sim%cfg, e)
+    ierr = e
+  end subroutine api_write_resolved
+
+  !> Pairs in this rank's list, list builds so far, distance tests of the last build.
+  subroutine api_pairs(npairs, builds, candidates)
+    use asph_session, only: sim
+    integer(8), intent(out) :: npairs, builds, candidates
+    npairs = sim%pairs%n
+    builds = sim%pairs%builds
+    candidates = sim%pairs%candidates
+  end subroutine api_pairs
+
+  !> The active operators, as the run log and snapshots name them.
+  subroutine api_physics(text)
+    use asph_session, only: sim
+    use asph_physics, only: describe_physics
+    character(len=200), intent(out) :: text
+    text = describe_physics(sim%cfg%phys)
+  end subroutine api_physics
+
+  !> Free every array of the session.
+  subroutine api_release()
+    use asph_session, only: sim
+    use asph_state, only: state_t
+    use asph_particles, only: release_gas, release_dm
+    call release_gas(sim%gas)
+    call release_dm(sim%dm)
+    if (allocated(sim%pairs%i)) deallocate(sim%pairs%i, sim%pairs%j)
+    sim%pairs%n = 0
+    sim%pairs%builds = 0
+    sim%t = 0.0_c_double
+    sim%dt = 0.0_c_double
+    sim%step = 0
+    sim%forces_ready = .false.
+    sim%timers%seconds = 0.0_c_double
+  end subroutine api_release
+end module asph_api

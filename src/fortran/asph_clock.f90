@@ -1,0 +1,88 @@
+!> Time control (namelist group `&time`): end time, output times, and the timestep
+!> criteria of PHYSICS.md §1.5 (Courant with the viscous terms, and the force criterion).
+module asph_clock
+  use asph_kinds, only: dp, msg_len
+  use asph_errors, only: ERR_INPUT, raise_error
+  implicit none
+  private
+  public :: time_params_t, max_outputs, read_time_nml, write_time_nml, n_outputs
+
+  integer, parameter :: max_outputs = 256
+
+  type :: time_params_t
+    real(dp) :: t_end = 1.0_dp                 !< end of the run
+    real(dp) :: outputs(max_outputs) = -1.0_dp !< snapshot times (unset entries are negative)
+    real(dp) :: cfl = 0.3_dp                   !< Courant number C_cfl
+    real(dp) :: force_coeff = 0.25_dp          !< C_f of dt = C_f sqrt(h / |a|)
+    integer :: max_steps = 10000000            !< give up (an error) after this many steps
+  end type time_params_t
+
+contains
+
+  subroutine read_time_nml(unit, p, ierr)
+    integer, intent(in) :: unit
+    type(time_params_t), intent(inout) :: p
+    integer, intent(out) :: ierr
+    real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff
+    integer :: max_steps, ios, k, nout
+    character(len=msg_len) :: iom
+    namelist /time/ t_end, outputs, cfl, force_coeff, max_steps
+    t_end = p%t_end
+    outputs = p%outputs
+    cfl = p%cfl
+    force_coeff = p%force_coeff
+    max_steps = p%max_steps
+    ierr = 0
+    rewind(unit)
+    read(unit, nml=time, iostat=ios, iomsg=iom)
+    if (ios > 0) then
+      call raise_error(ERR_INPUT, 'scene group &time: '//trim(iom), ierr)
+      return
+    end if
+    if (.not. (t_end > 0.0_dp)) then
+      call raise_error(ERR_INPUT, 'scene group &time: t_end must be positive', ierr)
+      return
+    end if
+    if (.not. (cfl > 0.0_dp .and. cfl <= 1.0_dp) .or. .not. (force_coeff > 0.0_dp .and. force_coeff <= 1.0_dp)) then
+      call raise_error(ERR_INPUT, 'scene group &time: cfl and force_coeff must lie in (0, 1]', ierr)
+      return
+    end if
+    if (max_steps < 1) then
+      call raise_error(ERR_INPUT, 'scene group &time: max_steps must be >= 1', ierr)
+      return
+    end if
+    nout = count(outputs >= 0.0_dp)
+    do k = 1, nout
+      if (outputs(k) < 0.0_dp .or. outputs(k) > t_end*(1.0_dp + 1e-12_dp)) then
+        call raise_error(ERR_INPUT, 'scene group &time: outputs must be increasing times in [0, t_end]', ierr)
+        return
+      end if
+      if (k > 1) then
+        if (outputs(k) <= outputs(k - 1)) then
+          call raise_error(ERR_INPUT, 'scene group &time: outputs must be increasing', ierr)
+          return
+        end if
+      end if
+    end do
+    p = time_params_t(t_end, outputs, cfl, force_coeff, max_steps)
+  end subroutine read_time_nml
+
+  subroutine write_time_nml(unit, p)
+    integer, intent(in) :: unit
+    type(time_params_t), intent(in) :: p
+    real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff
+    integer :: max_steps
+    namelist /time/ t_end, outputs, cfl, force_coeff, max_steps
+    t_end = p%t_end
+    outputs = p%outputs
+    cfl = p%cfl
+    force_coeff = p%force_coeff
+    max_steps = p%max_steps
+    write(unit, nml=time)
+  end subroutine write_time_nml
+
+  integer pure function n_outputs(p)
+    type(time_params_t), intent(in) :: p
+    n_outputs = count(p%outputs >= 0.0_dp)
+  end function n_outputs
+end module asph_clock

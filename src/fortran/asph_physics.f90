@@ -1,0 +1,118 @@
+!> The scene's choice of physics (namelist group `&physics`): which operators exist.
+!>
+!> "Simulate only what the scene calls for": the engine builds its operators from this
+!> and nothing else is allocated or run (DESIGN.md).
+module asph_physics
+  use asph_kinds, only: name_len, msg_len
+  use asph_text, only: lower_case
+  use asph_errors, only: ERR_INPUT, ERR_UNAVAILABLE, raise_error
+  implicit none
+  private
+  public :: physics_t, read_physics_nml, write_physics_nml, describe_physics
+
+  type :: physics_t
+    character(len=name_len) :: hydro = 'sph'           !< 'sph' | 'asph' | 'none'
+    character(len=name_len) :: viscosity = 'monaghan'  !< 'monaghan' | 'shock_tracking' | 'none'
+    character(len=name_len) :: gravity = 'none'        !< 'pm' | 'none'
+    character(len=name_len) :: expansion = 'none'      !< 'eds' | 'none'
+    logical :: dark_matter = .false.
+  end type physics_t
+
+contains
+
+  subroutine read_physics_nml(unit, phys, ierr)
+    integer, intent(in) :: unit
+    type(physics_t), intent(inout) :: phys
+    integer, intent(out) :: ierr
+    character(len=name_len) :: hydro, viscosity, gravity, expansion
+    logical :: dark_matter
+    integer :: ios
+    character(len=msg_len) :: iom
+    namelist /physics/ hydro, viscosity, gravity, expansion, dark_matter
+    hydro = phys%hydro
+    viscosity = phys%viscosity
+    gravity = phys%gravity
+    expansion = phys%expansion
+    dark_matter = phys%dark_matter
+    ierr = 0
+    rewind(unit)
+    read(unit, nml=physics, iostat=ios, iomsg=iom)
+    if (ios > 0) then
+      call raise_error(ERR_INPUT, 'scene group &physics: '//trim(iom), ierr)
+      return
+    end if
+    phys%hydro = lower_case(hydro)
+    phys%viscosity = lower_case(viscosity)
+    phys%gravity = lower_case(gravity)
+    phys%expansion = lower_case(expansion)
+    phys%dark_matter = dark_matter
+    call check_choice('hydro', phys%hydro, [character(len=name_len) :: 'sph', 'none'], &
+                      [character(len=name_len) :: 'asph'], ierr)
+    if (ierr /= 0) return
+    call check_choice('viscosity', phys%viscosity, [character(len=name_len) :: 'monaghan', 'none'], &
+                      [character(len=name_len) :: 'shock_tracking'], ierr)
+    if (ierr /= 0) return
+    call check_choice('gravity', phys%gravity, [character(len=name_len) :: 'none'], &
+                      [character(len=name_len) :: 'pm'], ierr)
+    if (ierr /= 0) return
+    call check_choice('expansion', phys%expansion, [character(len=name_len) :: 'none'], &
+                      [character(len=name_len) :: 'eds'], ierr)
+    if (ierr /= 0) return
+    if (phys%dark_matter) then
+      call raise_error(ERR_UNAVAILABLE, 'scene group &physics: dark_matter = .true. is not available yet'// &
+                       ' (it arrives with PM gravity)', ierr)
+      return
+    end if
+    if (phys%hydro == 'none' .and. .not. phys%dark_matter) then
+      call raise_error(ERR_INPUT, 'scene group &physics: hydro = ''none'' and no dark matter: nothing to simulate', ierr)
+      return
+    end if
+  end subroutine read_physics_nml
+
+  subroutine write_physics_nml(unit, phys)
+    integer, intent(in) :: unit
+    type(physics_t), intent(in) :: phys
+    character(len=name_len) :: hydro, viscosity, gravity, expansion
+    logical :: dark_matter
+    namelist /physics/ hydro, viscosity, gravity, expansion, dark_matter
+    hydro = phys%hydro
+    viscosity = phys%viscosity
+    gravity = phys%gravity
+    expansion = phys%expansion
+    dark_matter = phys%dark_matter
+    write(unit, nml=physics)
+  end subroutine write_physics_nml
+
+  !> One line naming the active operators, for the log and the snapshot header.
+  function describe_physics(phys) result(text)
+    type(physics_t), intent(in) :: phys
+    character(len=200) :: text
+    text = 'hydro='//trim(phys%hydro)//' viscosity='//trim(phys%viscosity)//' gravity='// &
+           trim(phys%gravity)//' expansion='//trim(phys%expansion)
+    if (phys%dark_matter) then
+      text = trim(text)//' dark_matter=yes'
+    else
+      text = trim(text)//' dark_matter=no'
+    end if
+  end function describe_physics
+
+  subroutine check_choice(key, value, valid, later, ierr)
+    character(len=*), intent(in) :: key, value
+    character(len=name_len), intent(in) :: valid(:), later(:)
+    integer, intent(out) :: ierr
+    integer :: k
+    character(len=msg_len) :: text
+    ierr = 0
+    if (any(valid == value)) return
+    if (any(later == value)) then
+      call raise_error(ERR_UNAVAILABLE, 'scene group &physics: '//key//' = '''//trim(value)// &
+                       ''' is not available yet', ierr)
+      return
+    end if
+    text = 'scene group &physics: '//key//' = '''//trim(value)//''' is not a valid choice; valid:'
+    do k = 1, size(valid)
+      text = trim(text)//' '''//trim(valid(k))//''''
+    end do
+    call raise_error(ERR_INPUT, trim(text), ierr)
+  end subroutine check_choice
+end module asph_physics

@@ -1,0 +1,184 @@
+!> Reading a scene file (a Fortran namelist file, DESIGN.md) into the run configuration.
+!>
+!> Each physics module owns its group and its defaults; this module only opens the file,
+!> reads `&scene`, asks each module to read its group, and refuses groups nobody knows.
+!> The Python driver reads the same files with f90nml and writes the resolved scene that
+!> the engine reads here, so both drivers go through this one reader.
+module asph_scene
+  use asph_kinds, only: dp, name_len, msg_len, path_len
+  use asph_text, only: lower_case
+  use asph_errors, only: ERR_INPUT, ERR_IO, raise_error
+  use asph_box, only: box_t, read_box_nml, write_box_nml
+  use asph_physics, only: physics_t, read_physics_nml, write_physics_nml
+  use asph_hydro, only: hydro_params_t, read_hydro_nml, write_hydro_nml
+  use asph_smoothing, only: smoothing_params_t, read_smoothing_nml, write_smoothing_nml
+  use asph_viscosity, only: viscosity_params_t, read_viscosity_nml, write_viscosity_nml
+  use asph_clock, only: time_params_t, read_time_nml, write_time_nml
+  implicit none
+  private
+  public :: config_t, read_scene, write_resolved_scene
+
+  !> Groups the engine reads, and groups only the Python driver reads (initial conditions,
+  !> output); a group in neither list is an error.
+  character(len=16), parameter :: engine_groups(8) = [character(len=16) :: 'scene', 'box', &
+    'physics', 'hydro', 'smoothing', 'viscosity', 'time', 'output']
+  character(len=16), parameter :: driver_groups(1) = [character(len=16) :: 'shocktube']
+
+  type :: config_t
+    character(len=name_len) :: name = 'unnamed'
+    integer :: ndim = 1
+    character(len=name_len) :: ic = 'shocktube'
+    character(len=path_len) :: ic_file = 'ic.h5'
+    character(len=path_len) :: snapshot_prefix = 'snap'
+    logical :: figure = .true.
+    type(box_t) :: box
+    type(physics_t) :: phys
+    type(hydro_params_t) :: hydro
+    type(smoothing_params_t) :: smoothing
+    type(viscosity_params_t) :: visc
+    type(time_params_t) :: time
+  end type config_t
+
+contains
+
+  subroutine read_scene(path, cfg, ierr)
+    character(len=*), intent(in) :: path
+    type(config_t), intent(out) :: cfg
+    integer, intent(out) :: ierr
+    integer :: unit, ios
+    character(len=msg_len) :: iom
+
+    ierr = 0
+    open(newunit=unit, file=path, status='old', action='read', iostat=ios, iomsg=iom)
+    if (ios /= 0) then
+      call raise_error(ERR_IO, 'cannot open scene '''//trim(path)//''': '//trim(iom), ierr)
+      return
+    end if
+    call check_group_names(unit, path, ierr)
+    if (ierr == 0) call read_scene_nml(unit, cfg, ierr)
+    if (ierr == 0) then
+      cfg%box%ndim = cfg%ndim
+      call read_box_nml(unit, cfg%box, ierr)
+    end if
+    if (ierr == 0) call read_physics_nml(unit, cfg%phys, ierr)
+    if (ierr == 0) call read_hydro_nml(unit, cfg%hydro, ierr)
+    if (ierr == 0) call read_smoothing_nml(unit, cfg%smoothing, cfg%ndim, ierr)
+    if (ierr == 0) call read_viscosity_nml(unit, cfg%visc, ierr)
+    if (ierr == 0) call read_time_nml(unit, cfg%time, ierr)
+    if (ierr == 0) call read_output_nml(unit, cfg, ierr)
+    close(unit)
+  end subroutine read_scene
+
+  subroutine read_scene_nml(unit, cfg, ierr)
+    integer, intent(in) :: unit
+    type(config_t), intent(inout) :: cfg
+    integer, intent(out) :: ierr
+    character(len=name_len) :: name, ic
+    character(len=path_len) :: ic_file
+    integer :: ndim, ios
+    character(len=msg_len) :: iom
+    namelist /scene/ name, ndim, ic, ic_file
+    name = cfg%name
+    ndim = cfg%ndim
+    ic = cfg%ic
+    ic_file = cfg%ic_file
+    ierr = 0
+    rewind(unit)
+    read(unit, nml=scene, iostat=ios, iomsg=iom)
+    if (ios > 0) then
+      call raise_error(ERR_INPUT, 'scene group &scene: '//trim(iom), ierr)
+      return
+    end if
+    if (ndim < 1 .or. ndim > 3) then
+      write(iom, '(a,i0,a)') 'scene group &scene: ndim = ', ndim, ' is not 1, 2 or 3'
+      call raise_error(ERR_INPUT, trim(iom), ierr)
+      return
+    end if
+    cfg%name = name
+    cfg%ndim = ndim
+    cfg%ic = ic
+    cfg%ic_file = ic_file
+  end subroutine read_scene_nml
+
+  subroutine read_output_nml(unit, cfg, ierr)
+    integer, intent(in) :: unit
+    type(config_t), intent(inout) :: cfg
+    integer, intent(out) :: ierr
+    character(len=path_len) :: snapshot_prefix
+    logical :: figure
+    integer :: ios
+    character(len=msg_len) :: iom
+    namelist /output/ snapshot_prefix, figure
+    snapshot_prefix = cfg%snapshot_prefix
+    figure = cfg%figure
+    ierr = 0
+    rewind(unit)
+    read(unit, nml=output, iostat=ios, iomsg=iom)
+    if (ios > 0) then
+      call raise_error(ERR_INPUT, 'scene group &output: '//trim(iom), ierr)
+      return
+    end if
+    cfg%snapshot_prefix = snapshot_prefix
+    cfg%figure = figure
+  end subroutine read_output_nml
+
+  !> Every '&name' at the start of a line must be a known group.
+  subroutine check_group_names(unit, path, ierr)
+    integer, intent(in) :: unit
+    character(len=*), intent(in) :: path
+    integer, intent(out) :: ierr
+    character(len=1024) :: line
+    character(len=64) :: group
+    integer :: ios, k
+    ierr = 0
+    rewind(unit)
+    do
+      read(unit, '(a)', iostat=ios) line
+      if (ios /= 0) exit
+      line = adjustl(line)
+      if (line(1:1) /= '&' .or. len_trim(line) < 2) cycle
+      k = scan(line(2:), ' ,/!')
+      if (k == 0) then
+        group = line(2:)
+      else
+        group = line(2:k)
+      end if
+      group = lower_case(group)
+      if (trim(group) == 'end') cycle
+      if (any(engine_groups == group) .or. any(driver_groups == group)) cycle
+      call raise_error(ERR_INPUT, 'scene '''//trim(path)//''': unknown group &'//trim(group), ierr)
+      return
+    end do
+  end subroutine check_group_names
+
+  !> Write the groups the engine owns, with every value it will use.
+  subroutine write_resolved_scene(path, cfg, ierr)
+    character(len=*), intent(in) :: path
+    type(config_t), intent(in) :: cfg
+    integer, intent(out) :: ierr
+    integer :: unit, ios
+    character(len=msg_len) :: iom
+    character(len=name_len) :: name, ic
+    character(len=path_len) :: ic_file
+    integer :: ndim
+    namelist /scene/ name, ndim, ic, ic_file
+    ierr = 0
+    open(newunit=unit, file=path, status='replace', action='write', iostat=ios, iomsg=iom)
+    if (ios /= 0) then
+      call raise_error(ERR_IO, 'cannot write '''//trim(path)//''': '//trim(iom), ierr)
+      return
+    end if
+    name = cfg%name
+    ndim = cfg%ndim
+    ic = cfg%ic
+    ic_file = cfg%ic_file
+    write(unit, nml=scene)
+    call write_box_nml(unit, cfg%box)
+    call write_physics_nml(unit, cfg%phys)
+    call write_hydro_nml(unit, cfg%hydro)
+    call write_smoothing_nml(unit, cfg%smoothing)
+    call write_viscosity_nml(unit, cfg%visc)
+    call write_time_nml(unit, cfg%time)
+    close(unit)
+  end subroutine write_resolved_scene
+end module asph_scene

@@ -1,0 +1,24 @@
+"""asph: Adaptive Smoothed Particle Hydrodynamics coupled to Particle-Mesh gravity.
+
+The compiled engine (``asph._engine``) is imported lazily by :mod:`asph.engine`, so the
+pure-Python parts (scene reading, reference solvers, analysis) import without it.
+"""
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+
+class AsphError(Exception):
+    """Base class of every error asph raises on purpose."""
+
+
+class SceneError(AsphError, ValueError):
+    """A scene file (or an override) is malformed, unknown or inconsistent."""
+
+
+class InitialConditionError(AsphError, ValueError):
+    """Initial conditions that the engine must not start from (NaN, outside the box, ...)."""
+
+
+class FortranError(AsphError, RuntimeError):
+    """The Fortran engine returned a non-zero error code; the message is the engine's."""
