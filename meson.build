@@ -54,4 +54,8 @@ executable('asphpm', 'src/fortran/asphpm.f90',
 )
 
 # --- the Python package -------------------------------------------------------------
-install_subdir('src/python/asph', install_dir: py.get_install_dir(), exclude_directories: ['__pycache__'])
+install_subdir('src/python/asph', install_dir: py.get_install_dir(), exclude_directories: ['__pycache__'],
+  exclude_files: ['_build_info.py.in'])
+vcs_tag(input: 'src/python/asph/_build_info.py.in', output: '_build_info.py',
+  command: ['git', '-C', meson.project_source_root(), 'rev-parse', '--short=12', 'HEAD'],
+  fallback: 'unknown', install: true, install_dir: py.get_install_dir() / 'asph')

@@ -151,12 +151,14 @@ contains
     ierr = e
   end subroutine api_write_resolved
 
-  !> Pairs in this rank's list, list builds so far, distance tests of the last build.
-  subroutine api_pairs(npairs, builds, candidates)
+  !> Pairs in this rank's list, list builds and reuses so far, distance tests of the
+  !> last build.
+  subroutine api_pairs(npairs, builds, reuses, candidates)
     use asph_session, only: sim
-    integer(8), intent(out) :: npairs, builds, candidates
+    integer(8), intent(out) :: npairs, builds, reuses, candidates
     npairs = sim%pairs%n
     builds = sim%pairs%builds
+    reuses = sim%pairs%total_reuses
     candidates = sim%pairs%candidates
   end subroutine api_pairs
 
@@ -176,8 +178,11 @@ contains
     call release_gas(sim%gas)
     call release_dm(sim%dm)
     if (allocated(sim%pairs%i)) deallocate(sim%pairs%i, sim%pairs%j)
+    if (allocated(sim%pairs%x_build)) deallocate(sim%pairs%x_build, sim%pairs%r_build)
     sim%pairs%n = 0
     sim%pairs%builds = 0
+    sim%pairs%reuses = 0
+    sim%pairs%total_reuses = 0
     sim%t = 0.0_c_double
     sim%dt = 0.0_c_double
     sim%step = 0

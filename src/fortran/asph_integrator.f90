@@ -13,8 +13,8 @@ module asph_integrator
   use asph_state, only: state_t
   use asph_box, only: wrap_or_reflect, box_volume
   use asph_kernel, only: eta_max
-  use asph_neighbours, only: build_pairs
-  use asph_smoothing, only: h_from_density, predict_h, h_skin
+  use asph_neighbours, only: build_pairs, pairs_still_complete
+  use asph_smoothing, only: h_from_density, predict_h
   use asph_hydro, only: density_sum, force_sum, equation_of_state
   use asph_domain, only: block_range, min_across
   use asph_checks, only: check_gas
@@ -39,7 +39,7 @@ contains
     if (ierr /= 0) return
     s%rho_bar_gas = sum(s%gas%m)/box_volume(s%cfg%box)
     do it = 1, n_initial_h_iterations
-      call find_pairs(s, 0.0_dp, ierr)
+      call ensure_pairs(s, ierr)
       if (ierr /= 0) return
       call timer_start(s%timers, PH_DENSITY)
       call density_sum(s%cfg%box, s%gas, s%pairs, s%dom)
@@ -123,39 +123,40 @@ contains
     call timer_stop(s%timers, PH_CHECKS)
   end subroutine kdk_step
 
-  !> Pair list for search radii 3 h (1 + skin), h first predicted over dt from div v.
-  subroutine find_pairs(s, dt, ierr)
+  !> A pair list complete for kernel radii 3h: reused while it still is, else rebuilt
+  !> with radii 3h (1 + skin).
+  subroutine ensure_pairs(s, ierr)
     type(state_t), intent(inout) :: s
-    real(dp), intent(in) :: dt
     integer, intent(out) :: ierr
     integer :: lo, hi
+    ierr = 0
     call timer_start(s%timers, PH_NEIGHBOURS)
-    if (dt > 0.0_dp) call predict_h(s%cfg%smoothing, s%cfg%ndim, dt, s%gas%divv, s%gas%h)
-    call block_range(s%dom, s%gas%n, lo, hi)
-    call build_pairs(s%cfg%box, s%gas%x, eta_max*(1.0_dp + h_skin)*s%gas%h, lo, hi, s%pairs, ierr)
+    if (.not. pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h, s%pairs)) then
+      call block_range(s%dom, s%gas%n, lo, hi)
+      call build_pairs(s%cfg%box, s%gas%x, eta_max*(1.0_dp + s%cfg%neighbours%skin)*s%gas%h, lo, hi, &
+                       s%pairs, ierr)
+    end if
     call timer_stop(s%timers, PH_NEIGHBOURS)
-  end subroutine find_pairs
+  end subroutine ensure_pairs
 
-  !> Density, then h from it (kept inside the searched radius), then the forces.
+  !> Density with h predicted over dt from div v, then h from that density, then the
+  !> forces.  The pair list is checked (and if need be rebuilt) for both h.
   subroutine hydro_forces(s, vel, u, dt, ierr)
     type(state_t), intent(inout) :: s
     real(dp), intent(in) :: vel(:, :), u(:), dt
     integer, intent(out) :: ierr
-    real(dp), allocatable :: h_new(:)
     ierr = 0
     if (dt > 0.0_dp) then
-      call find_pairs(s, dt, ierr)
+      call predict_h(s%cfg%smoothing, s%cfg%ndim, dt, s%gas%divv, s%gas%h)
+      call ensure_pairs(s, ierr)
       if (ierr /= 0) return
       call timer_start(s%timers, PH_DENSITY)
       call density_sum(s%cfg%box, s%gas, s%pairs, s%dom)
-      allocate(h_new(s%gas%n))
-      call h_from_density(s%cfg%smoothing, s%cfg%ndim, s%gas%m, s%gas%rho, s%rho_bar_gas, h_new)
-      s%gas%h = min(max(h_new, s%gas%h/(1.0_dp + h_skin)), s%gas%h*(1.0_dp + h_skin))
+      call h_from_density(s%cfg%smoothing, s%cfg%ndim, s%gas%m, s%gas%rho, s%rho_bar_gas, s%gas%h)
       call timer_stop(s%timers, PH_DENSITY)
-    else
-      call find_pairs(s, 0.0_dp, ierr)
-      if (ierr /= 0) return
     end if
+    call ensure_pairs(s, ierr)
+    if (ierr /= 0) return
     call timer_start(s%timers, PH_FORCES)
     if (any(.not. (u > 0.0_dp))) then
       call timer_stop(s%timers, PH_FORCES)

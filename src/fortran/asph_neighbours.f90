@@ -1,25 +1,101 @@
 !> Neighbour search: a cell list on a periodic or walled box, producing a list of pairs.
 !>
-!> A pair (i, j), i < j, is listed when |x_i - x_j| < max(r_i, r_j), r the per-particle
-!> search radius (PHYSICS.md §2.6: the pair-averaged kernel needs j inside either
-!> particle's kernel).  Each pair is listed once, by the owner of i: with the particle
-!> range [i_lo, i_hi] of an MPI rank the ranks' lists partition the global pair set.
+!> A pair is listed when |x_i - x_j| < max(r_i, r_j), r the per-particle search radius
+!> (PHYSICS.md §2.6: the pair-averaged kernel needs j inside either particle's kernel).
+!> Each pair is listed exactly once, by the particle with the larger radius (the lower
+!> index on a tie); with the particle range [i_lo, i_hi] of an MPI rank the ranks' lists
+!> partition the global pair set.  Cells are sized by the smallest radius, so a particle
+!> with a large radius scans more cells instead of every particle scanning big cells.
+!>
+!> Reuse (namelist group `&neighbours`, PHYSICS.md §3.6): the list is built with radii
+!> r_i = 3 h_i (1 + skin) and stays complete while every particle satisfies
+!> 3 h_i(now) + 2 d_max <= r_i, d_max the largest displacement since the build: a pair
+!> outside the list was farther apart than max(r_i, r_j) at the build and can have
+!> closed by at most 2 d_max.
 module asph_neighbours
-  use asph_kinds, only: dp, max_dim
+  use asph_kinds, only: dp, max_dim, msg_len
   use asph_box, only: box_t, min_image
   use asph_errors, only: ERR_INPUT, ERR_STATE, raise_error
   implicit none
   private
-  public :: pairs_t, build_pairs
+  public :: pairs_t, neighbour_params_t, read_neighbours_nml, write_neighbours_nml, &
+            build_pairs, pairs_still_complete
+
+  type :: neighbour_params_t
+    real(dp) :: skin = 0.2_dp      !< search radius 3h (1 + skin)
+    integer :: max_reuse = 50      !< rebuild at the latest after this many reuses
+  end type neighbour_params_t
 
   type :: pairs_t
     integer :: n = 0                    !< number of listed pairs
-    integer, allocatable :: i(:), j(:)  !< the pairs, i < j
+    integer, allocatable :: i(:), j(:)  !< the pairs (i is the lister, j the other)
     integer :: builds = 0               !< how many times the list was built
+    integer :: reuses = 0               !< reuses since the last build
+    integer :: total_reuses = 0         !< reuses over the run
     integer :: candidates = 0           !< distance tests of the last build (cost measure)
+    real(dp), allocatable :: x_build(:, :)  !< positions at the build
+    real(dp), allocatable :: r_build(:)     !< search radii of the build
   end type pairs_t
 
 contains
+
+  subroutine read_neighbours_nml(unit, p, ierr)
+    integer, intent(in) :: unit
+    type(neighbour_params_t), intent(inout) :: p
+    integer, intent(out) :: ierr
+    real(dp) :: skin
+    integer :: max_reuse, ios
+    character(len=msg_len) :: iom
+    namelist /neighbours/ skin, max_reuse
+    skin = p%skin
+    max_reuse = p%max_reuse
+    ierr = 0
+    rewind(unit)
+    read(unit, nml=neighbours, iostat=ios, iomsg=iom)
+    if (ios > 0) then
+      call raise_error(ERR_INPUT, 'scene group &neighbours: '//trim(iom), ierr)
+      return
+    end if
+    if (.not. (skin >= 0.0_dp .and. skin <= 1.0_dp) .or. max_reuse < 0) then
+      call raise_error(ERR_INPUT, 'scene group &neighbours: skin must lie in [0, 1] and max_reuse >= 0', ierr)
+      return
+    end if
+    p = neighbour_params_t(skin, max_reuse)
+  end subroutine read_neighbours_nml
+
+  subroutine write_neighbours_nml(unit, p)
+    integer, intent(in) :: unit
+    type(neighbour_params_t), intent(in) :: p
+    real(dp) :: skin
+    integer :: max_reuse
+    namelist /neighbours/ skin, max_reuse
+    skin = p%skin
+    max_reuse = p%max_reuse
+    write(unit, nml=neighbours)
+  end subroutine write_neighbours_nml
+
+  !> May the list be used for kernel radii `cut` at positions x?  Counts the reuse.
+  logical function pairs_still_complete(box, p, x, cut, pairs) result(ok)
+    type(box_t), intent(in) :: box
+    type(neighbour_params_t), intent(in) :: p
+    real(dp), intent(in) :: x(:, :), cut(:)
+    type(pairs_t), intent(inout) :: pairs
+    integer :: i
+    real(dp) :: dx(max_dim), d2max
+    ok = .false.
+    if (.not. allocated(pairs%r_build)) return
+    if (size(pairs%r_build) /= size(cut) .or. pairs%reuses >= p%max_reuse) return
+    d2max = 0.0_dp
+    do i = 1, size(cut)
+      call min_image(box, x(:, i), pairs%x_build(:, i), dx)
+      d2max = max(d2max, sum(dx(1:box%ndim)**2))
+    end do
+    ok = all(cut + 2.0_dp*sqrt(d2max) <= pairs%r_build)
+    if (ok) then
+      pairs%reuses = pairs%reuses + 1
+      pairs%total_reuses = pairs%total_reuses + 1
+    end if
+  end function pairs_still_complete
 
   subroutine build_pairs(box, x, radius, i_lo, i_hi, pairs, ierr)
     type(box_t), intent(in) :: box
@@ -29,9 +105,9 @@ contains
     type(pairs_t), intent(inout) :: pairs
     integer, intent(out) :: ierr
 
-    integer :: n, ndim, d, i, j, k, c, ncell, a1, a2, a3, jj
-    integer :: nc(max_dim), ci(max_dim), nlist(max_dim), lists(3, max_dim)
-    real(dp) :: rmax, cell(max_dim), dx(max_dim), r2, rr
+    integer :: n, ndim, d, i, j, k, c, ncell, a1, a2, a3, jj, reach
+    integer :: nc(max_dim), ci(max_dim), lo(max_dim), hi(max_dim), cc(max_dim)
+    real(dp) :: rmax, rmin, side, cell(max_dim), dx(max_dim), r2, ri2
     integer, allocatable :: cell_of(:), start(:), order(:), fill(:)
     character(len=200) :: text
 
@@ -39,12 +115,11 @@ contains
     n = size(x, 2)
     ndim = box%ndim
     rmax = maxval(radius)
-    if (.not. (rmax > 0.0_dp) .or. rmax /= rmax) then
+    rmin = minval(radius)
+    if (.not. (rmin > 0.0_dp) .or. .not. (rmax < huge(1.0_dp))) then
       call raise_error(ERR_STATE, 'neighbour search: search radius is not positive and finite', ierr)
       return
     end if
-    nc = 1
-    cell = 1.0_dp
     do d = 1, ndim
       if (box%periodic .and. rmax >= 0.5_dp*box%size(d)) then
         write(text, '(a,es10.3,a,i0,a,es10.3,a)') 'the kernel radius 3h = ', rmax, &
@@ -53,7 +128,14 @@ contains
         call raise_error(ERR_INPUT, trim(text), ierr)
         return
       end if
-      nc(d) = max(1, min(int(box%size(d)/rmax), 2048))
+    end do
+    ! Cells of the smallest radius (each particle scans as many cells as its own radius
+    ! needs), but no more cells than about 2 per particle.
+    side = max(rmin, (product(box%size(1:ndim))/(2.0_dp*n))**(1.0_dp/ndim))
+    nc = 1
+    cell = 1.0_dp
+    do d = 1, ndim
+      nc(d) = max(1, min(int(box%size(d)/side), 1000000))
       cell(d) = box%size(d)/nc(d)
     end do
     ncell = product(nc)
@@ -62,6 +144,7 @@ contains
     allocate(cell_of(n), start(ncell + 1), order(n), fill(ncell))
     start = 0
     do i = 1, n
+      ci = 0
       do d = 1, ndim
         ci(d) = min(max(int(x(d, i)/cell(d)), 0), nc(d) - 1)
       end do
@@ -79,64 +162,59 @@ contains
       fill(c) = fill(c) + 1
     end do
 
+    ! Particle i scans the cells within its own radius and lists j when r < r_i and
+    ! either j cannot see i (r >= r_j) or both see each other and i < j: every pair with
+    ! r < max(r_i, r_j) is listed exactly once, by the owner of the larger radius.
     if (.not. allocated(pairs%i)) allocate(pairs%i(max(16, 8*n)), pairs%j(max(16, 8*n)))
     pairs%n = 0
     pairs%candidates = 0
     do i = i_lo, i_hi
+      ri2 = radius(i)*radius(i)
       do d = 1, max_dim
-        ci(d) = 0
-        if (d <= ndim) ci(d) = min(max(int(x(d, i)/cell(d)), 0), nc(d) - 1)
-        call stencil(ci(d), nc(d), box%periodic, lists(:, d), nlist(d))
+        lo(d) = 0
+        hi(d) = 0
+        if (d > ndim) cycle
+        ci(d) = min(max(int(x(d, i)/cell(d)), 0), nc(d) - 1)
+        reach = ceiling(radius(i)/cell(d))
+        if (box%periodic .and. 2*reach + 1 >= nc(d)) then
+          lo(d) = 0                      ! the whole axis, each cell once
+          hi(d) = nc(d) - 1
+        else
+          lo(d) = ci(d) - reach
+          hi(d) = ci(d) + reach
+          if (.not. box%periodic) then
+            lo(d) = max(lo(d), 0)
+            hi(d) = min(hi(d), nc(d) - 1)
+          end if
+        end if
       end do
-      do a3 = 1, nlist(3)
-        do a2 = 1, nlist(2)
-          do a1 = 1, nlist(1)
-            c = cell_index([lists(a1, 1), lists(a2, 2), lists(a3, 3)], nc)
+      do a3 = lo(3), hi(3)
+        do a2 = lo(2), hi(2)
+          do a1 = lo(1), hi(1)
+            cc = [modulo(a1, nc(1)), modulo(a2, nc(2)), modulo(a3, nc(3))]
+            c = cell_index(cc, nc)
             do jj = start(c), start(c + 1) - 1
               j = order(jj)
-              if (j <= i) cycle
+              if (j == i) cycle
               pairs%candidates = pairs%candidates + 1
               call min_image(box, x(:, i), x(:, j), dx)
               r2 = 0.0_dp
               do k = 1, ndim
                 r2 = r2 + dx(k)*dx(k)
               end do
-              rr = max(radius(i), radius(j))
-              if (r2 < rr*rr) call push(pairs, i, j)
+              if (r2 >= ri2) cycle
+              if (r2 < radius(j)*radius(j) .and. j < i) cycle   ! j lists it
+              call push(pairs, i, j)
             end do
           end do
         end do
       end do
     end do
     pairs%builds = pairs%builds + 1
+    pairs%reuses = 0
+    pairs%x_build = x
+    pairs%r_build = radius
   end subroutine build_pairs
-
-  !> Cells adjacent to cell c along one axis, each listed once.
-  pure subroutine stencil(c, nc, periodic, list, nlist)
-    integer, intent(in) :: c, nc
-    logical, intent(in) :: periodic
-    integer, intent(out) :: list(3), nlist
-    integer :: o, cc
-    list = 0
-    if (nc < 3) then
-      nlist = nc
-      do o = 1, nc
-        list(o) = o - 1
-      end do
-      return
-    end if
-    nlist = 0
-    do o = -1, 1
-      cc = c + o
-      if (periodic) then
-        cc = modulo(cc, nc)
-      else if (cc < 0 .or. cc >= nc) then
-        cycle
-      end if
-      nlist = nlist + 1
-      list(nlist) = cc
-    end do
-  end subroutine stencil
 
   integer pure function cell_index(ci, nc)
     integer, intent(in) :: ci(max_dim), nc(max_dim)

@@ -14,14 +14,15 @@ module asph_scene
   use asph_smoothing, only: smoothing_params_t, read_smoothing_nml, write_smoothing_nml
   use asph_viscosity, only: viscosity_params_t, read_viscosity_nml, write_viscosity_nml
   use asph_clock, only: time_params_t, read_time_nml, write_time_nml
+  use asph_neighbours, only: neighbour_params_t, read_neighbours_nml, write_neighbours_nml
   implicit none
   private
   public :: config_t, read_scene, write_resolved_scene
 
   !> Groups the engine reads, and groups only the Python driver reads (initial conditions,
   !> output); a group in neither list is an error.
-  character(len=16), parameter :: engine_groups(8) = [character(len=16) :: 'scene', 'box', &
-    'physics', 'hydro', 'smoothing', 'viscosity', 'time', 'output']
+  character(len=16), parameter :: engine_groups(9) = [character(len=16) :: 'scene', 'box', &
+    'physics', 'hydro', 'smoothing', 'viscosity', 'neighbours', 'time', 'output']
   character(len=16), parameter :: driver_groups(1) = [character(len=16) :: 'shocktube']
 
   type :: config_t
@@ -36,6 +37,7 @@ module asph_scene
     type(hydro_params_t) :: hydro
     type(smoothing_params_t) :: smoothing
     type(viscosity_params_t) :: visc
+    type(neighbour_params_t) :: neighbours
     type(time_params_t) :: time
   end type config_t
 
@@ -64,6 +66,7 @@ contains
     if (ierr == 0) call read_hydro_nml(unit, cfg%hydro, ierr)
     if (ierr == 0) call read_smoothing_nml(unit, cfg%smoothing, cfg%ndim, ierr)
     if (ierr == 0) call read_viscosity_nml(unit, cfg%visc, ierr)
+    if (ierr == 0) call read_neighbours_nml(unit, cfg%neighbours, ierr)
     if (ierr == 0) call read_time_nml(unit, cfg%time, ierr)
     if (ierr == 0) call read_output_nml(unit, cfg, ierr)
     close(unit)
@@ -178,6 +181,7 @@ contains
     call write_hydro_nml(unit, cfg%hydro)
     call write_smoothing_nml(unit, cfg%smoothing)
     call write_viscosity_nml(unit, cfg%visc)
+    call write_neighbours_nml(unit, cfg%neighbours)
     call write_time_nml(unit, cfg%time)
     close(unit)
   end subroutine write_resolved_scene

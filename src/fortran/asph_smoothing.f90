@@ -11,11 +11,7 @@ module asph_smoothing
   implicit none
   private
   public :: smoothing_params_t, read_smoothing_nml, write_smoothing_nml, h_from_density, &
-            predict_h, h_exponent_dim, h_skin
-
-  !> Fractional slack of the neighbour search radius over 3h: h may grow by this much
-  !> between the density sum and the force sum and stay covered by the pair list.
-  real(dp), parameter :: h_skin = 0.1_dp
+            predict_h, h_exponent_dim
 
   type :: smoothing_params_t
     real(dp) :: h_factor = 1.2_dp              !< h in units of the local spacing (m/rho)^(1/D)

@@ -21,4 +21,17 @@ class InitialConditionError(AsphError, ValueError):
 
 
 class FortranError(AsphError, RuntimeError):
-    """The Fortran engine returned a non-zero error code; the message is the engine's."""
+    """The Fortran engine returned a non-zero error code; the message is the engine's.
+
+    ``code`` is the engine's error code (asph_errors.f90): 2 bad input, 3 the state went
+    bad during the run (NaN, u <= 0, ...), 4 an option not available yet, 5 internal,
+    6 a file could not be read or written.
+    """
+
+    def __init__(self, message: str, code: int = 5) -> None:
+        super().__init__(message)
+        self.code = code
+
+    @property
+    def is_input_error(self) -> bool:
+        return self.code in (2, 4, 6)

@@ -1,0 +1,85 @@
+"""`asph bench`: the benchmark table (numbers about speed live here, not in tests).
+
+For each case: gas particles, steps, wall seconds of the evolution, particle-updates per
+second (particles x steps / wall), neighbour pairs per second (pairs evaluated in the
+density and force loops / wall), pair-list builds and reuses, and the density L1 error
+against the exact Riemann solution over |x - x0| <= 0.5.  `startup` is the wall time of
+a fresh `python -c "import asph.engine, asph.driver"` plus initial conditions and the
+first forces, so `startup + wall` is the whole run on one core.
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+
+from .analysis import shocktube_l1
+from .driver import Run
+from .scene import Scene
+
+
+
+#: (label, scene text) of the benchmark cases; the 1D case is runs/sod1d.nml's problem.
+CASES = {
+    "sod1d": "&scene name='bench_sod1d', ndim=1 / &box size=2.0 / &time t_end=0.2 / &shocktube n_left=800 /",
+    "sod2d": "&scene name='bench_sod2d', ndim=2 / &box size=2.0, 0.3125 / &time t_end=0.2 / "
+             "&shocktube n_left=96 /",
+    "sod3d": "&scene name='bench_sod3d', ndim=3 / &box size=2.0, 0.375, 0.375 / &smoothing h_factor=1.0 / "
+             "&time t_end=0.2 / &shocktube n_left=48 /",
+}
+QUICK = {
+    "sod1d": "&scene name='bench_sod1d', ndim=1 / &box size=2.0 / &time t_end=0.05 / &shocktube n_left=200 /",
+    "sod2d": "&scene name='bench_sod2d', ndim=2 / &box size=2.0, 0.3125 / &time t_end=0.02 / "
+             "&shocktube n_left=48 /",
+    "sod3d": "&scene name='bench_sod3d', ndim=3 / &box size=2.0, 0.75, 0.75 / &smoothing h_factor=1.0 / "
+             "&time t_end=0.01 / &shocktube n_left=24 /",
+}
+
+
+def _import_seconds() -> float:
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "import asph.engine, asph.driver, asph._engine"], check=True)
+    return time.perf_counter() - start
+
+
+def measure(text: str) -> dict[str, float]:
+    scene = Scene.from_text(text.replace(" / ", " /\n"))
+    t0 = time.perf_counter()
+    run = Run(scene)
+    t_start = time.perf_counter() - t0
+    pairs_per_eval = run.sim.pairs()["pairs"]
+    result = run.evolve(out=None, progress=False, figure=False)
+    gas = result.final_gas
+    assert gas is not None
+    err = shocktube_l1(scene, gas.x[:, 0], gas.rho, gas.v[:, 0], gas.pressure, run.sim.time)
+    n = gas.m.size
+    steps = result.steps
+    # each step evaluates the listed pairs twice (density and force loops)
+    pair_evals = 2.0 * steps * 0.5 * (pairs_per_eval + result.pairs["pairs"])
+    run.close()
+    return {"particles": n, "steps": steps, "wall": result.wall, "start": t_start,
+            "updates_per_s": n * steps / result.wall, "pairs_per_s": pair_evals / result.wall,
+            "builds": result.pairs["builds"], "reuses": result.pairs["reuses"], "L1_rho": err.rho}
+
+
+def main(quick: bool = False, repeat: int = 1) -> int:
+    cases = QUICK if quick else CASES
+    imports = _import_seconds()
+    print(f"asph bench ({'quick' if quick else 'full'}; one rank; python start-up + imports {imports:.2f} s)")
+    header = (f"{'case':8} {'particles':>9} {'steps':>6} {'wall s':>8} {'startup s':>9} {'updates/s':>10} "
+              f"{'pairs/s':>10} {'builds':>6} {'reuses':>6} {'L1 rho':>9}")
+    print(header)
+    print("-" * len(header))
+    for label, text in cases.items():
+        best = min((measure(text) for _ in range(max(1, repeat))), key=lambda r: r["wall"])
+        print(f"{label:8} {best['particles']:9d} {best['steps']:6d} {best['wall']:8.3f} "
+              f"{imports + best['start']:9.3f} {best['updates_per_s']:10.3e} {best['pairs_per_s']:10.3e} "
+              f"{best['builds']:6d} {best['reuses']:6d} {best['L1_rho']:9.2e}")
+    if not quick:
+        print("target (1D): L1 rho <= 2.6e-3 with 900 particles in < 1.4 s wall including start-up")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(quick="--quick" in sys.argv))

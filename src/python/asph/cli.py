@@ -1,0 +1,137 @@
+"""`asph`: the command line.
+
+    asph run SCENE [--out DIR] [--set group.key=value ...] [--force] [--no-figure]
+    asph ic SCENE [--out DIR] [--set ...] [--force]
+    asph check SCENE [--set ...]
+    asph info SNAPSHOT
+    asph bench [--quick]
+
+Exit codes: 0 success; 2 bad input (scene, initial conditions, output directory), with
+one line `asph: error: ...` on stderr and nothing written; 3 the run failed (the state
+went bad: the message names the step, the particle and the quantity); 1 anything else.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from . import AsphError, FortranError, SceneError, __version__
+
+EXAMPLES = """examples:
+  asph run runs/sod1d.nml                       run the default scene into out/sod1d/
+  asph run runs/sod2d.nml --out /tmp/s2 --set time.t_end=0.05
+  asph ic runs/sod3d.nml && mpirun -np 2 asphpm runs/sod3d.nml
+  asph info out/sod1d/snap_000.h5
+"""
+
+
+def _add_scene_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scene", type=Path, help="scene file (a Fortran namelist, e.g. runs/sod1d.nml)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="GROUP.KEY=VALUE",
+                   help="override one scene key, value in namelist syntax (repeatable), e.g. time.t_end=0.1")
+
+
+def _add_out_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, default=None,
+                   help="output directory (default: out/<scene name>); must be new or empty unless --force")
+    p.add_argument("--force", action="store_true", help="write into an existing, non-empty output directory")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="asph", description="Adaptive SPH + particle-mesh gravity (Shapiro et al. 1996).",
+        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"asph {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("run", help="make the initial conditions, evolve, write snapshots and the figure",
+                       description="Make the scene's initial conditions, evolve them with the engine, write "
+                                   "HDF5 snapshots at the scene's output times (&time outputs) and draw the "
+                                   "scene's figure. Writes <out>/scene.nml (the resolved scene), <out>/ic.h5, "
+                                   "<out>/<prefix>_NNN.h5 and <out>/<name>.png.")
+    _add_scene_args(p)
+    _add_out_args(p)
+    p.add_argument("--no-figure", action="store_true", help="skip the figure")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    p = sub.add_parser("ic", help="write the resolved scene and the initial-condition file only",
+                       description="Check the scene and its initial conditions (through the engine, as a run "
+                                   "would) and write <out>/scene.nml and <out>/ic.h5, which the standalone "
+                                   "program `asphpm` reads.")
+    _add_scene_args(p)
+    _add_out_args(p)
+
+    p = sub.add_parser("check", help="check a scene and print it resolved (every key, defaults filled in)")
+    _add_scene_args(p)
+
+    p = sub.add_parser("info", help="summarise a snapshot or IC file")
+    p.add_argument("snapshot", type=Path, help="an HDF5 snapshot written by asph or asphpm")
+
+    p = sub.add_parser("bench", help="print the benchmark table (wall time, throughput, error)",
+                       description="Run the Sod shock tubes in 1D, 2D and 3D and print particles, steps, wall "
+                                   "seconds, particle-updates and neighbour pairs per second, and the density "
+                                   "L1 error against the exact Riemann solution.")
+    p.add_argument("--quick", action="store_true", help="smaller problems (a smoke test of the table)")
+    p.add_argument("--repeat", type=int, default=1, help="run each case this many times, report the fastest")
+    return parser
+
+
+def _run(args: argparse.Namespace, write_only_inputs: bool) -> int:
+    from .driver import Run, check_out_dir, default_out
+    from .scene import Scene
+    scene = Scene.read(args.scene, args.overrides)
+    out = args.out or default_out(scene)
+    check_out_dir(out, args.force)
+    run = Run(scene)
+    run.write_inputs(out)
+    if write_only_inputs:
+        if run.rank == 0:
+            print(f"asph: wrote {out / 'scene.nml'} and {out / scene['scene']['ic_file']} "
+                  f"({run.gas0.n} gas particles)")
+        return 0
+    result = run.evolve(out, progress=not args.no_progress, figure=not args.no_figure)
+    if run.rank == 0:
+        print(f"asph: {scene.name}: {result.steps} steps to t = {run.sim.time:g} in {result.wall:.2f} s "
+              f"({run.sim.active_physics()})")
+        print(f"asph: snapshots: {', '.join(str(p) for p in result.snapshots)}")
+        if result.figure is not None:
+            print(f"asph: figure: {result.figure}")
+    run.close()
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "run":
+            return _run(args, write_only_inputs=False)
+        if args.command == "ic":
+            return _run(args, write_only_inputs=True)
+        if args.command == "check":
+            from .scene import Scene
+            scene = Scene.read(args.scene, args.overrides)
+            print(scene.to_text(), end="")
+            return 0
+        if args.command == "info":
+            from . import snapshot
+            if not args.snapshot.is_file():
+                raise AsphError(f"snapshot '{args.snapshot}' does not exist")
+            print(snapshot.summarise(str(args.snapshot)))
+            return 0
+        if args.command == "bench":
+            from .bench import main as bench_main
+            return bench_main(quick=args.quick, repeat=args.repeat)
+    except FortranError as exc:
+        print(f"asph: error: {exc}", file=sys.stderr)
+        return 2 if exc.is_input_error else 3
+    except (SceneError, AsphError) as exc:
+        print(f"asph: error: {exc}", file=sys.stderr)
+        return 2
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

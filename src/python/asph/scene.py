@@ -1,0 +1,330 @@
+"""Scenes: Fortran namelist files that name a run's physics, initial conditions and output.
+
+A scene is read with f90nml, every group and key is checked against :data:`SCHEMA` (an
+unknown one is an error that names the nearest valid key), defaults are filled in, and
+the *resolved* scene (every key with its value) is written for the engine, which reads it
+with the same Fortran reader the standalone program ``asphpm`` uses.  Value ranges of the
+engine's groups are checked by that Fortran reader (one place); this module checks names,
+types, choices and the groups only the Python driver reads.
+"""
+from __future__ import annotations
+
+import copy
+import difflib
+import io
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import f90nml
+
+from . import SceneError
+
+
+@dataclass(frozen=True)
+class Key:
+    """One scene key: its type, default and meaning (the README's scene reference)."""
+
+    kind: str  # 'int' | 'float' | 'str' | 'bool' | 'floats' (list of floats)
+    default: Any
+    doc: str
+    choices: tuple[str, ...] = ()
+    length: int = 0  # 'floats': at most this many values (0: any number up to 256)
+    engine: bool = True  # read by the Fortran engine (else only by the Python driver)
+
+
+#: Every group and key a scene may contain.  Defaults equal the Fortran modules'
+#: defaults (a test asserts it through the engine's resolved-scene writer).
+SCHEMA: dict[str, dict[str, Key]] = {
+    "scene": {
+        "name": Key("str", "unnamed", "name of the run; the default output directory is out/<name>"),
+        "ndim": Key("int", 1, "number of space dimensions: 1, 2 or 3"),
+        "ic": Key("str", "shocktube", "initial-condition generator", choices=("shocktube",)),
+        "ic_file": Key("str", "ic.h5", "IC file inside the output directory (written by `asph ic`, read by asphpm)"),
+    },
+    "box": {
+        "size": Key("floats", [1.0, 1.0, 1.0], "side lengths of the box [0, size(d)) per dimension", length=3),
+        "periodic": Key("bool", True, ".true.: periodic box; .false.: reflecting walls at 0 and size(d)"),
+    },
+    "physics": {
+        "hydro": Key("str", "sph", "gas dynamics: 'sph' (isotropic Gaussian kernel, scalar h), "
+                     "'asph' (anisotropic, not available yet), 'none'", choices=("sph", "asph", "none")),
+        "viscosity": Key("str", "monaghan", "artificial viscosity: 'monaghan' (always on for approaching pairs), "
+                         "'shock_tracking' (not available yet), 'none'",
+                         choices=("monaghan", "shock_tracking", "none")),
+        "gravity": Key("str", "none", "self-gravity: 'pm' (particle-mesh, not available yet), 'none'",
+                       choices=("pm", "none")),
+        "expansion": Key("str", "none", "background: 'eds' (Einstein-de Sitter, not available yet), 'none'",
+                         choices=("eds", "none")),
+        "dark_matter": Key("bool", False, "collisionless dark-matter particles (not available yet)"),
+    },
+    "hydro": {
+        "gamma": Key("float", 5.0 / 3.0, "adiabatic index of the ideal gas"),
+    },
+    "smoothing": {
+        "h_factor": Key("float", 1.2, "h = h_factor (m/rho)^(1/D): smoothing length in units of the local spacing"),
+        "h_rule": Key("str", "density", "'density' (h ∝ rho^(-1/D)) or 'pseudo3d' (1D only, h ∝ rho^(-1/3))",
+                      choices=("density", "pseudo3d")),
+    },
+    "viscosity": {
+        "alpha": Key("float", 1.0, "Monaghan viscosity, linear coefficient"),
+        "beta": Key("float", 2.0, "Monaghan viscosity, quadratic coefficient"),
+        "eps2": Key("float", 0.01, "eps^2 in mu = h v.x/(r^2 + eps^2 h^2)"),
+    },
+    "neighbours": {
+        "skin": Key("float", 0.2, "pair lists are built with radius 3h (1 + skin) and reused while still complete"),
+        "max_reuse": Key("int", 50, "rebuild the pair list at the latest after this many reuses"),
+    },
+    "time": {
+        "t_end": Key("float", 1.0, "end time of the run"),
+        "outputs": Key("floats", [], "snapshot times, increasing, in [0, t_end]; empty: t_end only"),
+        "cfl": Key("float", 0.3, "Courant number of dt = cfl h / (c + 1.2 (alpha c + beta mu_max))"),
+        "force_coeff": Key("float", 0.25, "C_f of the force criterion dt = C_f sqrt(h/|a|)"),
+        "max_steps": Key("int", 10_000_000, "the run stops with an error after this many steps"),
+    },
+    "output": {
+        "snapshot_prefix": Key("str", "snap", "snapshots are <out>/<prefix>_NNN.h5"),
+        "figure": Key("bool", True, "draw the scene's figure (PNG) at the end of `asph run`"),
+    },
+    "shocktube": {
+        "x0": Key("float", 1.0, "position of the interface along x", engine=False),
+        "rho_l": Key("float", 1.0, "density left of x0", engine=False),
+        "p_l": Key("float", 1.0, "pressure left of x0", engine=False),
+        "v_l": Key("float", 0.0, "velocity (along x) left of x0", engine=False),
+        "rho_r": Key("float", 0.125, "density right of x0", engine=False),
+        "p_r": Key("float", 0.1, "pressure right of x0", engine=False),
+        "v_r": Key("float", 0.0, "velocity (along x) right of x0", engine=False),
+        "n_left": Key("int", 800, "lattice columns along x in [0, x0) (the right state gets the number of "
+                      "columns that makes equal-mass particles give rho_r)", engine=False),
+    },
+}
+
+#: Groups that exist only for one initial-condition generator.
+IC_GROUPS = {"shocktube": "shocktube"}
+
+
+def _nearest(word: str, candidates: list[str]) -> str:
+    close = difflib.get_close_matches(word, candidates, n=1, cutoff=0.5)
+    return f" (did you mean '{close[0]}'?)" if close else f" (valid: {', '.join(sorted(candidates))})"
+
+
+def _convert(group: str, name: str, key: Key, value: Any) -> Any:
+    where = f"&{group} {name}"
+    if key.kind == "bool":
+        if not isinstance(value, bool):
+            raise SceneError(f"{where} = {value!r}: expected a logical (.true. or .false.)")
+        return value
+    if key.kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SceneError(f"{where} = {value!r}: expected an integer")
+        return value
+    if key.kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SceneError(f"{where} = {value!r}: expected a real number")
+        return float(value)
+    if key.kind == "str":
+        if not isinstance(value, str):
+            raise SceneError(f"{where} = {value!r}: expected a quoted string")
+        value = value.strip()
+        if key.choices:
+            value = value.lower()
+            if value not in key.choices:
+                raise SceneError(f"{where} = '{value}' is not a valid choice{_nearest(value, list(key.choices))}")
+        return value
+    if key.kind == "floats":
+        values = value if isinstance(value, list) else [value]
+        values = [v for v in values if v is not None]
+        limit = key.length or 256
+        if len(values) > limit:
+            raise SceneError(f"{where}: at most {limit} values, got {len(values)}")
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise SceneError(f"{where} = {value!r}: expected real numbers")
+        values = [float(v) for v in values]
+        if key.length:  # a fixed-length array: unspecified trailing entries keep the default
+            values = values + list(key.default)[len(values):]
+        return values
+    raise AssertionError(f"unknown key kind {key.kind}")
+
+
+def defaults() -> dict[str, dict[str, Any]]:
+    """The resolved scene of an empty scene file."""
+    return {g: {k: copy.deepcopy(key.default) for k, key in keys.items()} for g, keys in SCHEMA.items()}
+
+
+@dataclass
+class Scene:
+    """A checked scene with every default filled in."""
+
+    values: dict[str, dict[str, Any]]
+    path: Path | None = None
+    given: dict[str, set[str]] = field(default_factory=dict)  # keys the file set
+
+    # -- reading -------------------------------------------------------------------
+    @classmethod
+    def read(cls, path: str | Path, overrides: list[str] | None = None) -> "Scene":
+        path = Path(path)
+        if not path.is_file():
+            raise SceneError(f"scene '{path}' does not exist")
+        try:
+            nml = f90nml.read(str(path))
+        except Exception as exc:  # f90nml raises several types for malformed files
+            raise SceneError(f"scene '{path}' is not a valid namelist file: {exc}") from None
+        scene = cls.from_namelist(nml, path=path)
+        for item in overrides or []:
+            scene = scene.with_override(item)
+        return scene
+
+    @classmethod
+    def from_text(cls, text: str, path: Path | None = None) -> "Scene":
+        try:
+            nml = f90nml.reads(text)
+        except Exception as exc:
+            raise SceneError(f"scene text is not a valid namelist: {exc}") from None
+        return cls.from_namelist(nml, path=path)
+
+    @classmethod
+    def from_namelist(cls, nml: Mapping[str, Any], path: Path | None = None) -> "Scene":
+        values = defaults()
+        given: dict[str, set[str]] = {}
+        where = f"scene '{path}'" if path else "scene"
+        for group, body in nml.items():
+            group = group.lower()
+            if group not in SCHEMA:
+                raise SceneError(f"{where}: unknown group &{group}{_nearest(group, list(SCHEMA))}")
+            if isinstance(body, list):
+                raise SceneError(f"{where}: group &{group} appears more than once")
+            for name, value in body.items():
+                name = name.lower()
+                if name not in SCHEMA[group]:
+                    raise SceneError(f"{where}: unknown key '{name}' in &{group}"
+                                     f"{_nearest(name, list(SCHEMA[group]))}")
+                values[group][name] = _convert(group, name, SCHEMA[group][name], value)
+                given.setdefault(group, set()).add(name)
+        scene = cls(values=values, path=path, given=given)
+        scene.check()
+        return scene
+
+    def with_override(self, item: str) -> "Scene":
+        """A copy with one 'group.key=value' override (value in namelist syntax)."""
+        if "=" not in item or "." not in item.split("=", 1)[0]:
+            raise SceneError(f"override '{item}': expected group.key=value, e.g. time.t_end=0.1")
+        lhs, rhs = item.split("=", 1)
+        group, name = (s.strip().lower() for s in lhs.split(".", 1))
+        if group not in SCHEMA:
+            raise SceneError(f"override '{item}': unknown group &{group}{_nearest(group, list(SCHEMA))}")
+        if name not in SCHEMA[group]:
+            raise SceneError(f"override '{item}': unknown key '{name}' in &{group}"
+                             f"{_nearest(name, list(SCHEMA[group]))}")
+        try:
+            parsed = f90nml.reads(f"&{group}\n {name} = {rhs}\n/\n")[group][name]
+        except Exception as exc:
+            raise SceneError(f"override '{item}': cannot parse the value: {exc}") from None
+        values = copy.deepcopy(self.values)
+        values[group][name] = _convert(group, name, SCHEMA[group][name], parsed)
+        given = copy.deepcopy(self.given)
+        given.setdefault(group, set()).add(name)
+        scene = Scene(values=values, path=self.path, given=given)
+        scene.check()
+        return scene
+
+    # -- checks of what the engine does not read -----------------------------------
+    def check(self) -> None:
+        v = self.values
+        ndim = v["scene"]["ndim"]
+        if ndim not in (1, 2, 3):
+            raise SceneError(f"&scene ndim = {ndim} is not 1, 2 or 3")
+        ic = v["scene"]["ic"]
+        for group, owner in IC_GROUPS.items():
+            if group in self.given and owner != ic:
+                raise SceneError(f"group &{group} is for ic = '{owner}', but this scene has ic = '{ic}'")
+        outputs = v["time"]["outputs"]
+        if any(b <= a for a, b in zip(outputs, outputs[1:])):
+            raise SceneError("&time outputs must be increasing")
+        if outputs and (outputs[0] < 0 or outputs[-1] > v["time"]["t_end"]):
+            raise SceneError("&time outputs must lie in [0, t_end]")
+        if ic == "shocktube":
+            st = v["shocktube"]
+            size = v["box"]["size"][0]
+            if not 0.0 < st["x0"] < size:
+                raise SceneError(f"&shocktube x0 = {st['x0']} must lie inside the box (0, {size})")
+            for k in ("rho_l", "rho_r", "p_l", "p_r"):
+                if not st[k] > 0.0:
+                    raise SceneError(f"&shocktube {k} = {st[k]} must be positive")
+            if st["n_left"] < 1:
+                raise SceneError("&shocktube n_left must be >= 1")
+
+    # -- views ---------------------------------------------------------------------
+    @property
+    def name(self) -> str:
+        return str(self.values["scene"]["name"])
+
+    @property
+    def ndim(self) -> int:
+        return int(self.values["scene"]["ndim"])
+
+    def __getitem__(self, group: str) -> dict[str, Any]:
+        return self.values[group]
+
+    def output_times(self) -> list[float]:
+        outs = list(self.values["time"]["outputs"])
+        return outs if outs else [float(self.values["time"]["t_end"])]
+
+    def active_physics(self) -> str:
+        p = self.values["physics"]
+        dm = "yes" if p["dark_matter"] else "no"
+        return (f"hydro={p['hydro']} viscosity={p['viscosity']} gravity={p['gravity']} "
+                f"expansion={p['expansion']} dark_matter={dm}")
+
+    def flat_attributes(self) -> dict[str, Any]:
+        """group.key -> value, for the snapshot's /Scene attributes."""
+        return {f"{g}.{k}": val for g, keys in self.values.items() for k, val in keys.items()}
+
+    def to_text(self, engine_only: bool = False) -> str:
+        """The resolved scene as namelist text (every key, defaults filled in)."""
+        nml = f90nml.Namelist()
+        for group, keys in self.values.items():
+            if group in IC_GROUPS and IC_GROUPS[group] != self.values["scene"]["ic"]:
+                continue
+            body = {}
+            for name, val in keys.items():
+                key = SCHEMA[group][name]
+                if engine_only and not key.engine:
+                    continue
+                if key.kind == "floats" and not val:
+                    continue
+                body[name] = val
+            if body:
+                nml[group] = body
+        buf = io.StringIO()
+        nml.float_format = ".17g"
+        nml.write(buf)
+        return buf.getvalue()
+
+    def write(self, path: str | Path) -> None:
+        Path(path).write_text(self.to_text())
+
+
+def reference_markdown() -> str:
+    """The scene reference (every group and key, default and meaning) as Markdown."""
+    lines = []
+    for group, keys in SCHEMA.items():
+        lines.append(f"**`&{group}`**\n")
+        lines.append("| key | type | default | meaning |")
+        lines.append("|---|---|---|---|")
+        for name, key in keys.items():
+            default = key.default
+            if key.kind == "bool":
+                shown = ".true." if default else ".false."
+            elif key.kind == "str":
+                shown = f"'{default}'"
+            elif key.kind == "floats":
+                shown = ", ".join(f"{x:g}" for x in default) or "(none)"
+            elif key.kind == "float":
+                shown = f"{default:.10g}"
+            else:
+                shown = str(default)
+            lines.append(f"| `{name}` | {key.kind} | `{shown}` | {key.doc} |")
+        lines.append("")
+    return "\n".join(lines)
+
