@@ -6,7 +6,7 @@ module asph_api
   private
   public :: api_init, api_load_gas, api_evolve, api_counts, api_get_gas, api_clock, &
             api_timers, api_phase_names, api_error_message, api_write_resolved, api_pairs, &
-            api_physics, api_release
+            api_physics, api_release, api_kernel, api_find_pairs
 
 contains
 
@@ -189,4 +189,42 @@ contains
     sim%forces_ready = .false.
     sim%timers%seconds = 0.0_c_double
   end subroutine api_release
+  !> The engine's kernel W(r, h) and gradient factor g (grad W = g x) at r^2 = r2(k),
+  !> for tests against independent quadrature.
+  subroutine api_kernel(ndim, n, r2, h, w, g)
+    use asph_kernel, only: kernel_norm, kernel_w, kernel_w_grad_factor
+    integer(c_int), intent(in) :: ndim, n
+    real(c_double), intent(in) :: r2(n), h
+    real(c_double), intent(out) :: w(n), g(n)
+    real(c_double) :: norm_h, inv_h2
+    norm_h = kernel_norm(int(ndim))/h**ndim
+    inv_h2 = 1.0_c_double/h**2
+    w = kernel_w(r2, norm_h, inv_h2)
+    g = kernel_w_grad_factor(w, inv_h2)
+  end subroutine api_kernel
+
+  !> The engine's pair search on its own (one rank's full range), for tests against
+  !> brute force: returns the first npairs of pi, pj (1-based) and the total found.
+  subroutine api_find_pairs(ndim, n, x, radius, box_size, periodic, maxpairs, pi, pj, npairs, ierr)
+    use asph_box, only: box_t
+    use asph_neighbours, only: pairs_t, build_pairs
+    integer(c_int), intent(in) :: ndim, n, periodic, maxpairs
+    real(c_double), intent(in) :: x(ndim, n), radius(n), box_size(ndim)
+    integer(c_int), intent(out) :: pi(maxpairs), pj(maxpairs), npairs, ierr
+    type(box_t) :: box
+    type(pairs_t) :: pairs
+    integer :: e, k
+    box%ndim = ndim
+    box%size(1:ndim) = box_size
+    box%periodic = periodic /= 0
+    call build_pairs(box, x, radius, 1, int(n), pairs, e)
+    ierr = e
+    npairs = pairs%n
+    pi = 0
+    pj = 0
+    do k = 1, min(pairs%n, int(maxpairs))
+      pi(k) = pairs%i(k)
+      pj(k) = pairs%j(k)
+    end do
+  end subroutine api_find_pairs
 end module asph_api

@@ -21,8 +21,10 @@ core_sources = files(
   'asph_integrator.f90',
   'asph_session.f90',
   'asph_api.f90',
+  'asph_pm.f90',
+  'asph_pm_api.f90',
 )
-api_source = files('asph_api.f90')
+api_source = files('asph_api.f90', 'asph_pm_api.f90')
 
 asph_core = static_library('asph_core', core_sources,
   dependencies: [mpi, fftw, fftw_mpi],

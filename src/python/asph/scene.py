@@ -87,7 +87,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "figure": Key("bool", True, "draw the scene's figure (PNG) at the end of `asph run`"),
     },
     "shocktube": {
-        "x0": Key("float", 1.0, "position of the interface along x", engine=False),
+        "x0": Key("float", 0.5, "position of the interface along x", engine=False),
         "rho_l": Key("float", 1.0, "density left of x0", engine=False),
         "p_l": Key("float", 1.0, "pressure left of x0", engine=False),
         "v_l": Key("float", 0.0, "velocity (along x) left of x0", engine=False),

@@ -545,7 +545,7 @@ def solve(a_out: Sequence[float], n_gas: int = 2000, n_dm_per_gas: int = 10,
 
 # --- storage helpers ---------------------------------------------------------------------------
 def subsample(profile: Profile, n_log: int = 400, n_lin: int = 250, n_shock: int = 12,
-              n_dm: int = 800, x_min: float = 1e-7) -> Profile:
+              n_dm: int = 800, x_min: float = 0.0) -> Profile:
     """Keep a few hundred gas zones (log-spaced in x near the centre, uniform in q, all zones
     within +-``n_shock`` of the shock) and ``n_dm`` DM sheets uniform in q; full precision."""
     n = profile.q.size

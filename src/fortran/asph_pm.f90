@@ -1,0 +1,919 @@
+!> Particle-mesh Poisson solver for the comoving, mean-subtracted potential (PHYSICS.md §9).
+!>
+!>   lap Phi~ = 4 pi G (rho~ - rho~bar),  4 pi G = 3/2 (code units, PHYSICS.md §1.6),
+!>   g~ = -grad Phi~  at the particles.
+!>
+!> Choices (docs/pm-gravity.md):
+!> * CIC assignment and CIC interpolation with the same weights (§9.1); mesh point i at i*Delta.
+!> * Discrete Green's function -1/K^2, K^2 = (4/Delta^2) sum_d sin^2(pi n_d/N); k = 0 set to 0.
+!> * Finite-difference gradient on the mesh potential, 4-point (default) or 2-point.
+!> * 2D and 3D: FFTW-MPI slabs.  Fortran mesh rho(x, [y,] z) is declared to FFTW in reversed
+!>   order, so the distributed dimension is the LAST coordinate (y in 2D, z in 3D).  Internally
+!>   every mesh is a rank-3 array (axis1, axis2, axis3): 1D (N,1,1), 2D (N,1,N), 3D (N,N,N);
+!>   axis 3 is the slab axis.
+!> * 1D: a serial FFTW plan on every rank; each rank deposits its particles into the full
+!>   mesh, an MPI_Allreduce sums the density, every rank solves the (tiny) problem redundantly.
+!> * Particle routing (2D/3D, decoupled ownership): a rank may hold any particles.  Each
+!>   particle's position and mass go (MPI_Alltoallv) to the owner(s) of the two slab planes its
+!>   CIC cloud touches (one owner, or two at a slab edge); each owner deposits only into its own
+!>   planes, so no ghost planes are needed for the density.  The owners interpolate the mesh
+!>   acceleration (and potential) from their own planes and send the partial sums back along
+!>   the reverse Alltoallv; the holder adds them.  The gradient along the slab axis needs ghost
+!>   planes of the potential (order/2 on each side), exchanged with a precomputed Alltoallv that
+!>   also works when a slab is thinner than the stencil or empty (N not divisible by ranks).
+!>
+!> Every entry point is collective over the communicator given to pm_create.
+module asph_pm
+  use, intrinsic :: iso_c_binding
+  use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
+  use mpi_f08
+  use asph_kinds, only: dp, i8
+  use asph_errors, only: ERR_INPUT, ERR_STATE, ERR_INTERNAL, raise_error
+  use asph_domain, only: domain_t
+  implicit none
+  private
+  include 'fftw3-mpi.f03'
+
+  public :: pm_t, pm_create, pm_destroy, pm_accelerations, pm_density, pm_gather_mesh, &
+            pm_timers_reset, pm_mesh_size
+
+  !> Timed phases (seconds per rank, accumulated until pm_timers_reset).
+  integer, parameter, public :: pm_n_phases = 5
+  integer, parameter, public :: PM_PH_ASSIGN = 1, PM_PH_FFT = 2, PM_PH_GREEN = 3, &
+                                PM_PH_INTERP = 4, PM_PH_COMM = 5
+  character(len=10), parameter, public :: pm_phase_names(pm_n_phases) = [character(len=10) :: &
+    'assign', 'fft', 'green_grad', 'interp', 'comm']
+  !> Which mesh pm_gather_mesh returns.
+  integer, parameter, public :: PM_MESH_DENSITY = 1, PM_MESH_POTENTIAL = 2
+
+  real(dp), parameter :: four_pi_g = 1.5_dp   !< code units, PHYSICS.md §1.6
+
+  logical, save :: fftw_mpi_ready = .false.
+
+  type :: pm_t
+    logical :: ready = .false.
+    integer :: ndim = 0
+    integer :: n = 0                      !< mesh points per dimension
+    real(dp) :: box = 1.0_dp              !< side of the cubic/square box
+    real(dp) :: delta = 1.0_dp            !< mesh spacing box/n
+    integer :: order = 4                  !< finite-difference gradient: 2 or 4 points
+    integer :: ng = 0                     !< ghost planes of the potential each side (slab axis)
+    logical :: distributed = .false.      !< .true. in 2D and 3D (FFTW-MPI slabs)
+    type(MPI_Comm) :: comm                !< a duplicate of the caller's communicator
+    integer :: rank = 0, nranks = 1
+    integer :: nax(3) = 1                 !< extents of the three internal axes
+    integer :: axis_of_dim(3) = 0         !< internal axis of coordinate d
+    integer :: n1pad = 0                  !< 2*(n/2+1): padded first axis of the in-place r2c
+    integer :: nloc = 0, start = 0        !< this rank's planes of axis 3: [start, start+nloc)
+    integer, allocatable :: nloc_all(:), start_all(:)   !< (0:nranks-1)
+    integer, allocatable :: owner(:)                    !< (0:nax(3)-1) rank owning each plane
+    type(c_ptr) :: buf = c_null_ptr, plan_fwd = c_null_ptr, plan_bwd = c_null_ptr
+    real(c_double), pointer, contiguous :: r(:, :, :) => null()              !< (n1pad, nax2, nloc)
+    complex(c_double_complex), pointer, contiguous :: c(:, :, :) => null()   !< (n/2+1, nax2, nloc)
+    real(dp), allocatable :: phi(:, :, :)      !< potential (n, nax2, 1-ng:nloc+ng)
+    real(dp), allocatable :: accm(:, :, :, :)  !< mesh acceleration (ndim, n, nax2, nloc)
+    real(dp), allocatable :: s2(:)             !< sin^2(pi j/n), j = 0..n-1
+    integer, allocatable :: ip1(:), im1(:), ip2(:), im2(:)   !< periodic neighbours, 1-based
+    ! ghost-plane exchange of the potential along axis 3 (precomputed in pm_create)
+    integer, allocatable :: gs_cnt(:), gs_dsp(:), gr_cnt(:), gr_dsp(:)  !< in doubles, (0:nranks-1)
+    integer, allocatable :: gs_plane(:)   !< local planes (1..nloc) to send, in buffer order
+    integer, allocatable :: gr_slot(:)    !< ghost slots to fill from the receive buffer
+    integer, allocatable :: gc_src(:), gc_dst(:)   !< ghost slots filled from this rank's planes
+    logical :: density_valid = .false.    !< r holds the density (after pm_density)
+    logical :: potential_valid = .false.  !< phi holds the potential of the last solve
+    real(dp) :: seconds(pm_n_phases) = 0.0_dp
+    integer(i8) :: calls = 0              !< pm_accelerations calls since pm_timers_reset
+  end type pm_t
+
+contains
+
+  !> Set up the mesh, the FFTW plans and the slab layout.  Collective over dom%comm.
+  !> gradient_order: 4 (default) or 2.
+  subroutine pm_create(pm, ndim, n_mesh, box_size, dom, ierr, gradient_order)
+    type(pm_t), intent(inout) :: pm
+    integer, intent(in) :: ndim, n_mesh
+    real(dp), intent(in) :: box_size
+    type(domain_t), intent(in) :: dom
+    integer, intent(out) :: ierr
+    integer, intent(in), optional :: gradient_order
+    integer(c_intptr_t) :: alloc_local, ln0, l0s, nn, nh
+    integer :: order, e, k, j, mine(3), lo(3), hi(3)
+
+    ierr = 0
+    call pm_destroy(pm)
+    order = 4
+    if (present(gradient_order)) order = gradient_order
+    if (ndim < 1 .or. ndim > 3) then
+      call raise_error(ERR_INPUT, 'pm_create: ndim must be 1, 2 or 3', ierr)
+      return
+    end if
+    if (n_mesh < 4) then
+      call raise_error(ERR_INPUT, 'pm_create: the mesh needs at least 4 points per dimension', ierr)
+      return
+    end if
+    if (ndim >= 2 .and. n_mesh > 32768) then
+      call raise_error(ERR_INPUT, 'pm_create: n_mesh > 32768 is not supported in 2D/3D', ierr)
+      return
+    end if
+    if (.not. (box_size > 0.0_dp .and. ieee_is_finite(box_size))) then
+      call raise_error(ERR_INPUT, 'pm_create: box_size must be positive and finite', ierr)
+      return
+    end if
+    if (order /= 2 .and. order /= 4) then
+      call raise_error(ERR_INPUT, 'pm_create: gradient_order must be 2 or 4', ierr)
+      return
+    end if
+
+    call MPI_Comm_dup(dom%comm, pm%comm, e)
+    if (e /= MPI_SUCCESS) then
+      call raise_error(ERR_INTERNAL, 'pm_create: MPI_Comm_dup failed', ierr)
+      return
+    end if
+    call MPI_Comm_rank(pm%comm, pm%rank, e)
+    call MPI_Comm_size(pm%comm, pm%nranks, e)
+    ! every rank must ask for the same mesh
+    mine = [ndim, n_mesh, order]
+    call MPI_Allreduce(mine, lo, 3, MPI_INTEGER, MPI_MIN, pm%comm, e)
+    call MPI_Allreduce(mine, hi, 3, MPI_INTEGER, MPI_MAX, pm%comm, e)
+    if (any(lo /= hi)) then
+      call MPI_Comm_free(pm%comm, e)
+      call raise_error(ERR_INPUT, 'pm_create: ranks disagree on ndim, n_mesh or gradient_order', ierr)
+      return
+    end if
+
+    pm%ndim = ndim
+    pm%n = n_mesh
+    pm%box = box_size
+    pm%delta = box_size/real(n_mesh, dp)
+    pm%order = order
+    pm%distributed = ndim >= 2
+    select case (ndim)
+    case (1)
+      pm%nax = [n_mesh, 1, 1]
+      pm%axis_of_dim = [1, 0, 0]
+    case (2)
+      pm%nax = [n_mesh, 1, n_mesh]
+      pm%axis_of_dim = [1, 3, 0]
+    case default
+      pm%nax = [n_mesh, n_mesh, n_mesh]
+      pm%axis_of_dim = [1, 2, 3]
+    end select
+    pm%n1pad = 2*(n_mesh/2 + 1)
+    nn = n_mesh
+    nh = n_mesh/2 + 1
+
+    if (pm%distributed) then
+      if (.not. fftw_mpi_ready) then
+        call fftw_mpi_init()
+        fftw_mpi_ready = .true.
+      end if
+      if (ndim == 2) then
+        alloc_local = fftw_mpi_local_size_2d(nn, nh, int(pm%comm%MPI_VAL, c_int32_t), ln0, l0s)
+      else
+        alloc_local = fftw_mpi_local_size_3d(nn, nn, nh, int(pm%comm%MPI_VAL, c_int32_t), ln0, l0s)
+      end if
+      pm%nloc = int(ln0)
+      pm%start = int(l0s)
+      pm%ng = order/2
+    else
+      alloc_local = nh
+      pm%nloc = 1
+      pm%start = 0
+      pm%ng = 0
+    end if
+
+    pm%buf = fftw_alloc_complex(int(max(alloc_local, 1_c_intptr_t), c_size_t))
+    if (.not. c_associated(pm%buf)) then
+      call MPI_Comm_free(pm%comm, e)
+      call raise_error(ERR_INTERNAL, 'pm_create: fftw_alloc_complex failed', ierr)
+      return
+    end if
+    call c_f_pointer(pm%buf, pm%r, [pm%n1pad, pm%nax(2), pm%nloc])
+    call c_f_pointer(pm%buf, pm%c, [n_mesh/2 + 1, pm%nax(2), pm%nloc])
+    pm%r = 0.0_dp
+
+    select case (ndim)
+    case (1)
+      pm%plan_fwd = fftw_plan_dft_r2c_1d(int(n_mesh, c_int), pm%r, pm%c, FFTW_ESTIMATE)
+      pm%plan_bwd = fftw_plan_dft_c2r_1d(int(n_mesh, c_int), pm%c, pm%r, FFTW_ESTIMATE)
+    case (2)
+      pm%plan_fwd = fftw_mpi_plan_dft_r2c_2d(nn, nn, pm%r, pm%c, int(pm%comm%MPI_VAL, c_int32_t), &
+                                             FFTW_ESTIMATE)
+      pm%plan_bwd = fftw_mpi_plan_dft_c2r_2d(nn, nn, pm%c, pm%r, int(pm%comm%MPI_VAL, c_int32_t), &
+                                             FFTW_ESTIMATE)
+    case default
+      pm%plan_fwd = fftw_mpi_plan_dft_r2c_3d(nn, nn, nn, pm%r, pm%c, int(pm%comm%MPI_VAL, c_int32_t), &
+                                             FFTW_ESTIMATE)
+      pm%plan_bwd = fftw_mpi_plan_dft_c2r_3d(nn, nn, nn, pm%c, pm%r, int(pm%comm%MPI_VAL, c_int32_t), &
+                                             FFTW_ESTIMATE)
+    end select
+    pm%ready = .true.     ! from here on pm_destroy releases everything
+    if (.not. (c_associated(pm%plan_fwd) .and. c_associated(pm%plan_bwd))) then
+      call pm_destroy(pm)
+      call raise_error(ERR_INTERNAL, 'pm_create: FFTW could not create the plans', ierr)
+      return
+    end if
+
+    ! slab layout of every rank and the owner of every plane of axis 3
+    allocate(pm%nloc_all(0:pm%nranks - 1), pm%start_all(0:pm%nranks - 1))
+    call MPI_Allgather(pm%nloc, 1, MPI_INTEGER, pm%nloc_all, 1, MPI_INTEGER, pm%comm, e)
+    call MPI_Allgather(pm%start, 1, MPI_INTEGER, pm%start_all, 1, MPI_INTEGER, pm%comm, e)
+    allocate(pm%owner(0:pm%nax(3) - 1))
+    if (pm%distributed) then
+      pm%owner = -1
+      do k = 0, pm%nranks - 1
+        do j = pm%start_all(k), pm%start_all(k) + pm%nloc_all(k) - 1
+          pm%owner(j) = k
+        end do
+      end do
+      if (any(pm%owner < 0) .or. sum(pm%nloc_all) /= n_mesh) then
+        call pm_destroy(pm)
+        call raise_error(ERR_INTERNAL, 'pm_create: the FFTW slabs do not cover the mesh', ierr)
+        return
+      end if
+    else
+      pm%owner = pm%rank
+    end if
+
+    allocate(pm%s2(0:n_mesh - 1), pm%ip1(n_mesh), pm%im1(n_mesh), pm%ip2(n_mesh), pm%im2(n_mesh))
+    do j = 0, n_mesh - 1
+      pm%s2(j) = sin(acos(-1.0_dp)*real(j, dp)/real(n_mesh, dp))**2
+    end do
+    do j = 1, n_mesh
+      pm%ip1(j) = modulo(j, n_mesh) + 1
+      pm%im1(j) = modulo(j - 2, n_mesh) + 1
+      pm%ip2(j) = modulo(j + 1, n_mesh) + 1
+      pm%im2(j) = modulo(j - 3, n_mesh) + 1
+    end do
+    allocate(pm%phi(pm%nax(1), pm%nax(2), 1 - pm%ng:pm%nloc + pm%ng))
+    allocate(pm%accm(ndim, pm%nax(1), pm%nax(2), pm%nloc))
+    pm%phi = 0.0_dp
+    pm%accm = 0.0_dp
+    call build_ghost_plan(pm)
+    pm%seconds = 0.0_dp
+    pm%calls = 0
+    pm%density_valid = .false.
+    pm%potential_valid = .false.
+  end subroutine pm_create
+
+  !> Release plans, memory and the communicator.  Safe on a pm that was never created, and
+  !> after MPI_Finalize (then the communicator and the MPI plans are left alone).
+  subroutine pm_destroy(pm)
+    type(pm_t), intent(inout) :: pm
+    logical :: finalized
+    integer :: e
+    finalized = .false.
+    if (pm%ready) call MPI_Finalized(finalized, e)
+    if (pm%ready .and. .not. finalized) then
+      if (c_associated(pm%plan_fwd)) call fftw_destroy_plan(pm%plan_fwd)
+      if (c_associated(pm%plan_bwd)) call fftw_destroy_plan(pm%plan_bwd)
+      call MPI_Comm_free(pm%comm, e)
+    end if
+    pm%plan_fwd = c_null_ptr
+    pm%plan_bwd = c_null_ptr
+    if (c_associated(pm%buf)) call fftw_free(pm%buf)
+    pm%buf = c_null_ptr
+    nullify(pm%r, pm%c)
+    if (allocated(pm%nloc_all)) deallocate(pm%nloc_all)
+    if (allocated(pm%start_all)) deallocate(pm%start_all)
+    if (allocated(pm%owner)) deallocate(pm%owner)
+    if (allocated(pm%phi)) deallocate(pm%phi)
+    if (allocated(pm%accm)) deallocate(pm%accm)
+    if (allocated(pm%s2)) deallocate(pm%s2, pm%ip1, pm%im1, pm%ip2, pm%im2)
+    if (allocated(pm%gs_cnt)) deallocate(pm%gs_cnt, pm%gs_dsp, pm%gr_cnt, pm%gr_dsp)
+    if (allocated(pm%gs_plane)) deallocate(pm%gs_plane)
+    if (allocated(pm%gr_slot)) deallocate(pm%gr_slot)
+    if (allocated(pm%gc_src)) deallocate(pm%gc_src, pm%gc_dst)
+    pm%ready = .false.
+    pm%density_valid = .false.
+    pm%potential_valid = .false.
+    pm%nloc = 0
+    pm%start = 0
+  end subroutine pm_destroy
+
+  subroutine pm_timers_reset(pm)
+    type(pm_t), intent(inout) :: pm
+    pm%seconds = 0.0_dp
+    pm%calls = 0
+  end subroutine pm_timers_reset
+
+  !> Number of mesh values of the full mesh, N^ndim.
+  integer(i8) pure function pm_mesh_size(pm)
+    type(pm_t), intent(in) :: pm
+    pm_mesh_size = int(pm%n, i8)**pm%ndim
+  end function pm_mesh_size
+
+  !> Mean-subtracted comoving acceleration g~ = -grad Phi~ (and optionally Phi~) at the
+  !> particles x(ndim, n) of mass m(n) that this rank holds.  Collective: every rank calls,
+  !> with its own particles (possibly none); together the ranks hold each particle once.
+  subroutine pm_accelerations(pm, x, m, acc, ierr, pot)
+    type(pm_t), intent(inout) :: pm
+    real(dp), intent(in) :: x(:, :), m(:)
+    real(dp), intent(out) :: acc(:, :)
+    integer, intent(out) :: ierr
+    real(dp), intent(out), optional :: pot(:)
+    real(dp), allocatable :: xr(:, :), mr(:), vr(:, :)
+    integer, allocatable :: scnt(:), rcnt(:), sidx(:)
+    integer :: np, nv
+    logical :: bad_shape
+
+    np = size(m)
+    bad_shape = size(acc, 1) /= pm%ndim .or. size(acc, 2) /= np
+    if (present(pot)) bad_shape = bad_shape .or. size(pot) /= np
+    call check_input(pm, x, m, bad_shape, 'pm_accelerations', ierr)
+    if (ierr /= 0) return
+    nv = pm%ndim + 1
+    pm%calls = pm%calls + 1
+
+    if (pm%distributed .and. pm%nranks > 1) then
+      call route_out(pm, x, m, scnt, rcnt, sidx, xr, mr)
+      call deposit(pm, xr, mr)
+      call solve(pm)
+      allocate(vr(nv, size(mr)))
+      call interpolate(pm, xr, vr)
+      call route_back(pm, vr, scnt, rcnt, sidx, acc, pot)
+    else
+      call deposit(pm, x, m)
+      if (pm%nranks > 1) call sum_density(pm)
+      call solve(pm)
+      allocate(vr(nv, np))
+      call interpolate(pm, x, vr)
+      acc = vr(1:pm%ndim, :)
+      if (present(pot)) pot = vr(nv, :)
+    end if
+  end subroutine pm_accelerations
+
+  !> The CIC density only (left in the mesh buffer for pm_gather_mesh).  Collective.
+  subroutine pm_density(pm, x, m, ierr)
+    type(pm_t), intent(inout) :: pm
+    real(dp), intent(in) :: x(:, :), m(:)
+    integer, intent(out) :: ierr
+    real(dp), allocatable :: xr(:, :), mr(:)
+    integer, allocatable :: scnt(:), rcnt(:), sidx(:)
+    call check_input(pm, x, m, .false., 'pm_density', ierr)
+    if (ierr /= 0) return
+    if (pm%distributed .and. pm%nranks > 1) then
+      call route_out(pm, x, m, scnt, rcnt, sidx, xr, mr)
+      call deposit(pm, xr, mr)
+    else
+      call deposit(pm, x, m)
+      if (pm%nranks > 1) call sum_density(pm)
+    end if
+    pm%density_valid = .true.
+  end subroutine pm_density
+
+  !> The full mesh (density of the last pm_density, or potential of the last
+  !> pm_accelerations) on every rank, x fastest: full(1 + i + N j + N^2 k) at (i, j, k) Delta.
+  !> Collective; meant for tests and diagnostics (it holds N^ndim values on every rank).
+  subroutine pm_gather_mesh(pm, which, full, ierr)
+    type(pm_t), intent(inout) :: pm
+    integer, intent(in) :: which
+    real(dp), intent(out) :: full(:)
+    integer, intent(out) :: ierr
+    real(dp), allocatable :: mine(:, :, :)
+    integer :: local_err, global_err, e, plane
+    character(len=80) :: why
+
+    ierr = 0
+    if (.not. pm%ready) then
+      call raise_error(ERR_STATE, 'pm_gather_mesh: the PM solver has not been created', ierr)
+      return
+    end if
+    local_err = 0
+    why = ''
+    if (int(size(full), i8) /= pm_mesh_size(pm)) then
+      local_err = ERR_INPUT
+      why = 'the output array must hold N**ndim values'
+    else if (which == PM_MESH_DENSITY) then
+      if (.not. pm%density_valid) then
+        local_err = ERR_STATE
+        why = 'no density on the mesh (call pm_density first)'
+      end if
+    else if (which == PM_MESH_POTENTIAL) then
+      if (.not. pm%potential_valid) then
+        local_err = ERR_STATE
+        why = 'no potential on the mesh (call pm_accelerations first)'
+      end if
+    else
+      local_err = ERR_INPUT
+      why = 'unknown mesh kind'
+    end if
+    call MPI_Allreduce(local_err, global_err, 1, MPI_INTEGER, MPI_MAX, pm%comm, e)
+    if (global_err /= 0) then
+      if (local_err /= 0) then
+        call raise_error(local_err, 'pm_gather_mesh: '//trim(why), ierr)
+      else
+        call raise_error(global_err, 'pm_gather_mesh: bad request on another rank', ierr)
+      end if
+      return
+    end if
+
+    allocate(mine(pm%nax(1), pm%nax(2), pm%nloc))
+    if (which == PM_MESH_DENSITY) then
+      mine = pm%r(1:pm%nax(1), :, :)
+    else
+      mine = pm%phi(:, :, 1:pm%nloc)
+    end if
+    if (.not. pm%distributed) then
+      full = reshape(mine, [size(full)])
+    else
+      plane = pm%nax(1)*pm%nax(2)
+      call MPI_Allgatherv(mine, plane*pm%nloc, MPI_DOUBLE_PRECISION, full, plane*pm%nloc_all, &
+                          plane*pm%start_all, MPI_DOUBLE_PRECISION, pm%comm, e)
+    end if
+  end subroutine pm_gather_mesh
+
+  ! ----------------------------------------------------------------------- internals
+
+  !> Collective validation: every rank returns the same ierr.
+  subroutine check_input(pm, x, m, bad_shape, where, ierr)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: x(:, :), m(:)
+    logical, intent(in) :: bad_shape
+    character(len=*), intent(in) :: where
+    integer, intent(out) :: ierr
+    integer :: local_err, global_err, e
+    character(len=80) :: why
+
+    ierr = 0
+    if (.not. pm%ready) then
+      call raise_error(ERR_STATE, where//': the PM solver has not been created', ierr)
+      return
+    end if
+    local_err = 0
+    why = ''
+    if (size(x, 1) /= pm%ndim .or. size(x, 2) /= size(m) .or. bad_shape) then
+      local_err = ERR_INPUT
+      why = 'array shapes do not match (x(ndim, n), m(n), acc(ndim, n))'
+    else if (int(size(m), i8)*2*(pm%ndim + 1) > int(huge(1), i8)) then
+      local_err = ERR_INPUT
+      why = 'too many particles on one rank for the MPI counts'
+    else if (.not. all(ieee_is_finite(x))) then
+      local_err = ERR_STATE
+      why = 'a particle position is not finite'
+    else if (.not. all(ieee_is_finite(m))) then
+      local_err = ERR_STATE
+      why = 'a particle mass is not finite'
+    else if (any(abs(x) > 1.0e12_dp*pm%box)) then
+      local_err = ERR_STATE
+      why = 'a particle position is absurdly far outside the box'
+    end if
+    call MPI_Allreduce(local_err, global_err, 1, MPI_INTEGER, MPI_MAX, pm%comm, e)
+    if (global_err /= 0) then
+      if (local_err /= 0) then
+        call raise_error(local_err, where//': '//trim(why), ierr)
+      else
+        call raise_error(global_err, where//': invalid input on another rank', ierr)
+      end if
+    end if
+  end subroutine check_input
+
+  !> Cell of a coordinate: s = x/Delta, i0 = floor(s) mod N (0-based), f = s - floor(s).
+  pure subroutine cell_of(pm, xd, i0, f)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: xd
+    integer, intent(out) :: i0
+    real(dp), intent(out) :: f
+    real(dp) :: s, fl
+    s = xd/pm%delta
+    fl = floor(s)
+    f = s - fl
+    i0 = int(modulo(fl, real(pm%n, dp)))
+    if (i0 >= pm%n) i0 = i0 - pm%n     ! guard against modulo rounding
+  end subroutine cell_of
+
+  !> CIC indices (0-based, per internal axis) and weights; inactive axes get one point.
+  pure subroutine cic_weights(pm, xp, idx, w, nc)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: xp(:)
+    integer, intent(out) :: idx(2, 3), nc(3)
+    real(dp), intent(out) :: w(2, 3)
+    integer :: d, a, i0
+    real(dp) :: f
+    idx = 0
+    w = 1.0_dp
+    nc = 1
+    do d = 1, pm%ndim
+      a = pm%axis_of_dim(d)
+      call cell_of(pm, xp(d), i0, f)
+      idx(1, a) = i0
+      idx(2, a) = i0 + 1
+      if (idx(2, a) == pm%n) idx(2, a) = 0
+      w(1, a) = 1.0_dp - f
+      w(2, a) = f
+      nc(a) = 2
+    end do
+  end subroutine cic_weights
+
+  !> CIC density rho~ = sum m w / Delta^ndim into this rank's planes.
+  subroutine deposit(pm, x, m)
+    type(pm_t), intent(inout) :: pm
+    real(dp), intent(in) :: x(:, :), m(:)
+    integer :: p, idx(2, 3), nc(3), c1, c2, c3, i, j, kl
+    real(dp) :: w(2, 3), wm, w23
+    real(dp) :: t0
+    t0 = MPI_Wtime()
+    pm%density_valid = .false.
+    pm%r = 0.0_dp
+    do p = 1, size(m)
+      call cic_weights(pm, x(:, p), idx, w, nc)
+      wm = m(p)/pm%delta**pm%ndim
+      do c3 = 1, nc(3)
+        kl = idx(c3, 3) - pm%start + 1
+        if (kl < 1 .or. kl > pm%nloc) cycle
+        do c2 = 1, nc(2)
+          j = idx(c2, 2) + 1
+          w23 = w(c2, 2)*w(c3, 3)*wm
+          do c1 = 1, 2
+            i = idx(c1, 1) + 1
+            pm%r(i, j, kl) = pm%r(i, j, kl) + w(c1, 1)*w23
+          end do
+        end do
+      end do
+    end do
+    pm%seconds(PM_PH_ASSIGN) = pm%seconds(PM_PH_ASSIGN) + (MPI_Wtime() - t0)
+  end subroutine deposit
+
+  !> 1D: add the ranks' full-mesh densities.
+  subroutine sum_density(pm)
+    type(pm_t), intent(inout) :: pm
+    integer :: e
+    real(dp) :: t0
+    t0 = MPI_Wtime()
+    call MPI_Allreduce(MPI_IN_PLACE, pm%r, size(pm%r), MPI_DOUBLE_PRECISION, MPI_SUM, pm%comm, e)
+    pm%seconds(PM_PH_COMM) = pm%seconds(PM_PH_COMM) + (MPI_Wtime() - t0)
+  end subroutine sum_density
+
+  !> Density in pm%r -> potential in pm%phi (with ghost planes) -> acceleration in pm%accm.
+  subroutine solve(pm)
+    type(pm_t), intent(inout) :: pm
+    real(dp) :: t0, norm, s3, s23, ssum, inv
+    integer :: i, j, k, nh
+    logical :: three_d
+
+    t0 = MPI_Wtime()
+    if (pm%distributed) then
+      call fftw_mpi_execute_dft_r2c(pm%plan_fwd, pm%r, pm%c)
+    else
+      call fftw_execute_dft_r2c(pm%plan_fwd, pm%r, pm%c)
+    end if
+    pm%seconds(PM_PH_FFT) = pm%seconds(PM_PH_FFT) + (MPI_Wtime() - t0)
+
+    ! Phi_k = -4 pi G rho_k / K^2, K^2 = (4/Delta^2) sum sin^2(pi n_d/N); FFTW's 1/N^ndim here
+    t0 = MPI_Wtime()
+    nh = pm%n/2 + 1
+    three_d = pm%ndim == 3
+    norm = -four_pi_g*pm%delta**2/(4.0_dp*real(pm%n, dp)**pm%ndim)
+    do k = 1, pm%nloc
+      s3 = 0.0_dp
+      if (pm%distributed) s3 = pm%s2(pm%start + k - 1)
+      do j = 1, pm%nax(2)
+        s23 = s3
+        if (three_d) s23 = s23 + pm%s2(j - 1)
+        do i = 1, nh
+          ssum = pm%s2(i - 1) + s23
+          if (ssum > 0.0_dp) then
+            inv = norm/ssum
+            pm%c(i, j, k) = pm%c(i, j, k)*inv
+          else
+            pm%c(i, j, k) = (0.0_dp, 0.0_dp)     ! k = 0: mean subtraction
+          end if
+        end do
+      end do
+    end do
+    pm%seconds(PM_PH_GREEN) = pm%seconds(PM_PH_GREEN) + (MPI_Wtime() - t0)
+
+    t0 = MPI_Wtime()
+    if (pm%distributed) then
+      call fftw_mpi_execute_dft_c2r(pm%plan_bwd, pm%c, pm%r)
+    else
+      call fftw_execute_dft_c2r(pm%plan_bwd, pm%c, pm%r)
+    end if
+    pm%seconds(PM_PH_FFT) = pm%seconds(PM_PH_FFT) + (MPI_Wtime() - t0)
+
+    t0 = MPI_Wtime()
+    pm%phi(:, :, 1:pm%nloc) = pm%r(1:pm%nax(1), :, :)
+    pm%density_valid = .false.
+    pm%seconds(PM_PH_GREEN) = pm%seconds(PM_PH_GREEN) + (MPI_Wtime() - t0)
+    call exchange_ghosts(pm)
+    t0 = MPI_Wtime()
+    call gradient(pm)
+    pm%potential_valid = .true.
+    pm%seconds(PM_PH_GREEN) = pm%seconds(PM_PH_GREEN) + (MPI_Wtime() - t0)
+  end subroutine solve
+
+  !> accm = -grad phi by 2- or 4-point central differences (periodic in axes 1 and 2, ghost
+  !> planes along axis 3).
+  subroutine gradient(pm)
+    type(pm_t), intent(inout) :: pm
+    integer :: i, j, k, jp1, jm1, jp2, jm2
+    real(dp) :: c1, c2
+    if (pm%order == 4) then
+      c1 = -8.0_dp/(12.0_dp*pm%delta)
+      c2 = 1.0_dp/(12.0_dp*pm%delta)
+    else
+      c1 = -1.0_dp/(2.0_dp*pm%delta)
+      c2 = 0.0_dp
+    end if
+    jp1 = 1
+    jm1 = 1
+    jp2 = 1
+    jm2 = 1
+    associate (phi => pm%phi, ip1 => pm%ip1, im1 => pm%im1, ip2 => pm%ip2, im2 => pm%im2)
+      do k = 1, pm%nloc
+        do j = 1, pm%nax(2)
+          if (pm%ndim == 3) then
+            jp1 = ip1(j); jm1 = im1(j); jp2 = ip2(j); jm2 = im2(j)
+          end if
+          do i = 1, pm%nax(1)
+            pm%accm(1, i, j, k) = c1*(phi(ip1(i), j, k) - phi(im1(i), j, k)) &
+                                  + c2*(phi(ip2(i), j, k) - phi(im2(i), j, k))
+          end do
+          if (pm%ndim == 3) then
+            do i = 1, pm%nax(1)
+              pm%accm(2, i, j, k) = c1*(phi(i, jp1, k) - phi(i, jm1, k)) &
+                                    + c2*(phi(i, jp2, k) - phi(i, jm2, k))
+            end do
+          end if
+          if (pm%distributed) then
+            if (pm%order == 4) then
+              do i = 1, pm%nax(1)
+                pm%accm(pm%ndim, i, j, k) = c1*(phi(i, j, k + 1) - phi(i, j, k - 1)) &
+                                            + c2*(phi(i, j, k + 2) - phi(i, j, k - 2))
+              end do
+            else
+              do i = 1, pm%nax(1)
+                pm%accm(pm%ndim, i, j, k) = c1*(phi(i, j, k + 1) - phi(i, j, k - 1))
+              end do
+            end if
+          end if
+        end do
+      end do
+    end associate
+  end subroutine gradient
+
+  !> v(1:ndim, p) = CIC-interpolated mesh acceleration, v(ndim+1, p) = potential, from this
+  !> rank's planes only (a partial sum when the cloud straddles a slab edge).
+  subroutine interpolate(pm, x, v)
+    type(pm_t), intent(inout) :: pm
+    real(dp), intent(in) :: x(:, :)
+    real(dp), intent(out) :: v(:, :)
+    integer :: p, idx(2, 3), nc(3), c1, c2, c3, i, j, kl, nd
+    real(dp) :: w(2, 3), ww, vp(4)
+    real(dp) :: t0
+    t0 = MPI_Wtime()
+    nd = pm%ndim
+    do p = 1, size(x, 2)
+      call cic_weights(pm, x(:, p), idx, w, nc)
+      v(:, p) = 0.0_dp
+      do c3 = 1, nc(3)
+        kl = idx(c3, 3) - pm%start + 1
+        if (kl < 1 .or. kl > pm%nloc) cycle
+        vp(1:nd + 1) = 0.0_dp      ! per-plane partial sums: the same grouping on any rank count
+        do c2 = 1, nc(2)
+          j = idx(c2, 2) + 1
+          do c1 = 1, 2
+            i = idx(c1, 1) + 1
+            ww = w(c1, 1)*w(c2, 2)*w(c3, 3)
+            vp(1:nd) = vp(1:nd) + ww*pm%accm(:, i, j, kl)
+            vp(nd + 1) = vp(nd + 1) + ww*pm%phi(i, j, kl)
+          end do
+        end do
+        v(:, p) = v(:, p) + vp(1:nd + 1)
+      end do
+    end do
+    pm%seconds(PM_PH_INTERP) = pm%seconds(PM_PH_INTERP) + (MPI_Wtime() - t0)
+  end subroutine interpolate
+
+  !> Send each particle (x, m) to the owner(s) of the slab planes its CIC cloud touches.
+  !> On return: scnt/rcnt particles per rank, sidx(slot) the local particle of send slot,
+  !> xr/mr the particles this rank deposits and interpolates.
+  subroutine route_out(pm, x, m, scnt, rcnt, sidx, xr, mr)
+    type(pm_t), intent(inout) :: pm
+    real(dp), intent(in) :: x(:, :), m(:)
+    integer, allocatable, intent(out) :: scnt(:), rcnt(:), sidx(:)
+    real(dp), allocatable, intent(out) :: xr(:, :), mr(:)
+    integer, allocatable :: dest(:, :), pos(:), sdsp(:), rdsp(:)
+    real(dp), allocatable :: sbuf(:, :), rbuf(:, :)
+    integer :: p, q, o, k0, k1, nv, nd, e, nsend, nrecv
+    real(dp) :: f, t0
+    t0 = MPI_Wtime()
+    nd = pm%ndim
+    nv = nd + 1
+    allocate(scnt(0:pm%nranks - 1), rcnt(0:pm%nranks - 1), sdsp(0:pm%nranks - 1), &
+             rdsp(0:pm%nranks - 1), pos(0:pm%nranks - 1))
+    allocate(dest(2, size(m)))
+    scnt = 0
+    do p = 1, size(m)
+      call cell_of(pm, x(nd, p), k0, f)
+      k1 = k0 + 1
+      if (k1 == pm%n) k1 = 0
+      dest(1, p) = pm%owner(k0)
+      dest(2, p) = pm%owner(k1)
+      if (dest(2, p) == dest(1, p)) dest(2, p) = -1
+      scnt(dest(1, p)) = scnt(dest(1, p)) + 1
+      if (dest(2, p) >= 0) scnt(dest(2, p)) = scnt(dest(2, p)) + 1
+    end do
+    sdsp(0) = 0
+    do o = 1, pm%nranks - 1
+      sdsp(o) = sdsp(o - 1) + scnt(o - 1)
+    end do
+    nsend = sum(scnt)
+    allocate(sidx(nsend), sbuf(nv, nsend))
+    pos = sdsp
+    do p = 1, size(m)
+      do q = 1, 2
+        o = dest(q, p)
+        if (o < 0) cycle
+        pos(o) = pos(o) + 1
+        sidx(pos(o)) = p
+        sbuf(1:nd, pos(o)) = x(:, p)
+        sbuf(nv, pos(o)) = m(p)
+      end do
+    end do
+    call MPI_Alltoall(scnt, 1, MPI_INTEGER, rcnt, 1, MPI_INTEGER, pm%comm, e)
+    rdsp(0) = 0
+    do o = 1, pm%nranks - 1
+      rdsp(o) = rdsp(o - 1) + rcnt(o - 1)
+    end do
+    nrecv = sum(rcnt)
+    allocate(rbuf(nv, nrecv))
+    call MPI_Alltoallv(sbuf, nv*scnt, nv*sdsp, MPI_DOUBLE_PRECISION, &
+                       rbuf, nv*rcnt, nv*rdsp, MPI_DOUBLE_PRECISION, pm%comm, e)
+    allocate(xr(nd, nrecv), mr(nrecv))
+    xr = rbuf(1:nd, :)
+    mr = rbuf(nv, :)
+    pm%seconds(PM_PH_COMM) = pm%seconds(PM_PH_COMM) + (MPI_Wtime() - t0)
+  end subroutine route_out
+
+  !> Return the owners' partial (acc, pot) to the holders and add them up.
+  subroutine route_back(pm, vr, scnt, rcnt, sidx, acc, pot)
+    type(pm_t), intent(inout) :: pm
+    real(dp), intent(in) :: vr(:, :)
+    integer, intent(in) :: scnt(0:), rcnt(0:), sidx(:)
+    real(dp), intent(out) :: acc(:, :)
+    real(dp), intent(out), optional :: pot(:)
+    real(dp), allocatable :: back(:, :)
+    integer, allocatable :: sdsp(:), rdsp(:)
+    integer :: o, q, p, nv, nd, e
+    real(dp) :: t0
+    t0 = MPI_Wtime()
+    nd = pm%ndim
+    nv = nd + 1
+    allocate(sdsp(0:pm%nranks - 1), rdsp(0:pm%nranks - 1))
+    sdsp(0) = 0
+    rdsp(0) = 0
+    do o = 1, pm%nranks - 1
+      sdsp(o) = sdsp(o - 1) + scnt(o - 1)
+      rdsp(o) = rdsp(o - 1) + rcnt(o - 1)
+    end do
+    allocate(back(nv, size(sidx)))
+    call MPI_Alltoallv(vr, nv*rcnt, nv*rdsp, MPI_DOUBLE_PRECISION, &
+                       back, nv*scnt, nv*sdsp, MPI_DOUBLE_PRECISION, pm%comm, e)
+    acc = 0.0_dp
+    if (present(pot)) pot = 0.0_dp
+    do q = 1, size(sidx)
+      p = sidx(q)
+      acc(:, p) = acc(:, p) + back(1:nd, q)
+      if (present(pot)) pot(p) = pot(p) + back(nv, q)
+    end do
+    pm%seconds(PM_PH_COMM) = pm%seconds(PM_PH_COMM) + (MPI_Wtime() - t0)
+  end subroutine route_back
+
+  !> Precompute which potential planes go where so that every rank with planes gets the ng
+  !> planes below and above its slab (periodically), whoever owns them.
+  subroutine build_ghost_plan(pm)
+    type(pm_t), intent(inout) :: pm
+    integer :: r, s, q, nsend, nrecv, nself, plane, g, slot, o
+    integer :: need_g(4), need_slot(4), nneed
+
+    allocate(pm%gs_cnt(0:pm%nranks - 1), pm%gs_dsp(0:pm%nranks - 1), &
+             pm%gr_cnt(0:pm%nranks - 1), pm%gr_dsp(0:pm%nranks - 1))
+    pm%gs_cnt = 0
+    pm%gr_cnt = 0
+    if (.not. pm%distributed) then
+      pm%gs_dsp = 0
+      pm%gr_dsp = 0
+      allocate(pm%gs_plane(0), pm%gr_slot(0), pm%gc_src(0), pm%gc_dst(0))
+      return
+    end if
+    plane = pm%nax(1)*pm%nax(2)
+    ! count
+    nsend = 0
+    nrecv = 0
+    nself = 0
+    do r = 0, pm%nranks - 1
+      call needed_planes(pm, r, need_g, need_slot, nneed)
+      do q = 1, nneed
+        o = pm%owner(need_g(q))
+        if (r == pm%rank .and. o == pm%rank) then
+          nself = nself + 1
+        else if (r == pm%rank) then
+          nrecv = nrecv + 1
+        else if (o == pm%rank) then
+          nsend = nsend + 1
+        end if
+      end do
+    end do
+    allocate(pm%gs_plane(nsend), pm%gr_slot(nrecv), pm%gc_src(nself), pm%gc_dst(nself))
+    ! send list: for each destination in rank order, its needs in order, those I own
+    nsend = 0
+    do r = 0, pm%nranks - 1
+      if (r == pm%rank) cycle
+      call needed_planes(pm, r, need_g, need_slot, nneed)
+      do q = 1, nneed
+        if (pm%owner(need_g(q)) /= pm%rank) cycle
+        nsend = nsend + 1
+        pm%gs_plane(nsend) = need_g(q) - pm%start + 1
+        pm%gs_cnt(r) = pm%gs_cnt(r) + plane
+      end do
+    end do
+    ! receive list: for each source in rank order, my needs in order, those it owns
+    call needed_planes(pm, pm%rank, need_g, need_slot, nneed)
+    nrecv = 0
+    nself = 0
+    do s = 0, pm%nranks - 1
+      do q = 1, nneed
+        g = need_g(q)
+        slot = need_slot(q)
+        if (pm%owner(g) /= s) cycle
+        if (s == pm%rank) then
+          nself = nself + 1
+          pm%gc_src(nself) = g - pm%start + 1
+          pm%gc_dst(nself) = slot
+        else
+          nrecv = nrecv + 1
+          pm%gr_slot(nrecv) = slot
+          pm%gr_cnt(s) = pm%gr_cnt(s) + plane
+        end if
+      end do
+    end do
+    pm%gs_dsp(0) = 0
+    pm%gr_dsp(0) = 0
+    do r = 1, pm%nranks - 1
+      pm%gs_dsp(r) = pm%gs_dsp(r - 1) + pm%gs_cnt(r - 1)
+      pm%gr_dsp(r) = pm%gr_dsp(r - 1) + pm%gr_cnt(r - 1)
+    end do
+  end subroutine build_ghost_plan
+
+  !> Ghost planes rank r needs: global plane and its slot in r's phi(:, :, 1-ng:nloc+ng).
+  pure subroutine needed_planes(pm, r, need_g, need_slot, nneed)
+    type(pm_t), intent(in) :: pm
+    integer, intent(in) :: r
+    integer, intent(out) :: need_g(4), need_slot(4), nneed
+    integer :: o, nl, st
+    nneed = 0
+    need_g = 0
+    need_slot = 0
+    nl = pm%nloc_all(r)
+    st = pm%start_all(r)
+    if (nl == 0) return
+    do o = -pm%ng, -1
+      nneed = nneed + 1
+      need_g(nneed) = modulo(st + o, pm%n)
+      need_slot(nneed) = o + 1
+    end do
+    do o = 1, pm%ng
+      nneed = nneed + 1
+      need_g(nneed) = modulo(st + nl - 1 + o, pm%n)
+      need_slot(nneed) = nl + o
+    end do
+  end subroutine needed_planes
+
+  !> Fill the ghost planes of phi (local copies and one Alltoallv).
+  subroutine exchange_ghosts(pm)
+    type(pm_t), intent(inout) :: pm
+    real(dp), allocatable :: sbuf(:, :, :), rbuf(:, :, :)
+    integer :: q, e
+    real(dp) :: t0
+    if (.not. pm%distributed) return
+    t0 = MPI_Wtime()
+    do q = 1, size(pm%gc_src)
+      pm%phi(:, :, pm%gc_dst(q)) = pm%phi(:, :, pm%gc_src(q))
+    end do
+    if (pm%nranks > 1) then
+      allocate(sbuf(pm%nax(1), pm%nax(2), size(pm%gs_plane)), &
+               rbuf(pm%nax(1), pm%nax(2), size(pm%gr_slot)))
+      do q = 1, size(pm%gs_plane)
+        sbuf(:, :, q) = pm%phi(:, :, pm%gs_plane(q))
+      end do
+      call MPI_Alltoallv(sbuf, pm%gs_cnt, pm%gs_dsp, MPI_DOUBLE_PRECISION, &
+                         rbuf, pm%gr_cnt, pm%gr_dsp, MPI_DOUBLE_PRECISION, pm%comm, e)
+      do q = 1, size(pm%gr_slot)
+        pm%phi(:, :, pm%gr_slot(q)) = rbuf(:, :, q)
+      end do
+    end if
+    pm%seconds(PM_PH_COMM) = pm%seconds(PM_PH_COMM) + (MPI_Wtime() - t0)
+  end subroutine exchange_ghosts
+end module asph_pm
+
+!> The one PM solver the f2py test layer (asph_pm_api) drives.  Kept out of the API module
+!> because f2py must not see derived types.
+module asph_pm_session
+  use asph_pm, only: pm_t
+  implicit none
+  private
+  public :: pm_session
+
+  type(pm_t), save, target :: pm_session
+end module asph_pm_session

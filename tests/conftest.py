@@ -1,0 +1,58 @@
+"""Shared test helpers: the engine extension, scene builders, a run helper."""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+RUNS = ROOT / "runs"
+
+
+def engine():
+    """The compiled extension; tests that need it skip only if the package is not built."""
+    from asph import _engine
+    return _engine
+
+
+def scene_from(text: str):
+    from asph.scene import Scene
+    return Scene.from_text(text.replace(" / ", " /\n"))
+
+
+def clean_mpi_env() -> dict[str, str]:
+    """Environment for a child mpirun/asphpm: without the singleton's PMIx/ORTE variables
+    (BUILD-NOTES.md), and allowed to run as root."""
+    env = {k: v for k, v in os.environ.items()
+           if not k.startswith(("PMIX_", "OMPI_MCA_ess", "OMPI_MCA_orte", "OMPI_COMM_WORLD", "OMPI_FILE_LOCATION",
+                                "OMPI_UNIVERSE", "OMPI_FIRST_RANKS", "OMPI_APP_CTX", "OMPI_NUM_APP_CTX",
+                                "OMPI_MCA_pmix", "OMPI_ARGV", "OMPI_COMMAND"))}
+    env["OMPI_ALLOW_RUN_AS_ROOT"] = "1"
+    env["OMPI_ALLOW_RUN_AS_ROOT_CONFIRM"] = "1"
+    env["OMPI_MCA_rmaps_base_oversubscribe"] = "1"
+    return env
+
+
+def asph_cli(*args: str, cwd: Path | None = None, timeout: float = 600) -> subprocess.CompletedProcess:
+    """Run the `asph` command line in a fresh process."""
+    return subprocess.run([sys.executable, "-m", "asph", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout, env=clean_mpi_env())
+
+
+def asphpm_path() -> str | None:
+    found = shutil.which("asphpm")
+    if found:
+        return found
+    for candidate in (ROOT / "builddir" / "asphpm", ROOT / "build" / "cp311" / "asphpm"):
+        if candidate.exists():
+            return str(candidate)
+    return None
+
+
+@pytest.fixture
+def tmp_out(tmp_path: Path) -> Path:
+    return tmp_path / "out"
