@@ -44,12 +44,19 @@ def asph_cli(*args: str, cwd: Path | None = None, timeout: float = 600) -> subpr
 
 
 def asphpm_path() -> str | None:
+    """The standalone program: beside this Python (an installed venv), on PATH, or in a
+    development build directory.  In CI it must exist (a skip would hide a broken install)."""
+    beside = Path(sys.executable).parent / "asphpm"
+    if beside.exists():
+        return str(beside)
     found = shutil.which("asphpm")
     if found:
         return found
     for candidate in (ROOT / "builddir" / "asphpm", ROOT / "build" / "cp311" / "asphpm"):
         if candidate.exists():
             return str(candidate)
+    if os.environ.get("CI"):
+        raise RuntimeError("asphpm is not installed beside the test interpreter")
     return None
 
 

@@ -56,6 +56,8 @@ module asph_pm
     integer :: n = 0                      !< mesh points per dimension
     real(dp) :: box = 1.0_dp              !< side of the cubic/square box
     real(dp) :: delta = 1.0_dp            !< mesh spacing box/n
+    real(dp) :: inv_delta = 1.0_dp        !< n/box
+    real(dp) :: rn = 0.0_dp               !< real(n)
     integer :: order = 4                  !< finite-difference gradient: 2 or 4 points
     integer :: ng = 0                     !< ghost planes of the potential each side (slab axis)
     logical :: distributed = .false.      !< .true. in 2D and 3D (FFTW-MPI slabs)
@@ -71,7 +73,7 @@ module asph_pm
     real(c_double), pointer, contiguous :: r(:, :, :) => null()              !< (n1pad, nax2, nloc)
     complex(c_double_complex), pointer, contiguous :: c(:, :, :) => null()   !< (n/2+1, nax2, nloc)
     real(dp), allocatable :: phi(:, :, :)      !< potential (n, nax2, 1-ng:nloc+ng)
-    real(dp), allocatable :: accm(:, :, :, :)  !< mesh acceleration (ndim, n, nax2, nloc)
+    real(dp), allocatable :: accm(:, :, :, :)  !< (ndim+1, n, nax2, nloc): -grad phi, then phi
     real(dp), allocatable :: s2(:)             !< sin^2(pi j/n), j = 0..n-1
     integer, allocatable :: ip1(:), im1(:), ip2(:), im2(:)   !< periodic neighbours, 1-based
     ! ghost-plane exchange of the potential along axis 3 (precomputed in pm_create)
@@ -145,6 +147,8 @@ contains
     pm%n = n_mesh
     pm%box = box_size
     pm%delta = box_size/real(n_mesh, dp)
+    pm%inv_delta = real(n_mesh, dp)/box_size
+    pm%rn = real(n_mesh, dp)
     pm%order = order
     pm%distributed = ndim >= 2
     select case (ndim)
@@ -246,7 +250,7 @@ contains
       pm%im2(j) = modulo(j - 3, n_mesh) + 1
     end do
     allocate(pm%phi(pm%nax(1), pm%nax(2), 1 - pm%ng:pm%nloc + pm%ng))
-    allocate(pm%accm(ndim, pm%nax(1), pm%nax(2), pm%nloc))
+    allocate(pm%accm(ndim + 1, pm%nax(1), pm%nax(2), pm%nloc))
     pm%phi = 0.0_dp
     pm%accm = 0.0_dp
     call build_ghost_plan(pm)
@@ -469,6 +473,7 @@ contains
   end subroutine check_input
 
   !> Cell of a coordinate: s = x/Delta, i0 = floor(s) mod N (0-based), f = s - floor(s).
+  !> The single definition used by the routing and by both CIC kernels (they must agree).
   pure subroutine cell_of(pm, xd, i0, f)
     type(pm_t), intent(in) :: pm
     real(dp), intent(in) :: xd
@@ -478,59 +483,90 @@ contains
     s = xd/pm%delta
     fl = floor(s)
     f = s - fl
-    i0 = int(modulo(fl, real(pm%n, dp)))
-    if (i0 >= pm%n) i0 = i0 - pm%n     ! guard against modulo rounding
+    if (fl >= 0.0_dp .and. fl < pm%rn) then
+      i0 = int(fl)
+    else                                   ! outside [0, L): periodic image (|x| <= 1e12 L)
+      i0 = int(modulo(fl, pm%rn))
+      if (i0 >= pm%n .or. i0 < 0) i0 = 0   ! guard against modulo rounding
+    end if
   end subroutine cell_of
 
-  !> CIC indices (0-based, per internal axis) and weights; inactive axes get one point.
-  pure subroutine cic_weights(pm, xp, idx, w, nc)
-    type(pm_t), intent(in) :: pm
-    real(dp), intent(in) :: xp(:)
-    integer, intent(out) :: idx(2, 3), nc(3)
-    real(dp), intent(out) :: w(2, 3)
-    integer :: d, a, i0
-    real(dp) :: f
-    idx = 0
-    w = 1.0_dp
-    nc = 1
-    do d = 1, pm%ndim
-      a = pm%axis_of_dim(d)
-      call cell_of(pm, xp(d), i0, f)
-      idx(1, a) = i0
-      idx(2, a) = i0 + 1
-      if (idx(2, a) == pm%n) idx(2, a) = 0
-      w(1, a) = 1.0_dp - f
-      w(2, a) = f
-      nc(a) = 2
-    end do
-  end subroutine cic_weights
-
-  !> CIC density rho~ = sum m w / Delta^ndim into this rank's planes.
+  !> CIC density rho~ = sum m w / Delta^ndim into this rank's planes (axis 3; all in 1D).
   subroutine deposit(pm, x, m)
     type(pm_t), intent(inout) :: pm
     real(dp), intent(in) :: x(:, :), m(:)
-    integer :: p, idx(2, 3), nc(3), c1, c2, c3, i, j, kl
-    real(dp) :: w(2, 3), wm, w23
-    real(dp) :: t0
+    integer :: p, i0, i1, j0, j1, k0, k1, kl0, kl1, n
+    real(dp) :: fx, fy, fz, gx, gy, gz, wm, inv_vol, t0
     t0 = MPI_Wtime()
     pm%density_valid = .false.
     pm%r = 0.0_dp
-    do p = 1, size(m)
-      call cic_weights(pm, x(:, p), idx, w, nc)
-      wm = m(p)/pm%delta**pm%ndim
-      do c3 = 1, nc(3)
-        kl = idx(c3, 3) - pm%start + 1
-        if (kl < 1 .or. kl > pm%nloc) cycle
-        do c2 = 1, nc(2)
-          j = idx(c2, 2) + 1
-          w23 = w(c2, 2)*w(c3, 3)*wm
-          do c1 = 1, 2
-            i = idx(c1, 1) + 1
-            pm%r(i, j, kl) = pm%r(i, j, kl) + w(c1, 1)*w23
-          end do
+    n = pm%n
+    inv_vol = pm%inv_delta**pm%ndim
+    associate (r => pm%r)
+      select case (pm%ndim)
+      case (1)
+        do p = 1, size(m)
+          call cell_of(pm, x(1, p), i0, fx)
+          i1 = i0 + 1
+          if (i1 == n) i1 = 0
+          wm = m(p)*inv_vol
+          r(i0 + 1, 1, 1) = r(i0 + 1, 1, 1) + (1.0_dp - fx)*wm
+          r(i1 + 1, 1, 1) = r(i1 + 1, 1, 1) + fx*wm
         end do
-      end do
-    end do
+      case (2)
+        do p = 1, size(m)
+          call cell_of(pm, x(1, p), i0, fx)
+          call cell_of(pm, x(2, p), k0, fz)
+          i1 = i0 + 1
+          if (i1 == n) i1 = 0
+          k1 = k0 + 1
+          if (k1 == n) k1 = 0
+          kl0 = k0 - pm%start + 1
+          kl1 = k1 - pm%start + 1
+          wm = m(p)*inv_vol
+          gx = 1.0_dp - fx
+          gz = 1.0_dp - fz
+          if (kl0 >= 1 .and. kl0 <= pm%nloc) then
+            r(i0 + 1, 1, kl0) = r(i0 + 1, 1, kl0) + gx*gz*wm
+            r(i1 + 1, 1, kl0) = r(i1 + 1, 1, kl0) + fx*gz*wm
+          end if
+          if (kl1 >= 1 .and. kl1 <= pm%nloc) then
+            r(i0 + 1, 1, kl1) = r(i0 + 1, 1, kl1) + gx*fz*wm
+            r(i1 + 1, 1, kl1) = r(i1 + 1, 1, kl1) + fx*fz*wm
+          end if
+        end do
+      case default
+        do p = 1, size(m)
+          call cell_of(pm, x(1, p), i0, fx)
+          call cell_of(pm, x(2, p), j0, fy)
+          call cell_of(pm, x(3, p), k0, fz)
+          i1 = i0 + 1
+          if (i1 == n) i1 = 0
+          j1 = j0 + 1
+          if (j1 == n) j1 = 0
+          k1 = k0 + 1
+          if (k1 == n) k1 = 0
+          kl0 = k0 - pm%start + 1
+          kl1 = k1 - pm%start + 1
+          wm = m(p)*inv_vol
+          gx = 1.0_dp - fx
+          gy = 1.0_dp - fy
+          gz = 1.0_dp - fz
+          if (kl0 >= 1 .and. kl0 <= pm%nloc) then
+            r(i0 + 1, j0 + 1, kl0) = r(i0 + 1, j0 + 1, kl0) + gx*gy*gz*wm
+            r(i1 + 1, j0 + 1, kl0) = r(i1 + 1, j0 + 1, kl0) + fx*gy*gz*wm
+            r(i0 + 1, j1 + 1, kl0) = r(i0 + 1, j1 + 1, kl0) + gx*fy*gz*wm
+            r(i1 + 1, j1 + 1, kl0) = r(i1 + 1, j1 + 1, kl0) + fx*fy*gz*wm
+          end if
+          if (kl1 >= 1 .and. kl1 <= pm%nloc) then
+            r(i0 + 1, j0 + 1, kl1) = r(i0 + 1, j0 + 1, kl1) + gx*gy*fz*wm
+            r(i1 + 1, j0 + 1, kl1) = r(i1 + 1, j0 + 1, kl1) + fx*gy*fz*wm
+            r(i0 + 1, j1 + 1, kl1) = r(i0 + 1, j1 + 1, kl1) + gx*fy*fz*wm
+            r(i1 + 1, j1 + 1, kl1) = r(i1 + 1, j1 + 1, kl1) + fx*fy*fz*wm
+          end if
+        end do
+      end select
+    end associate
     pm%seconds(PM_PH_ASSIGN) = pm%seconds(PM_PH_ASSIGN) + (MPI_Wtime() - t0)
   end subroutine deposit
 
@@ -602,8 +638,9 @@ contains
     pm%seconds(PM_PH_GREEN) = pm%seconds(PM_PH_GREEN) + (MPI_Wtime() - t0)
   end subroutine solve
 
-  !> accm = -grad phi by 2- or 4-point central differences (periodic in axes 1 and 2, ghost
-  !> planes along axis 3).
+  !> accm(1:ndim) = -grad phi by 2- or 4-point central differences (periodic in axes 1 and
+  !> 2, ghost planes along axis 3); accm(ndim+1) = phi, so that the interpolation reads one
+  !> contiguous record per mesh point.
   subroutine gradient(pm)
     type(pm_t), intent(inout) :: pm
     integer :: i, j, k, jp1, jm1, jp2, jm2
@@ -628,6 +665,7 @@ contains
           do i = 1, pm%nax(1)
             pm%accm(1, i, j, k) = c1*(phi(ip1(i), j, k) - phi(im1(i), j, k)) &
                                   + c2*(phi(ip2(i), j, k) - phi(im2(i), j, k))
+            pm%accm(pm%ndim + 1, i, j, k) = phi(i, j, k)
           end do
           if (pm%ndim == 3) then
             do i = 1, pm%nax(1)
@@ -653,35 +691,92 @@ contains
   end subroutine gradient
 
   !> v(1:ndim, p) = CIC-interpolated mesh acceleration, v(ndim+1, p) = potential, from this
-  !> rank's planes only (a partial sum when the cloud straddles a slab edge).
+  !> rank's planes only (a partial sum when the cloud straddles a slab edge).  Each plane's
+  !> contribution is summed separately and then added, so the grouping of the floating-point
+  !> sums is the same on any number of ranks.
   subroutine interpolate(pm, x, v)
     type(pm_t), intent(inout) :: pm
     real(dp), intent(in) :: x(:, :)
     real(dp), intent(out) :: v(:, :)
-    integer :: p, idx(2, 3), nc(3), c1, c2, c3, i, j, kl, nd
-    real(dp) :: w(2, 3), ww, vp(4)
-    real(dp) :: t0
+    integer :: p, i0, i1, j0, j1, k0, k1, kl0, kl1, n
+    real(dp) :: fx, fy, fz, gx, gy, gz, t0, w00, w10, w01, w11
+    real(dp) :: v0(4), v1(4)
     t0 = MPI_Wtime()
-    nd = pm%ndim
-    do p = 1, size(x, 2)
-      call cic_weights(pm, x(:, p), idx, w, nc)
-      v(:, p) = 0.0_dp
-      do c3 = 1, nc(3)
-        kl = idx(c3, 3) - pm%start + 1
-        if (kl < 1 .or. kl > pm%nloc) cycle
-        vp(1:nd + 1) = 0.0_dp      ! per-plane partial sums: the same grouping on any rank count
-        do c2 = 1, nc(2)
-          j = idx(c2, 2) + 1
-          do c1 = 1, 2
-            i = idx(c1, 1) + 1
-            ww = w(c1, 1)*w(c2, 2)*w(c3, 3)
-            vp(1:nd) = vp(1:nd) + ww*pm%accm(:, i, j, kl)
-            vp(nd + 1) = vp(nd + 1) + ww*pm%phi(i, j, kl)
-          end do
+    n = pm%n
+    associate (a => pm%accm)
+      select case (pm%ndim)
+      case (1)
+        do p = 1, size(x, 2)
+          call cell_of(pm, x(1, p), i0, fx)
+          i1 = i0 + 1
+          if (i1 == n) i1 = 0
+          gx = 1.0_dp - fx
+          v(1:2, p) = gx*a(:, i0 + 1, 1, 1) + fx*a(:, i1 + 1, 1, 1)
         end do
-        v(:, p) = v(:, p) + vp(1:nd + 1)
-      end do
-    end do
+      case (2)
+        do p = 1, size(x, 2)
+          call cell_of(pm, x(1, p), i0, fx)
+          call cell_of(pm, x(2, p), k0, fz)
+          i1 = i0 + 1
+          if (i1 == n) i1 = 0
+          k1 = k0 + 1
+          if (k1 == n) k1 = 0
+          kl0 = k0 - pm%start + 1
+          kl1 = k1 - pm%start + 1
+          gx = 1.0_dp - fx
+          gz = 1.0_dp - fz
+          v0(1:3) = 0.0_dp
+          v1(1:3) = 0.0_dp
+          if (kl0 >= 1 .and. kl0 <= pm%nloc) then
+            w00 = gx*gz
+            w10 = fx*gz
+            v0(1:3) = w00*a(:, i0 + 1, 1, kl0) + w10*a(:, i1 + 1, 1, kl0)
+          end if
+          if (kl1 >= 1 .and. kl1 <= pm%nloc) then
+            w01 = gx*fz
+            w11 = fx*fz
+            v1(1:3) = w01*a(:, i0 + 1, 1, kl1) + w11*a(:, i1 + 1, 1, kl1)
+          end if
+          v(1:3, p) = v0(1:3) + v1(1:3)
+        end do
+      case default
+        do p = 1, size(x, 2)
+          call cell_of(pm, x(1, p), i0, fx)
+          call cell_of(pm, x(2, p), j0, fy)
+          call cell_of(pm, x(3, p), k0, fz)
+          i1 = i0 + 1
+          if (i1 == n) i1 = 0
+          j1 = j0 + 1
+          if (j1 == n) j1 = 0
+          k1 = k0 + 1
+          if (k1 == n) k1 = 0
+          kl0 = k0 - pm%start + 1
+          kl1 = k1 - pm%start + 1
+          gx = 1.0_dp - fx
+          gy = 1.0_dp - fy
+          gz = 1.0_dp - fz
+          v0 = 0.0_dp
+          v1 = 0.0_dp
+          if (kl0 >= 1 .and. kl0 <= pm%nloc) then
+            w00 = gx*gy*gz
+            w10 = fx*gy*gz
+            w01 = gx*fy*gz
+            w11 = fx*fy*gz
+            v0 = w00*a(:, i0 + 1, j0 + 1, kl0) + w10*a(:, i1 + 1, j0 + 1, kl0) &
+                 + w01*a(:, i0 + 1, j1 + 1, kl0) + w11*a(:, i1 + 1, j1 + 1, kl0)
+          end if
+          if (kl1 >= 1 .and. kl1 <= pm%nloc) then
+            w00 = gx*gy*fz
+            w10 = fx*gy*fz
+            w01 = gx*fy*fz
+            w11 = fx*fy*fz
+            v1 = w00*a(:, i0 + 1, j0 + 1, kl1) + w10*a(:, i1 + 1, j0 + 1, kl1) &
+                 + w01*a(:, i0 + 1, j1 + 1, kl1) + w11*a(:, i1 + 1, j1 + 1, kl1)
+          end if
+          v(1:4, p) = v0 + v1
+        end do
+      end select
+    end associate
     pm%seconds(PM_PH_INTERP) = pm%seconds(PM_PH_INTERP) + (MPI_Wtime() - t0)
   end subroutine interpolate
 

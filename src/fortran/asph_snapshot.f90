@@ -1,6 +1,602 @@
-!> HDF5 snapshots and IC files for the standalone program (placeholder, being written).
+!> HDF5 snapshots and IC files for the standalone program asphpm (the f2py extension does
+!> not link HDF5; the Python driver writes the same layout with h5py, asph/snapshot.py).
+!>
+!> The layout is docs/snapshot-format.md: /Header (GADGET), /Units, /Parameters, /Scene,
+!> /Code, /PartType0 (gas), /PartType1 (dark matter).  Attribute types follow what h5py
+!> writes for the Python writer's values (asph_h5), and tests/unit/test_snapshot.py checks
+!> that the two writers agree.  A snapshot is written as `path.tmp` and renamed to `path`
+!> only when complete.
+!>
+!> Library code: errors are returned in `ierr` with a message (asph_errors), never stop.
 module asph_snapshot
-  use hdf5
+  use, intrinsic :: iso_fortran_env, only: int64, real64
+  use hdf5, only: hid_t, hsize_t, h5fcreate_f, h5fopen_f, h5fclose_f, H5F_ACC_TRUNC_F, H5F_ACC_RDONLY_F
+  use asph_kinds, only: dp, i8, msg_len
+  use asph_errors, only: ERR_INPUT, ERR_IO, ERR_UNAVAILABLE, raise_error
+  use asph_state, only: state_t
+  use asph_scene, only: config_t, write_resolved_scene
+  use asph_particles, only: allocate_gas, allocate_dm
+  use asph_physics, only: describe_physics
+  use asph_timers, only: n_phases, phase_names
+  use asph_nml_flatten, only: nml_entry_t, flatten_namelist, nml_is_true, KIND_STR, KIND_INT, KIND_REAL, &
+                              KIND_BOOL
+  use asph_h5
   implicit none
   private
+  public :: read_ic, write_snapshot, resolved_scene_text, read_text_file, tmp_suffix
+
+  character(len=*), parameter :: tmp_suffix = '.tmp'
+  character(len=*), parameter :: cgs_key = 'Conversion factor to CGS (not including cosmological corrections)'
+  character(len=12), parameter :: unit_exponent_keys(5) = [character(len=12) :: 'U_L exponent', &
+    'U_M exponent', 'U_t exponent', 'U_I exponent', 'U_T exponent']
+  character(len=24), parameter :: unit_keys(6) = [character(len=24) :: 'UnitLength_in_cm', 'UnitMass_in_g', &
+    'UnitVelocity_in_cm_per_s', 'UnitTime_in_s', 'UnitCurrent_in_cgs', 'UnitTemp_in_cgs']
+  integer, parameter :: n_types = 6
+
+  !> One particle dataset: unit exponents of (length, mass, time, current, temperature),
+  !> its scale-factor exponent in comoving runs, and its description.  The same table is
+  !> GAS_FIELDS in asph/snapshot.py.
+  type :: field_t
+    integer :: dims(5) = 0
+    real(dp) :: a_exp = 0.0_dp
+    character(len=200) :: description = ''
+  end type field_t
+
+contains
+
+  function field_info(name, gamma) result(f)
+    character(len=*), intent(in) :: name
+    real(dp), intent(in) :: gamma
+    type(field_t) :: f
+    character(len=*), parameter :: three = '3 columns, those beyond Header/Dimension are zero'
+    select case (name)
+    case ('Coordinates')
+      f = field_t([1, 0, 0, 0, 0], 1.0_dp, 'Comoving positions (proper in a static box); '//three)
+    case ('Velocities')
+      f = field_t([1, 0, -1, 0, 0], -1.0_dp, 'Velocities dx/dt in a static box; in comoving runs the '// &
+                  'canonical momentum per unit mass a^2 dx/dt; '//three)
+    case ('Masses')
+      f = field_t([0, 1, 0, 0, 0], 0.0_dp, 'Particle masses')
+    case ('ParticleIDs')
+      f = field_t([0, 0, 0, 0, 0], 0.0_dp, 'Unique particle identifiers')
+    case ('InternalEnergy')
+      f = field_t([2, 0, -2, 0, 0], -2.0_dp, 'Specific internal energy u (comoving runs: a^2 times the '// &
+                  'proper value)')
+    case ('Density')
+      f = field_t([-3, 1, 0, 0, 0], -3.0_dp, 'SPH density by kernel summation (comoving runs: a^3 times '// &
+                  'the proper value)')
+    case ('SmoothingLength')
+      f = field_t([1, 0, 0, 0, 0], 1.0_dp, 'Smoothing length h of the Gaussian kernel exp(-r^2/h^2), '// &
+                  'truncated at 3h (ASPH: geometric mean of the axes)')
+    case ('Pressure')
+      f = field_t([-1, 1, -2, 0, 0], -3.0_dp*gamma, 'Pressure (gamma - 1) rho u of the last force '// &
+                  'evaluation (comoving runs: a^(3 gamma) times the proper value)')
+    case ('ViscosityOn')
+      f = field_t([0, 0, 0, 0, 0], 0.0_dp, 'Shock-tracking viscosity switch: 1 on, 0 off')
+    case ('SmoothingTensor')
+      f = field_t([1, 0, 0, 0, 0], 1.0_dp, 'ASPH smoothing tensor H (length units, ndim x ndim per particle)')
+    case default
+      f = field_t([0, 0, 0, 0, 0], 0.0_dp, 'unknown')
+    end select
+  end function field_info
+
+  !> SWIFT's attributes of one dataset (units are 1: the conversion factor is 1).
+  subroutine dataset_attributes(dset, name, comoving, gamma, err)
+    integer(hid_t), intent(in) :: dset
+    character(len=*), intent(in) :: name
+    logical, intent(in) :: comoving
+    real(dp), intent(in) :: gamma
+    integer, intent(inout) :: err
+    type(field_t) :: f
+    integer :: k
+    f = field_info(name, gamma)
+    if (comoving) then
+      call attr_real(dset, 'a-scale exponent', f%a_exp, err)
+    else
+      call attr_real(dset, 'a-scale exponent', 0.0_dp, err)
+    end if
+    call attr_real(dset, 'h-scale exponent', 0.0_dp, err)
+    call attr_real(dset, cgs_key, 1.0_dp, err)
+    do k = 1, 5
+      call attr_real(dset, trim(unit_exponent_keys(k)), real(f%dims(k), dp), err)
+    end do
+    call attr_string(dset, 'Description', trim(f%description), err)
+    call dset_close(dset, err)
+  end subroutine dataset_attributes
+
+  ! ---------------------------------------------------------------------------- writing
+  !> Write the state as a snapshot at `path` (on one rank: the caller is rank 0).
+  !> `scene_text` is the resolved scene; its /Scene attributes are derived from it.
+  subroutine write_snapshot(path, s, scene_text, version, git_revision, ierr)
+    character(len=*), intent(in) :: path, scene_text, version, git_revision
+    type(state_t), intent(in) :: s
+    integer, intent(out) :: ierr
+    type(nml_entry_t), allocatable :: entries(:)
+    integer :: n_entries, err, e, status
+    integer(hid_t) :: file
+    character(len=:), allocatable :: tmp
+    character(len=msg_len) :: text
+
+    ierr = 0
+    if (s%cfg%phys%expansion /= 'none') then
+      ! /Cosmology, Time = a and the a-scale exponents arrive with the cosmology module.
+      call raise_error(ERR_UNAVAILABLE, 'asph_snapshot: snapshots of comoving runs are not written yet', ierr)
+      return
+    end if
+    call flatten_namelist(scene_text, entries, n_entries, ierr)
+    if (ierr /= 0) return
+    tmp = trim(path)//tmp_suffix
+    err = 0
+    h5_failed = ''
+    call h5_init(err)
+    if (err /= 0) then
+      call raise_error(ERR_IO, 'cannot initialise the HDF5 library', ierr)
+      return
+    end if
+    call h5fcreate_f(tmp, H5F_ACC_TRUNC_F, file, e)
+    if (e /= 0) then
+      call raise_error(ERR_IO, 'cannot create snapshot '''//tmp//''' (does the directory exist?)', ierr)
+      return
+    end if
+    call write_header(file, s, err)
+    call write_units_parameters(file, err)
+    call write_scene(file, scene_text, entries(1:n_entries), err)
+    call write_code(file, s, version, git_revision, err)
+    if (s%gas%n > 0) call write_gas(file, s, err)
+    if (s%dm%n > 0) call write_dm(file, s, err)
+    call h5fclose_f(file, e)
+    if (err == 0 .and. e /= 0) then
+      err = e
+      h5_failed = 'closing the file'
+    end if
+    if (err /= 0) then
+      call delete_file(tmp)
+      write(text, '(a)') 'cannot write snapshot '''//trim(path)//''': HDF5 error at '//trim(h5_failed)
+      call raise_error(ERR_IO, trim(text), ierr)
+      return
+    end if
+    call rename(tmp, trim(path), status)
+    if (status /= 0) then
+      call delete_file(tmp)
+      write(text, '(a,i0,a)') 'cannot rename '''//tmp//''' to '''//trim(path)//''' (error ', status, ')'
+      call raise_error(ERR_IO, trim(text), ierr)
+    end if
+  end subroutine write_snapshot
+
+  subroutine write_header(file, s, err)
+    integer(hid_t), intent(in) :: file
+    type(state_t), intent(in) :: s
+    integer, intent(inout) :: err
+    integer(hid_t) :: g
+    real(dp) :: box(3)
+    integer(int64) :: counts(n_types)
+    integer :: ndim
+    ndim = s%cfg%ndim
+    box = 1.0_dp                       ! unused dimensions: unit extent
+    box(1:ndim) = s%cfg%box%size(1:ndim)
+    counts = 0
+    counts(1) = s%gas%n
+    counts(2) = s%dm%n
+    call h5_group(file, 'Header', g, err)
+    call attr_reals(g, 'BoxSize', box, err)
+    call attr_real(g, 'Time', s%t, err)
+    call attr_real(g, 'Redshift', 0.0_dp, err)
+    call attr_uint32s(g, 'NumPart_ThisFile', counts, err)
+    call attr_uint32s(g, 'NumPart_Total', modulo(counts, 2_int64**32), err)
+    call attr_uint32s(g, 'NumPart_Total_HighWord', counts/2_int64**32, err)
+    call attr_reals(g, 'MassTable', spread(0.0_dp, 1, n_types), err)
+    call attr_int32(g, 'NumFilesPerSnapshot', 1, err)
+    call attr_int32(g, 'Dimension', s%cfg%ndim, err)
+    call attr_int32(g, 'Flag_Entropy_ICs', 0, err)
+    call attr_int32(g, 'Flag_Cooling', 0, err)
+    call attr_int32(g, 'Flag_Sfr', 0, err)
+    call attr_int32(g, 'Flag_Feedback', 0, err)
+    call attr_int32(g, 'Flag_DoublePrecision', 1, err)
+    call attr_real(g, 'Omega0', 0.0_dp, err)
+    call attr_real(g, 'OmegaLambda', 0.0_dp, err)
+    call attr_real(g, 'HubbleParam', 1.0_dp, err)
+    call attr_int32(g, 'Periodic', merge(1, 0, s%cfg%box%periodic), err)
+    call h5_close_group(g, err)
+  end subroutine write_header
+
+  !> /Units and /Parameters of a static, dimensionless run.
+  subroutine write_units_parameters(file, err)
+    integer(hid_t), intent(in) :: file
+    integer, intent(inout) :: err
+    integer(hid_t) :: g
+    integer :: k
+    call h5_group(file, 'Units', g, err)
+    do k = 1, size(unit_keys)
+      call attr_real(g, trim(unit_keys(k)), 1.0_dp, err)
+    end do
+    call h5_close_group(g, err)
+    call h5_group(file, 'Parameters', g, err)
+    call attr_int32(g, 'ComovingIntegrationOn', 0, err)
+    call attr_real(g, 'Omega0', 0.0_dp, err)
+    call attr_real(g, 'OmegaLambda', 0.0_dp, err)
+    call attr_real(g, 'OmegaBaryon', 0.0_dp, err)
+    call attr_real(g, 'HubbleParam', 1.0_dp, err)
+    call attr_real(g, 'Hubble', 0.0_dp, err)
+    do k = 1, 3
+      call attr_real(g, trim(unit_keys(k)), 1.0_dp, err)
+    end do
+    call h5_close_group(g, err)
+  end subroutine write_units_parameters
+
+  subroutine write_scene(file, scene_text, entries, err)
+    integer(hid_t), intent(in) :: file
+    character(len=*), intent(in) :: scene_text
+    type(nml_entry_t), intent(in) :: entries(:)
+    integer, intent(inout) :: err
+    integer(hid_t) :: g
+    integer :: k, j, width, ios
+    integer(int64), allocatable :: ints(:)
+    real(dp), allocatable :: reals(:)
+    logical, allocatable :: bools(:)
+    call h5_group(file, 'Scene', g, err)
+    call attr_string(g, 'namelist', scene_text, err)
+    do k = 1, size(entries)
+      associate (en => entries(k), n => entries(k)%n)
+        select case (en%kind)
+        case (KIND_STR)
+          width = 1
+          do j = 1, n
+            width = max(width, len(en%values(j)%text))
+          end do
+          call put_strings(en, width)
+        case (KIND_INT)
+          ints = [(0_int64, j = 1, n)]
+          do j = 1, n
+            read(en%values(j)%text, *, iostat=ios) ints(j)
+            if (ios /= 0 .and. err == 0) then
+              err = ios
+              h5_failed = 'converting '//en%key
+            end if
+          end do
+          if (n == 1) then
+            call attr_int64(g, en%key, ints(1), err)
+          else
+            call attr_int64s(g, en%key, ints, err)
+          end if
+        case (KIND_REAL)
+          reals = [(0.0_dp, j = 1, n)]
+          do j = 1, n
+            read(en%values(j)%text, *, iostat=ios) reals(j)
+            if (ios /= 0 .and. err == 0) then
+              err = ios
+              h5_failed = 'converting '//en%key
+            end if
+          end do
+          if (n == 1) then
+            call attr_real(g, en%key, reals(1), err)
+          else
+            call attr_reals(g, en%key, reals, err)
+          end if
+        case (KIND_BOOL)
+          bools = [(nml_is_true(en%values(j)%text), j = 1, n)]
+          if (n == 1) then
+            call attr_bool(g, en%key, bools(1), err)
+          else
+            call attr_bools(g, en%key, bools, err)
+          end if
+        end select
+      end associate
+    end do
+    call h5_close_group(g, err)
+
+  contains
+
+    subroutine put_strings(en, width)
+      type(nml_entry_t), intent(in) :: en
+      integer, intent(in) :: width
+      character(len=width) :: strings(en%n)
+      integer :: i
+      do i = 1, en%n
+        strings(i) = en%values(i)%text
+      end do
+      if (en%n == 1) then
+        call attr_string(g, en%key, strings(1), err)
+      else
+        call attr_strings(g, en%key, strings, err)
+      end if
+    end subroutine put_strings
+  end subroutine write_scene
+
+  subroutine write_code(file, s, version, git_revision, err)
+    integer(hid_t), intent(in) :: file
+    type(state_t), intent(in) :: s
+    character(len=*), intent(in) :: version, git_revision
+    integer, intent(inout) :: err
+    integer(hid_t) :: g
+    integer :: k
+    call h5_group(file, 'Code', g, err)
+    call attr_string(g, 'Version', trim(version), err)
+    call attr_string(g, 'GitRevision', trim(git_revision), err)
+    call attr_string(g, 'ActivePhysics', trim(describe_physics(s%cfg%phys)), err)
+    call attr_string(g, 'Driver', 'asphpm', err)
+    do k = 1, n_phases
+      call attr_real(g, 'Timer_'//trim(phase_names(k)), s%timers%seconds(k), err)
+    end do
+    call h5_close_group(g, err)
+  end subroutine write_code
+
+  subroutine write_gas(file, s, err)
+    integer(hid_t), intent(in) :: file
+    type(state_t), intent(in) :: s
+    integer, intent(inout) :: err
+    integer(hid_t) :: g, d
+    real(dp), allocatable :: pad(:, :)
+    real(dp) :: gamma
+    logical :: comoving
+    integer :: ndim
+    ndim = s%cfg%ndim
+    gamma = s%cfg%hydro%gamma
+    comoving = s%cfg%phys%expansion /= 'none'
+    call h5_group(file, 'PartType0', g, err)
+    allocate(pad(3, s%gas%n))
+    pad = 0.0_dp
+    pad(1:ndim, :) = s%gas%x(1:ndim, :)
+    call dset_reals2(g, 'Coordinates', pad, d, err)
+    call dataset_attributes(d, 'Coordinates', comoving, gamma, err)
+    pad(1:ndim, :) = s%gas%v(1:ndim, :)
+    call dset_reals2(g, 'Velocities', pad, d, err)
+    call dataset_attributes(d, 'Velocities', comoving, gamma, err)
+    call dset_reals(g, 'Masses', s%gas%m, d, err)
+    call dataset_attributes(d, 'Masses', comoving, gamma, err)
+    call dset_ids(g, 'ParticleIDs', s%gas%id, d, err)
+    call dataset_attributes(d, 'ParticleIDs', comoving, gamma, err)
+    call dset_reals(g, 'InternalEnergy', s%gas%u, d, err)
+    call dataset_attributes(d, 'InternalEnergy', comoving, gamma, err)
+    call dset_reals(g, 'Density', s%gas%rho, d, err)
+    call dataset_attributes(d, 'Density', comoving, gamma, err)
+    call dset_reals(g, 'SmoothingLength', s%gas%h, d, err)
+    call dataset_attributes(d, 'SmoothingLength', comoving, gamma, err)
+    call dset_reals(g, 'Pressure', s%gas%pres, d, err)
+    call dataset_attributes(d, 'Pressure', comoving, gamma, err)
+    if (s%cfg%phys%viscosity == 'shock_tracking') then
+      call dset_reals(g, 'ViscosityOn', s%gas%visc_on, d, err)
+      call dataset_attributes(d, 'ViscosityOn', comoving, gamma, err)
+    end if
+    ! SmoothingTensor (hydro = 'asph') is written here once the particle store holds H.
+    call h5_close_group(g, err)
+  end subroutine write_gas
+
+  subroutine write_dm(file, s, err)
+    integer(hid_t), intent(in) :: file
+    type(state_t), intent(in) :: s
+    integer, intent(inout) :: err
+    integer(hid_t) :: g, d
+    real(dp), allocatable :: pad(:, :)
+    real(dp) :: gamma
+    logical :: comoving
+    integer :: ndim
+    ndim = s%cfg%ndim
+    gamma = s%cfg%hydro%gamma
+    comoving = s%cfg%phys%expansion /= 'none'
+    call h5_group(file, 'PartType1', g, err)
+    allocate(pad(3, s%dm%n))
+    pad = 0.0_dp
+    pad(1:ndim, :) = s%dm%x(1:ndim, :)
+    call dset_reals2(g, 'Coordinates', pad, d, err)
+    call dataset_attributes(d, 'Coordinates', comoving, gamma, err)
+    pad(1:ndim, :) = s%dm%v(1:ndim, :)
+    call dset_reals2(g, 'Velocities', pad, d, err)
+    call dataset_attributes(d, 'Velocities', comoving, gamma, err)
+    call dset_reals(g, 'Masses', s%dm%m, d, err)
+    call dataset_attributes(d, 'Masses', comoving, gamma, err)
+    call dset_ids(g, 'ParticleIDs', s%dm%id, d, err)
+    call dataset_attributes(d, 'ParticleIDs', comoving, gamma, err)
+    call h5_close_group(g, err)
+  end subroutine write_dm
+
+  ! ---------------------------------------------------------------------------- reading
+  !> Read an IC file (asph.snapshot.write_ic) into the state: the gas, the dark matter when
+  !> the scene has it, and the start time.  The file must match the scene's dimension, box
+  !> and boundary; every rank may call this (read-only).
+  subroutine read_ic(path, s, ierr)
+    character(len=*), intent(in) :: path
+    type(state_t), intent(inout) :: s
+    integer, intent(out) :: ierr
+    integer(hid_t) :: file, g
+    integer :: err, e, ndim, d
+    integer(int64) :: ival(1), counts(n_types)
+    real(dp) :: rval(1), box(3)
+    logical :: exists
+    character(len=msg_len) :: text
+    character(len=:), allocatable :: where
+
+    ierr = 0
+    where = 'IC file '''//trim(path)//''''
+    inquire(file=trim(path), exist=exists)
+    if (.not. exists) then
+      call raise_error(ERR_IO, trim(where)//' does not exist (write it with `asph ic SCENE`)', ierr)
+      return
+    end if
+    err = 0
+    h5_failed = ''
+    call h5_init(err)
+    call h5fopen_f(trim(path), H5F_ACC_RDONLY_F, file, e)
+    if (err /= 0 .or. e /= 0) then
+      call raise_error(ERR_IO, 'cannot open '//trim(where)//' (not an HDF5 file?)', ierr)
+      return
+    end if
+    ndim = s%cfg%ndim
+    reading: block
+      call h5_open_group(file, 'Header', g, err)
+      call read_attr_int64s(g, 'Dimension', ival, err)
+      if (err == 0 .and. ival(1) /= ndim) then
+        write(text, '(a,i0,a,i0)') trim(where)//' is ', ival(1), 'D; the scene has ndim = ', ndim
+        call raise_error(ERR_INPUT, trim(text), ierr)
+        exit reading
+      end if
+      call read_attr_int64s(g, 'NumFilesPerSnapshot', ival, err)
+      if (err == 0 .and. ival(1) /= 1) then
+        call raise_error(ERR_INPUT, trim(where)//': multi-file IC sets are not supported', ierr)
+        exit reading
+      end if
+      call read_attr_reals(g, 'BoxSize', box, err)
+      if (err == 0) then
+        do d = 1, ndim
+          if (abs(box(d) - s%cfg%box%size(d)) > 1e-12_dp*s%cfg%box%size(d)) then
+            write(text, '(a,i0,a,es16.9,a,es16.9)') trim(where)//': BoxSize(', d, ') = ', box(d), &
+              ' differs from the scene''s box size ', s%cfg%box%size(d)
+            call raise_error(ERR_INPUT, trim(text), ierr)
+            exit reading
+          end if
+        end do
+      end if
+      call read_attr_int64s(g, 'Periodic', ival, err)
+      if (err == 0 .and. ((ival(1) /= 0) .neqv. s%cfg%box%periodic)) then
+        call raise_error(ERR_INPUT, trim(where)//': Periodic differs from the scene''s &box periodic', ierr)
+        exit reading
+      end if
+      call read_attr_reals(g, 'Time', rval, err)
+      call read_attr_int64s(g, 'NumPart_ThisFile', counts, err)
+      call h5_close_group(g, err)
+      if (err /= 0) exit reading
+      s%t = rval(1)
+      s%dt = 0.0_dp
+      s%step = 0
+      s%forces_ready = .false.
+
+      if (s%cfg%phys%hydro /= 'none') then
+        if (counts(1) < 1) then
+          call raise_error(ERR_INPUT, trim(where)//' has no gas particles, and the scene has hydro', ierr)
+          exit reading
+        end if
+        call allocate_gas(s%gas, ndim, int(counts(1)))
+        call read_part(file, 'PartType0', ndim, int(counts(1)), s%gas%x, s%gas%v, s%gas%m, s%gas%id, ierr, err, &
+                       s%gas%u, s%gas%h)
+        if (ierr /= 0 .or. err /= 0) exit reading
+      else if (counts(1) > 0) then
+        call raise_error(ERR_INPUT, trim(where)//' has gas particles, and the scene has hydro = ''none''', ierr)
+        exit reading
+      end if
+      if (s%cfg%phys%dark_matter) then
+        if (counts(2) < 1) then
+          call raise_error(ERR_INPUT, trim(where)//' has no dark-matter particles, and the scene has '// &
+                           'dark_matter = .true.', ierr)
+          exit reading
+        end if
+        call allocate_dm(s%dm, ndim, int(counts(2)))
+        call read_part(file, 'PartType1', ndim, int(counts(2)), s%dm%x, s%dm%v, s%dm%m, s%dm%id, ierr, err)
+      else if (counts(2) > 0) then
+        call raise_error(ERR_INPUT, trim(where)//' has dark-matter particles, and the scene has '// &
+                         'dark_matter = .false.', ierr)
+        exit reading
+      end if
+    end block reading
+    call h5fclose_f(file, e)
+    if (ierr == 0 .and. err /= 0) then
+      call raise_error(ERR_IO, 'cannot read '//trim(where)//': HDF5 error at '//trim(h5_failed), ierr)
+    end if
+  end subroutine read_ic
+
+  !> The datasets of one particle type; u and h for gas.
+  subroutine read_part(file, group, ndim, n, x, v, m, id, ierr, err, u, h)
+    integer(hid_t), intent(in) :: file
+    character(len=*), intent(in) :: group
+    integer, intent(in) :: ndim, n
+    real(dp), intent(inout) :: x(:, :), v(:, :), m(:)
+    integer(i8), intent(inout) :: id(:)
+    integer, intent(inout) :: ierr, err
+    real(dp), intent(inout), optional :: u(:), h(:)
+    real(dp), allocatable :: buf(:, :)
+    call read_vector(group//'/Coordinates', x)
+    call read_vector(group//'/Velocities', v)
+    if (check_shape(group//'/Masses', 1, [n])) call read_dset_reals(file, group//'/Masses', m, err)
+    if (check_shape(group//'/ParticleIDs', 1, [n])) call read_dset_int64s(file, group//'/ParticleIDs', id, err)
+    if (present(u)) then
+      if (check_shape(group//'/InternalEnergy', 1, [n])) call read_dset_reals(file, group//'/InternalEnergy', u, err)
+    end if
+    if (present(h)) then
+      if (check_shape(group//'/SmoothingLength', 1, [n])) &
+        call read_dset_reals(file, group//'/SmoothingLength', h, err)
+    end if
+
+  contains
+
+    subroutine read_vector(name, out)
+      character(len=*), intent(in) :: name
+      real(dp), intent(inout) :: out(:, :)
+      integer :: rank
+      integer(hsize_t) :: dims(3)
+      if (ierr /= 0 .or. err /= 0) return
+      call read_dset_shape(file, name, rank, dims, err)
+      if (err /= 0) return
+      if (rank /= 2 .or. dims(1) < ndim .or. dims(1) > 3 .or. dims(2) /= n) then
+        call bad_shape(name)
+        return
+      end if
+      allocate(buf(dims(1), n))
+      call read_dset_reals2(file, name, buf, err)
+      if (err == 0) out = buf(1:ndim, :)
+      deallocate(buf)
+    end subroutine read_vector
+
+    logical function check_shape(name, want_rank, want)
+      character(len=*), intent(in) :: name
+      integer, intent(in) :: want_rank, want(:)
+      integer :: rank
+      integer(hsize_t) :: dims(3)
+      check_shape = .false.
+      if (ierr /= 0 .or. err /= 0) return
+      call read_dset_shape(file, name, rank, dims, err)
+      if (err /= 0) return
+      if (rank /= want_rank .or. any(dims(1:want_rank) /= int(want, hsize_t))) then
+        call bad_shape(name)
+        return
+      end if
+      check_shape = .true.
+    end function check_shape
+
+    subroutine bad_shape(name)
+      character(len=*), intent(in) :: name
+      character(len=msg_len) :: text
+      write(text, '(a,i0,a)') 'IC file: dataset /'//name//' has the wrong shape for ', n, ' particles'
+      call raise_error(ERR_INPUT, trim(text), ierr)
+    end subroutine bad_shape
+  end subroutine read_part
+
+  ! ---------------------------------------------------------------------------- helpers
+  !> The resolved scene as the engine writes it (asph_scene's write_resolved_scene), as text.
+  !> `scratch` is a file name this routine may create and removes again.
+  subroutine resolved_scene_text(cfg, scratch, text, ierr)
+    type(config_t), intent(in) :: cfg
+    character(len=*), intent(in) :: scratch
+    character(len=:), allocatable, intent(out) :: text
+    integer, intent(out) :: ierr
+    call write_resolved_scene(scratch, cfg, ierr)
+    if (ierr /= 0) return
+    call read_text_file(scratch, text, ierr)
+    call delete_file(scratch)
+  end subroutine resolved_scene_text
+
+  !> The whole content of a text file.
+  subroutine read_text_file(path, text, ierr)
+    character(len=*), intent(in) :: path
+    character(len=:), allocatable, intent(out) :: text
+    integer, intent(out) :: ierr
+    integer :: unit, ios, nbytes
+    character(len=msg_len) :: iom
+    ierr = 0
+    open(newunit=unit, file=path, access='stream', form='unformatted', action='read', status='old', &
+         iostat=ios, iomsg=iom)
+    if (ios /= 0) then
+      call raise_error(ERR_IO, 'cannot read '''//path//''': '//trim(iom), ierr)
+      return
+    end if
+    inquire(unit=unit, size=nbytes)
+    allocate(character(len=max(0, nbytes)) :: text)
+    if (nbytes > 0) read(unit, iostat=ios, iomsg=iom) text
+    close(unit)
+    if (ios /= 0) call raise_error(ERR_IO, 'cannot read '''//path//''': '//trim(iom), ierr)
+  end subroutine read_text_file
+
+  subroutine delete_file(path)
+    character(len=*), intent(in) :: path
+    integer :: unit, ios
+    open(newunit=unit, file=path, status='old', iostat=ios)
+    if (ios == 0) close(unit, status='delete', iostat=ios)
+  end subroutine delete_file
 end module asph_snapshot

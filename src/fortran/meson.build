@@ -31,7 +31,16 @@ asph_core = static_library('asph_core', core_sources,
   pic: true,
 )
 
-asph_io = static_library('asph_io', files('asph_snapshot.f90'),
+# The version (configure time) and git revision (build time, as the Python package's
+# _build_info.py) of the standalone program: a generated module asph_build_info.
+build_info_in = configure_file(input: 'asph_build_info.f90.in', output: 'asph_build_info.f90.vcs',
+  configuration: {'VERSION': meson.project_version(), 'VCS_TAG': '@VCS_TAG@'})
+build_info_f90 = vcs_tag(input: build_info_in, output: 'asph_build_info.f90',
+  command: ['git', '-C', meson.project_source_root(), 'rev-parse', '--short=12', 'HEAD'],
+  fallback: 'unknown')
+
+asph_io = static_library('asph_io',
+  [files('asph_nml_flatten.f90', 'asph_h5.f90', 'asph_snapshot.f90'), build_info_f90],
   link_with: asph_core,
   dependencies: [mpi, hdf5],
   pic: true,

@@ -23,10 +23,25 @@ class ShockTubeError:
 
 
 def shocktube_exact(scene: Scene, x: np.ndarray, t: float) -> dict[str, np.ndarray]:
-    """The exact Riemann solution of the scene's shock tube at positions x (along x)."""
+    """The exact Riemann solution of the scene's shock tube at positions x (along x).
+
+    In a periodic box the state also jumps at x = 0 (right state | left state); until the
+    two problems' waves meet, the solution is the one of the nearer interface.
+    """
     st = scene["shocktube"]
-    return riemann.sample(x, t, st["x0"], (st["rho_l"], st["v_l"], st["p_l"]),
-                          (st["rho_r"], st["v_r"], st["p_r"]), scene["hydro"]["gamma"])
+    gamma = scene["hydro"]["gamma"]
+    left, right = (st["rho_l"], st["v_l"], st["p_l"]), (st["rho_r"], st["v_r"], st["p_r"])
+    x = np.asarray(x, dtype=float)
+    main = riemann.sample(x, t, st["x0"], left, right, gamma)
+    if not scene["box"]["periodic"]:
+        return main
+    length = scene["box"]["size"][0]
+    x0 = st["x0"]
+    # distance to the interface at x0 vs to the one at 0 == length
+    xi = np.where(x < 0.5 * x0, x, x - length)
+    second = riemann.sample(xi, t, 0.0, right, left, gamma)
+    use_second = (x < 0.5 * x0) | (x > 0.5 * (x0 + length))
+    return {k: np.where(use_second, second[k], main[k]) for k in main}
 
 
 def shocktube_l1(scene: Scene, x: np.ndarray, rho: np.ndarray, vx: np.ndarray, pressure: np.ndarray,

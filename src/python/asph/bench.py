@@ -22,18 +22,18 @@ from .scene import Scene
 
 #: (label, scene text) of the benchmark cases; the 1D case is runs/sod1d.nml's problem.
 CASES = {
-    "sod1d": "&scene name='bench_sod1d', ndim=1 / &box size=2.0 / &time t_end=0.2 / &shocktube n_left=800 /",
+    "sod1d": "&scene name='bench_sod1d', ndim=1 / &box size=2.0 / &time t_end=0.2 / &shocktube x0=1.0, n_left=800 /",
     "sod2d": "&scene name='bench_sod2d', ndim=2 / &box size=2.0, 0.3125 / &time t_end=0.2 / "
-             "&shocktube n_left=96 /",
+             "&shocktube x0=1.0, n_left=96 /",
     "sod3d": "&scene name='bench_sod3d', ndim=3 / &box size=2.0, 0.375, 0.375 / &smoothing h_factor=1.0 / "
-             "&time t_end=0.2 / &shocktube n_left=48 /",
+             "&time t_end=0.2 / &shocktube x0=1.0, n_left=48 /",
 }
 QUICK = {
-    "sod1d": "&scene name='bench_sod1d', ndim=1 / &box size=2.0 / &time t_end=0.05 / &shocktube n_left=200 /",
+    "sod1d": "&scene name='bench_sod1d', ndim=1 / &box size=2.0 / &time t_end=0.05 / &shocktube x0=1.0, n_left=200 /",
     "sod2d": "&scene name='bench_sod2d', ndim=2 / &box size=2.0, 0.3125 / &time t_end=0.02 / "
-             "&shocktube n_left=48 /",
+             "&shocktube x0=1.0, n_left=48 /",
     "sod3d": "&scene name='bench_sod3d', ndim=3 / &box size=2.0, 0.75, 0.75 / &smoothing h_factor=1.0 / "
-             "&time t_end=0.01 / &shocktube n_left=24 /",
+             "&time t_end=0.01 / &shocktube x0=1.0, n_left=24 /",
 }
 
 

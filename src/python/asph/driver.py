@@ -40,12 +40,15 @@ def check_out_dir(out: Path, force: bool) -> None:
         raise AsphError(f"output directory '{out}' exists and is not empty; use --force to overwrite it")
 
 
-def gas_datasets(gas: GasState | GasParticles) -> dict[str, np.ndarray]:
-    """Snapshot dataset names (DESIGN.md) for the gas arrays."""
+def gas_datasets(gas: GasState | GasParticles, scene: Scene) -> dict[str, np.ndarray]:
+    """Snapshot dataset names (DESIGN.md) for the gas arrays; the switch state only
+    where shock tracking exists."""
     data = {"Coordinates": gas.x, "Velocities": gas.v, "Masses": gas.m, "ParticleIDs": gas.ids,
             "InternalEnergy": gas.u, "SmoothingLength": gas.h}
     if isinstance(gas, GasState):
-        data.update({"Density": gas.rho, "Pressure": gas.pressure, "ViscosityOn": gas.viscosity_on})
+        data.update({"Density": gas.rho, "Pressure": gas.pressure})
+        if scene["physics"]["viscosity"] == "shock_tracking":
+            data["ViscosityOn"] = gas.viscosity_on
     return data
 
 
@@ -88,7 +91,7 @@ class Run:
         box = self.scene["box"]
         writer(str(path), ndim=self.scene.ndim, box_size=box["size"][: self.scene.ndim],
                periodic=box["periodic"], time=t, gas=gas, dm=None, scene_text=self.scene.to_text(),
-               scene_attrs=self.scene.flat_attributes(), code=self._code())
+               scene_attrs=None, code=self._code())  # attributes from the text, as asphpm does
 
     def write_inputs(self, out: Path) -> None:
         """The resolved scene and the IC file (what `asphpm` reads)."""
@@ -96,7 +99,7 @@ class Run:
             return
         out.mkdir(parents=True, exist_ok=True)
         self.scene.write(out / "scene.nml")
-        self._write(out / self.scene["scene"]["ic_file"], gas_datasets(self.gas0), self.sim.time, ic=True)
+        self._write(out / self.scene["scene"]["ic_file"], gas_datasets(self.gas0, self.scene), self.sim.time, ic=True)
 
     # -- evolution -----------------------------------------------------------------
     def evolve(self, out: Path | None, progress: bool = True, figure: bool = True) -> RunResult:
@@ -117,7 +120,7 @@ class Run:
                 t_last = t
             if out is not None and self.rank == 0:
                 path = out / f"{prefix}_{k:03d}.h5"
-                self._write(path, gas_datasets(self.sim.gas()), self.sim.time)
+                self._write(path, gas_datasets(self.sim.gas(), self.scene), self.sim.time)
                 result.snapshots.append(path)
         if bar is not None:
             bar.close()
@@ -133,7 +136,7 @@ class Run:
     def figure(self, out: Path, gas: GasState) -> Path | None:
         from . import plots
         if self.scene["scene"]["ic"] == "shocktube":
-            data = gas_datasets(gas)
+            data = gas_datasets(gas, self.scene)
             return plots.shocktube_figure(self.scene, data, self.sim.time, out / f"{self.scene.name}.png")
         return None
 

@@ -276,10 +276,6 @@ class Scene:
         return (f"hydro={p['hydro']} viscosity={p['viscosity']} gravity={p['gravity']} "
                 f"expansion={p['expansion']} dark_matter={dm}")
 
-    def flat_attributes(self) -> dict[str, Any]:
-        """group.key -> value, for the snapshot's /Scene attributes."""
-        return {f"{g}.{k}": val for g, keys in self.values.items() for k, val in keys.items()}
-
     def to_text(self, engine_only: bool = False) -> str:
         """The resolved scene as namelist text (every key, defaults filled in)."""
         nml = f90nml.Namelist()

@@ -73,7 +73,7 @@ import numpy as np
 __all__ = [
     "GAMMA", "FOUR_PI_G", "A_INIT", "A_CROSS", "OMEGA_B", "REGEN_COMMAND",
     "Profile", "solve", "interpolate_at_q", "zeldovich", "subsample", "find_shock",
-    "dm_multistream_edge", "main",
+    "dm_multistream_edge", "shock_jump", "summary", "main",
 ]
 
 # --- physical set-up (PHYSICS.md 1.6, 5.1) ------------------------------------------------
@@ -227,7 +227,7 @@ def interpolate_at_q(profile: Profile, q, field: str) -> np.ndarray:
 
 
 # --- diagnostics on states --------------------------------------------------------------------
-def find_shock(X, P, u, dm, u0, m=4):
+def find_shock(X, P, u, dm, m=4):
     """Shock at the midpoint of the velocity jump, from interface positions/momenta.
 
     The shock zone is the most strongly compressed zone (most negative P_{i+1} - P_i) among
@@ -259,6 +259,31 @@ def find_shock(X, P, u, dm, u0, m=4):
         return float(xs), float(qs), float(p_pre), float(p_post), int(i)
     nan = float("nan")
     return nan, nan, nan, nan, -1
+
+
+def shock_jump(profile: "Profile", n_gas: Optional[int] = None, near: float = 2.5,
+               far: float = 9.5) -> dict:
+    """Post- and pre-shock values extrapolated to the shock.
+
+    The zones with ``near < |q - shock_q|/dq < far`` on each side (dq = zone mass width in
+    q) are fitted by straight lines in q, evaluated at ``shock_q``. Returns u_post, p_post,
+    p_pre, rho_post, rho_pre and the strong-shock predictions u_jump = (1/2)(p_post - p_pre)^2
+    and the compression ratio (gamma+1)/(gamma-1) = 4.
+    """
+    n = int(n_gas or profile.meta.get("n_gas") or profile.q.size)
+    dq = HALF / n
+    qs = profile.shock_q
+    out = {}
+    if not np.isfinite(qs):
+        return out
+    d = (profile.q - qs) / dq
+    for side, m in (("post", (d < -near) & (d > -far)), ("pre", (d > near) & (d < far))):
+        for f in ("u", "p", "rho"):
+            c = np.polyfit(profile.q[m], getattr(profile, f)[m], 1)
+            out[f"{f}_{side}"] = float(np.polyval(c, qs))
+    out["u_jump"] = 0.5 * (out["p_post"] - out["p_pre"]) ** 2
+    out["compression"] = out["rho_post"] / out["rho_pre"]
+    return out
 
 
 def dm_multistream_edge(x_dm_by_q, q_dm):
@@ -488,19 +513,20 @@ class _Pancake:
         q = (np.arange(n) + 0.5) * (HALF / n)
         o = np.argsort(self.qd, kind="stable")
         x_dm, p_dm, q_dm = self.xd[o], self.pd[o], self.qd[o]
-        xs, qs, p_pre, p_post, i_s = find_shock(X, P, u, self.dm, self.u0)
+        xs, qs, _, _, i_s = find_shock(X, P, u, self.dm)
         xe, qe = dm_multistream_edge(x_dm, q_dm)
         K, U, W = self.energies()
         C, rel = self.layzer_irvine()
         m = dict(meta)
         m.update(K=K, U=U, W=W, layzer_irvine_C=C, layzer_irvine_rel=rel,
-                 n_substeps=self.n_sub, n_outer_steps=self.n_outer,
-                 shock_p_pre=p_pre, shock_p_post=p_post, shock_zone=i_s,
-                 u_post=(float(u[i_s - 4]) if i_s >= 4 else float("nan")))
-        return Profile(a=a, q=q, x=0.5 * (X[1:] + X[:-1]), rho=self.dm / np.diff(X) / RHO_GAS_MEAN,
+                 n_substeps=self.n_sub, n_outer_steps=self.n_outer, shock_zone=i_s,
+                 rho_max=float(self.dm / np.min(np.diff(X)) / RHO_GAS_MEAN))
+        pr = Profile(a=a, q=q, x=0.5 * (X[1:] + X[:-1]), rho=self.dm / np.diff(X) / RHO_GAS_MEAN,
                        T=(GAMMA - 1.0) * u.copy(), p=0.5 * (P[1:] + P[:-1]), u=u.copy(),
                        x_dm=x_dm, p_dm=p_dm, q_dm=q_dm, shock_x=xs, shock_q=qs,
                        dm_edge_x=xe, dm_edge_q=qe, meta=m)
+        pr.meta.update({f"shock_{k}": v for k, v in shock_jump(pr, n).items()})
+        return pr
 
 
 def solve(a_out: Sequence[float], n_gas: int = 2000, n_dm_per_gas: int = 10,

@@ -1,0 +1,57 @@
+"""The two drivers give the same particles: `asph run` (Python driving the engine) and
+`asphpm` (the standalone program reading the IC file that `asph ic` wrote), on one rank
+and under `mpirun -np 2`."""
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from asph.snapshot import read_snapshot
+
+from conftest import RUNS, asph_cli, asphpm_path, clean_mpi_env
+
+SETTINGS = ["--set", "time.outputs=0.01, 0.02", "--set", "time.t_end=0.02"]
+FIELDS = ["Coordinates", "Velocities", "Masses", "ParticleIDs", "InternalEnergy", "Density", "SmoothingLength"]
+
+
+def python_run(tmp_path: Path) -> Path:
+    out = tmp_path / "python"
+    proc = asph_cli("run", str(RUNS / "sod1d.nml"), "--out", str(out), "--no-figure", "--no-progress", *SETTINGS)
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def standalone_run(tmp_path: Path, ranks: int) -> Path:
+    exe = asphpm_path()
+    if exe is None:
+        pytest.skip("asphpm is not built (pip install . puts it on PATH)")
+    out = tmp_path / f"asphpm{ranks}"
+    proc = asph_cli("ic", str(RUNS / "sod1d.nml"), "--out", str(out), *SETTINGS)
+    assert proc.returncode == 0, proc.stderr
+    cmd = [exe, str(out / "scene.nml"), "--out", str(out)]
+    if ranks > 1:
+        cmd = ["mpirun", "-np", str(ranks), *cmd]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=clean_mpi_env())
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    return out
+
+
+@pytest.mark.parametrize("ranks,rtol", [(1, 0.0), (2, 1e-12)])
+def test_asphpm_matches_the_python_driver(tmp_path: Path, ranks: int, rtol: float) -> None:
+    # one rank: the same engine on the same doubles, bit for bit; two ranks: the pair
+    # sums are added in another order (MPI_Allreduce), equal to round-off
+    py_out = python_run(tmp_path)
+    pm_out = standalone_run(tmp_path, ranks)
+    for k in (0, 1):
+        a = read_snapshot(py_out / f"snap_{k:03d}.h5")
+        b = read_snapshot(pm_out / f"snap_{k:03d}.h5")
+        assert a.time == b.time
+        assert a.scene_text == b.scene_text
+        for name in FIELDS:
+            x, y = np.asarray(a.gas[name]), np.asarray(b.gas[name])
+            assert x.shape == y.shape, name
+            scale = np.abs(x).max()
+            assert np.abs(x - y).max() <= rtol * scale, name

@@ -1,0 +1,9 @@
+#!/usr/bin/env bash
+# The test suite: pytest on one rank, then the MPI tests under mpirun -np 2.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export PATH="$PWD/.venv/bin:$PATH"
+export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
+export OMPI_MCA_rmaps_base_oversubscribe=1
+.venv/bin/python -m pytest -q -p no:cacheprovider --color=no "$@"
+timeout 900 mpirun -np 2 .venv/bin/python -m pytest -q -p no:cacheprovider --color=no tests/mpi
