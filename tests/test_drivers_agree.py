@@ -14,22 +14,21 @@ from asph.snapshot import read_snapshot
 from conftest import RUNS, asph_cli, asphpm_path, clean_mpi_env
 
 SETTINGS = ["--set", "time.outputs=0.01, 0.02", "--set", "time.t_end=0.02"]
-FIELDS = ["Coordinates", "Velocities", "Masses", "ParticleIDs", "InternalEnergy", "Density", "SmoothingLength"]
 
 
-def python_run(tmp_path: Path) -> Path:
+def python_run(tmp_path: Path, scene: str) -> Path:
     out = tmp_path / "python"
-    proc = asph_cli("run", str(RUNS / "sod1d.nml"), "--out", str(out), "--no-figure", "--no-progress", *SETTINGS)
+    proc = asph_cli("run", str(RUNS / f"{scene}.nml"), "--out", str(out), "--no-figure", "--no-progress", *SETTINGS)
     assert proc.returncode == 0, proc.stderr
     return out
 
 
-def standalone_run(tmp_path: Path, ranks: int) -> Path:
+def standalone_run(tmp_path: Path, ranks: int, scene: str) -> Path:
     exe = asphpm_path()
     if exe is None:
         pytest.skip("asphpm is not built (pip install . puts it on PATH)")
     out = tmp_path / f"asphpm{ranks}"
-    proc = asph_cli("ic", str(RUNS / "sod1d.nml"), "--out", str(out), *SETTINGS)
+    proc = asph_cli("ic", str(RUNS / f"{scene}.nml"), "--out", str(out), *SETTINGS)
     assert proc.returncode == 0, proc.stderr
     cmd = [exe, str(out / "scene.nml"), "--out", str(out)]
     if ranks > 1:
@@ -39,18 +38,19 @@ def standalone_run(tmp_path: Path, ranks: int) -> Path:
     return out
 
 
-@pytest.mark.parametrize("ranks,rtol", [(1, 0.0), (2, 1e-12)])
-def test_asphpm_matches_the_python_driver(tmp_path: Path, ranks: int, rtol: float) -> None:
+@pytest.mark.parametrize("scene,ranks,rtol", [("sod1d", 1, 0.0), ("sod1d", 2, 1e-12), ("sod1d_asph", 1, 0.0)])
+def test_asphpm_matches_the_python_driver(tmp_path: Path, scene: str, ranks: int, rtol: float) -> None:
     # one rank: the same engine on the same doubles, bit for bit; two ranks: the pair
     # sums are added in another order (MPI_Allreduce), equal to round-off
-    py_out = python_run(tmp_path)
-    pm_out = standalone_run(tmp_path, ranks)
+    py_out = python_run(tmp_path, scene)
+    pm_out = standalone_run(tmp_path, ranks, scene)
     for k in (0, 1):
         a = read_snapshot(py_out / f"snap_{k:03d}.h5")
         b = read_snapshot(pm_out / f"snap_{k:03d}.h5")
         assert a.time == b.time
         assert a.scene_text == b.scene_text
-        for name in FIELDS:
+        assert set(a.gas) == set(b.gas)
+        for name in sorted(a.gas):
             x, y = np.asarray(a.gas[name]), np.asarray(b.gas[name])
             assert x.shape == y.shape, name
             scale = np.abs(x).max()

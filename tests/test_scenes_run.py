@@ -7,6 +7,8 @@ from pathlib import Path
 import h5py
 import pytest
 
+from asph.scene import Scene
+
 from conftest import RUNS, asph_cli
 
 SCENES = sorted(RUNS.glob("*.nml"))
@@ -15,13 +17,19 @@ SCENES = sorted(RUNS.glob("*.nml"))
 @pytest.mark.parametrize("scene", SCENES, ids=[p.stem for p in SCENES])
 def test_scene_runs_a_few_steps(scene: Path, tmp_path: Path) -> None:
     out = tmp_path / scene.stem
+    t = 0.001
+    if Scene.read(scene).comoving:  # expansion = 'eds': times are scale factors, from a_start on
+        t = 1.01 * Scene.read(scene)["time"]["a_start"]
     proc = asph_cli("run", str(scene), "--out", str(out), "--no-progress",
-                    "--set", "time.outputs=0.001", "--set", "time.t_end=0.001", "--set", "time.max_steps=50")
+                    "--set", f"time.outputs={t!r}", "--set", f"time.t_end={t!r}", "--set", "time.max_steps=50")
     assert proc.returncode == 0, proc.stderr
     assert (out / "scene.nml").is_file() and (out / "ic.h5").is_file()
     snaps = sorted(out.glob("snap_*.h5"))
     assert len(snaps) == 1
     with h5py.File(snaps[0]) as f:
-        assert f["Header"].attrs["Time"] == pytest.approx(0.001)
-        assert f["PartType0/Density"].shape[0] == f["Header"].attrs["NumPart_ThisFile"][0]
+        assert f["Header"].attrs["Time"] == pytest.approx(t)
+        if "PartType0" in f:
+            assert f["PartType0/Density"].shape[0] == f["Header"].attrs["NumPart_ThisFile"][0]
+        else:  # dark matter only
+            assert f["PartType1/Masses"].shape[0] == f["Header"].attrs["NumPart_ThisFile"][1] > 0
     assert list(out.glob("*.png")), "the scene's figure was not drawn"

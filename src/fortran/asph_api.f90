@@ -6,7 +6,8 @@ module asph_api
   private
   public :: api_init, api_load_gas, api_evolve, api_counts, api_get_gas, api_clock, &
             api_timers, api_phase_names, api_error_message, api_write_resolved, api_pairs, &
-            api_physics, api_release, api_kernel, api_find_pairs
+            api_physics, api_release, api_kernel, api_find_pairs, &
+            api_load_tensors, api_get_tensors, api_kernel_aniso, api_evolve_metric, api_inverts_within
 
 contains
 
@@ -25,6 +26,7 @@ contains
     call api_release()
     call read_scene(scene_path, sim%cfg, e)
     if (e == 0) call domain_init(sim%dom, int(fcomm), e)
+    if (e == 0 .and. sim%cfg%phys%expansion == 'eds') sim%t = sim%cfg%time%a_start   ! times are scale factors
     ierr = e
   end subroutine api_init
 
@@ -46,6 +48,11 @@ contains
     end if
     if (n < 1) then
       call raise_error(ERR_INPUT, 'no gas particles', e)
+      ierr = e
+      return
+    end if
+    if (sim%cfg%phys%hydro == 'none') then
+      call raise_error(ERR_INPUT, 'the scene has hydro = ''none'': no gas particles allowed', e)
       ierr = e
       return
     end if
@@ -175,8 +182,12 @@ contains
     use asph_session, only: sim
     use asph_state, only: state_t
     use asph_particles, only: release_gas, release_dm
+    use asph_gravity, only: gravity_release
     call release_gas(sim%gas)
     call release_dm(sim%dm)
+    call gravity_release(sim%grav)
+    sim%tau = 0.0_c_double
+    sim%hubble_tau = 0.0_c_double
     if (allocated(sim%pairs%i)) deallocate(sim%pairs%i, sim%pairs%j)
     if (allocated(sim%pairs%x_build)) deallocate(sim%pairs%x_build, sim%pairs%r_build)
     sim%pairs%n = 0
@@ -227,4 +238,94 @@ contains
       pj(k) = pairs%j(k)
     end do
   end subroutine api_find_pairs
+  !> ASPH: set the particles' smoothing tensors from length tensors H (eigenvalues = the
+  !> principal smoothing lengths); call after api_load_gas, before the first evolve.
+  subroutine api_load_tensors(ndim, n, h, ierr)
+    use asph_session, only: sim
+    use asph_particles, only: allocate_gas_extras
+    use asph_matrix, only: sym_eigen, sym_function
+    use asph_errors, only: raise_error, ERR_INPUT
+    integer(c_int), intent(in) :: ndim, n
+    real(c_double), intent(in) :: h(ndim, ndim, n)
+    integer(c_int), intent(out) :: ierr
+    real(c_double) :: lam(ndim), vec(ndim, ndim)
+    integer :: i, e
+    ierr = 0
+    if (n /= sim%gas%n .or. ndim /= sim%cfg%ndim .or. sim%cfg%phys%hydro /= 'asph') then
+      call raise_error(ERR_INPUT, 'smoothing tensors need hydro = ''asph'' and one tensor per gas particle', e)
+      ierr = e
+      return
+    end if
+    call allocate_gas_extras(sim%gas, int(ndim), .true., .false., .false., .false.)
+    do i = 1, n
+      call sym_eigen(int(ndim), 0.5_c_double*(h(:, :, i) + transpose(h(:, :, i))), lam, vec)
+      if (.not. (minval(lam) > 0.0_c_double)) then
+        call raise_error(ERR_INPUT, 'initial conditions: a smoothing tensor is not positive definite', e)
+        ierr = e
+        return
+      end if
+      sim%gas%metric(:, :, i) = sym_function(int(ndim), vec, 1.0_c_double/lam**2)
+    end do
+    sim%forces_ready = .false.
+  end subroutine api_load_tensors
+
+  !> ASPH and the switch: length tensors H, velocity gradients and switch states (zeros
+  !> where the physics does not have them).
+  subroutine api_get_tensors(ndim, n, h, sigma, visc_on, h_lo, h_hi)
+    use asph_session, only: sim
+    use asph_htensor, only: length_tensor
+    integer(c_int), intent(in) :: ndim, n
+    real(c_double), intent(out) :: h(ndim, ndim, n), sigma(ndim, ndim, n), visc_on(n), h_lo(n), h_hi(n)
+    integer :: i
+    h = 0.0_c_double
+    sigma = 0.0_c_double
+    h_lo = sim%gas%h
+    h_hi = sim%gas%h
+    visc_on = sim%gas%visc_on
+    if (allocated(sim%gas%metric)) then
+      do i = 1, n
+        h(:, :, i) = length_tensor(int(ndim), sim%gas%metric(:, :, i))
+      end do
+      h_lo = sim%gas%h_lo
+      h_hi = sim%gas%h_hi
+    end if
+    if (allocated(sim%gas%sigma)) sigma = sim%gas%sigma
+  end subroutine api_get_tensors
+
+  !> The anisotropic kernel W_i(x) = C_D sqrt(det M) exp(-x^T M x) and its gradient for
+  !> one metric M, at n offsets x (tests against quadrature).
+  subroutine api_kernel_aniso(ndim, n, x, m, w, grad)
+    use asph_kernel, only: kernel_norm, kernel_w
+    use asph_matrix, only: determinant
+    integer(c_int), intent(in) :: ndim, n
+    real(c_double), intent(in) :: x(ndim, n), m(ndim, ndim)
+    real(c_double), intent(out) :: w(n), grad(ndim, n)
+    integer :: k
+    real(c_double) :: norm
+    norm = kernel_norm(int(ndim))*sqrt(determinant(int(ndim), m))
+    do k = 1, n
+      w(k) = kernel_w(dot_product(x(:, k), matmul(m, x(:, k))), norm, 1.0_c_double)
+      grad(:, k) = -2.0_c_double*w(k)*matmul(m, x(:, k))
+    end do
+  end subroutine api_kernel_aniso
+
+  !> One metric update M <- E^T M E, E = expm(-dt sigma) (tests against the exact
+  !> deformation of an ellipsoid).
+  subroutine api_evolve_metric(ndim, dt, sigma, m, m_new)
+    use asph_htensor, only: evolve_metric
+    integer(c_int), intent(in) :: ndim
+    real(c_double), intent(in) :: dt, sigma(ndim, ndim), m(ndim, ndim)
+    real(c_double), intent(out) :: m_new(ndim, ndim)
+    m_new = m
+    call evolve_metric(int(ndim), dt, sigma, m_new)
+  end subroutine api_evolve_metric
+
+  !> Shock tracking's test: does det(I + t sigma) vanish for some t in (0, horizon]?
+  subroutine api_inverts_within(ndim, sigma, horizon, fires)
+    use asph_viscosity, only: inverts_within
+    integer(c_int), intent(in) :: ndim
+    real(c_double), intent(in) :: sigma(ndim, ndim), horizon
+    integer(c_int), intent(out) :: fires
+    fires = merge(1, 0, inverts_within(int(ndim), sigma, horizon))
+  end subroutine api_inverts_within
 end module asph_api

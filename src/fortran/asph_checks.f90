@@ -7,7 +7,7 @@ module asph_checks
   use asph_state, only: state_t
   implicit none
   private
-  public :: check_gas
+  public :: check_gas, check_dm
 
 contains
 
@@ -79,4 +79,52 @@ contains
       end if
     end subroutine fail
   end subroutine check_gas
+
+  !> The dark-matter particles: finite positions inside the box and velocities, positive
+  !> masses.  `initial` as in check_gas.
+  subroutine check_dm(s, initial, ierr)
+    type(state_t), intent(in) :: s
+    logical, intent(in) :: initial
+    integer, intent(out) :: ierr
+    integer :: i, d
+    ierr = 0
+    do i = 1, s%dm%n
+      do d = 1, s%cfg%ndim
+        if (.not. ieee_is_finite(s%dm%x(d, i))) then
+          call fail(i, 'position', s%dm%x(d, i), 'is not finite')
+          return
+        end if
+        if (.not. ieee_is_finite(s%dm%v(d, i))) then
+          call fail(i, 'velocity', s%dm%v(d, i), 'is not finite')
+          return
+        end if
+        if (s%dm%x(d, i) < 0.0_dp .or. s%dm%x(d, i) > s%cfg%box%size(d)) then
+          call fail(i, 'position', s%dm%x(d, i), 'lies outside the box')
+          return
+        end if
+      end do
+      if (.not. ieee_is_finite(s%dm%m(i)) .or. .not. (s%dm%m(i) > 0.0_dp)) then
+        call fail(i, 'mass', s%dm%m(i), 'is not positive and finite')
+        return
+      end if
+    end do
+
+  contains
+
+    subroutine fail(i, quantity, value, what)
+      integer, intent(in) :: i
+      character(len=*), intent(in) :: quantity, what
+      real(dp), intent(in) :: value
+      character(len=msg_len) :: text
+      if (initial) then
+        write(text, '(a,i0,a,i0,a,es12.4,1x,a)') 'initial conditions: dark-matter particle ', i, ' (id ', &
+          s%dm%id(i), '): '//quantity//' = ', value, what
+        call raise_error(ERR_INPUT, trim(text), ierr)
+      else
+        write(text, '(a,i0,a,es12.5,a,i0,a,i0,a,es12.4,1x,a)') 'step ', s%step, ' (t = ', s%t, &
+          '): dark-matter particle ', i, ' (id ', s%dm%id(i), '): '//quantity//' = ', value, what
+        call raise_error(ERR_STATE, trim(text), ierr)
+      end if
+    end subroutine fail
+  end subroutine check_dm
 end module asph_checks

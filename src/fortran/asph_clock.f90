@@ -1,5 +1,6 @@
 !> Time control (namelist group `&time`): end time, output times, and the timestep
 !> criteria of PHYSICS.md §1.5 (Courant with the viscous terms, and the force criterion).
+!> With expansion = 'eds' the scene's times (t_end, outputs, a_start) are scale factors.
 module asph_clock
   use asph_kinds, only: dp, msg_len
   use asph_errors, only: ERR_INPUT, raise_error
@@ -10,11 +11,12 @@ module asph_clock
   integer, parameter :: max_outputs = 256
 
   type :: time_params_t
-    real(dp) :: t_end = 1.0_dp                 !< end of the run
-    real(dp) :: outputs(max_outputs) = -1.0_dp !< snapshot times (unset entries are negative)
+    real(dp) :: t_end = 1.0_dp                 !< end of the run (a scale factor with expansion)
+    real(dp) :: outputs(max_outputs) = -1.0_dp !< snapshot times or scale factors (unset: negative)
     real(dp) :: cfl = 0.3_dp                   !< Courant number C_cfl
     real(dp) :: force_coeff = 0.25_dp          !< C_f of dt = C_f sqrt(h / |a|)
     integer :: max_steps = 10000000            !< give up (an error) after this many steps
+    real(dp) :: a_start = 0.0_dp               !< scale factor of the initial conditions (expansion only)
   end type time_params_t
 
 contains
@@ -23,15 +25,16 @@ contains
     integer, intent(in) :: unit
     type(time_params_t), intent(inout) :: p
     integer, intent(out) :: ierr
-    real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff
+    real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff, a_start
     integer :: max_steps, ios, k, nout
     character(len=msg_len) :: iom
-    namelist /time/ t_end, outputs, cfl, force_coeff, max_steps
+    namelist /time/ t_end, outputs, cfl, force_coeff, max_steps, a_start
     t_end = p%t_end
     outputs = p%outputs
     cfl = p%cfl
     force_coeff = p%force_coeff
     max_steps = p%max_steps
+    a_start = p%a_start
     ierr = 0
     rewind(unit)
     read(unit, nml=time, iostat=ios, iomsg=iom)
@@ -64,20 +67,25 @@ contains
         end if
       end if
     end do
-    p = time_params_t(t_end, outputs, cfl, force_coeff, max_steps)
+    if (.not. (a_start >= 0.0_dp .and. a_start < t_end)) then
+      call raise_error(ERR_INPUT, 'scene group &time: a_start must lie in [0, t_end)', ierr)
+      return
+    end if
+    p = time_params_t(t_end, outputs, cfl, force_coeff, max_steps, a_start)
   end subroutine read_time_nml
 
   subroutine write_time_nml(unit, p)
     integer, intent(in) :: unit
     type(time_params_t), intent(in) :: p
-    real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff
+    real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff, a_start
     integer :: max_steps
-    namelist /time/ t_end, outputs, cfl, force_coeff, max_steps
+    namelist /time/ t_end, outputs, cfl, force_coeff, max_steps, a_start
     t_end = p%t_end
     outputs = p%outputs
     cfl = p%cfl
     force_coeff = p%force_coeff
     max_steps = p%max_steps
+    a_start = p%a_start
     write(unit, nml=time)
   end subroutine write_time_nml
 

@@ -15,7 +15,7 @@ module asph_h5
   public :: h5_failed, h5_init, h5_group, h5_open_group, h5_close_group, h5_exists
   public :: attr_real, attr_reals, attr_int32, attr_int32s, attr_uint32s, attr_int64, attr_int64s, &
             attr_bool, attr_bools, attr_string, attr_strings
-  public :: dset_reals, dset_reals2, dset_ids, dset_close
+  public :: dset_reals, dset_reals2, dset_reals3, dset_ids, dset_close, read_dset_reals3
   public :: read_attr_reals, read_attr_int64s, read_dset_shape, read_dset_reals, read_dset_reals2, read_dset_int64s
 
   character(len=256), save :: h5_failed = ''  !< the object of the first failed call
@@ -361,6 +361,22 @@ contains
                   [int(size(values, 1), hsize_t), int(size(values, 2), hsize_t)], c_loc(buf), dset, err)
   end subroutine dset_reals2
 
+  !> A float64 dataset from a Fortran (a, b, n) array: (n, b, a) as h5py sees it (for a
+  !> symmetric tensor per particle, the same as (n, a, b)).
+  subroutine dset_reals3(loc, name, values, dset, err)
+    integer(hid_t), intent(in) :: loc
+    character(len=*), intent(in) :: name
+    real(real64), intent(in) :: values(:, :, :)
+    integer(hid_t), intent(out) :: dset
+    integer, intent(inout) :: err
+    real(real64), allocatable, target :: buf(:, :, :)
+    allocate(buf(size(values, 1), size(values, 2), max(1, size(values, 3))))
+    buf(:, :, 1:size(values, 3)) = values
+    call put_dset(loc, name, H5T_IEEE_F64LE, h5kind_to_type(real64, H5_REAL_KIND), &
+                  [int(size(values, 1), hsize_t), int(size(values, 2), hsize_t), int(size(values, 3), hsize_t)], &
+                  c_loc(buf), dset, err)
+  end subroutine dset_reals3
+
   !> Particle ids (int64 in memory, never negative) stored as uint64.
   subroutine dset_ids(loc, name, values, dset, err)
     integer(hid_t), intent(in) :: loc
@@ -504,6 +520,14 @@ contains
     integer, intent(inout) :: err
     call get_dset(loc, name, h5kind_to_type(real64, H5_REAL_KIND), c_loc(values), err)
   end subroutine read_dset_reals2
+
+  subroutine read_dset_reals3(loc, name, values, err)
+    integer(hid_t), intent(in) :: loc
+    character(len=*), intent(in) :: name
+    real(real64), intent(inout), target, contiguous :: values(:, :, :)
+    integer, intent(inout) :: err
+    call get_dset(loc, name, h5kind_to_type(real64, H5_REAL_KIND), c_loc(values), err)
+  end subroutine read_dset_reals3
 
   subroutine read_dset_int64s(loc, name, values, err)
     integer(hid_t), intent(in) :: loc

@@ -1,9 +1,11 @@
 !> The SPH sums (namelist group `&hydro`): density, and the momentum and energy
 !> equations with artificial viscosity, over one list of pairs (PHYSICS.md §2.2-2.5).
 !>
-!> The loop is written once.  The flavour (SPH now; ASPH adds a tensor kernel) supplies
-!> the pair kernel W_ij = (W(x_ij, h_i) + W(x_ij, h_j))/2 and its gradient, which is
-!> antisymmetric in i <-> j, so every pair force conserves momentum exactly.
+!> The loop is written once.  The flavour supplies the pair kernel
+!> W_ij = (W_i(x_ij) + W_j(x_ij))/2 and its gradient: SPH with a scalar h
+!> (W_i = C_D h_i^-D exp(-r^2/h_i^2), grad = -2 W_i x/h_i^2), ASPH with the metric M_i
+!> (W_i = C_D sqrt(det M_i) exp(-x^T M_i x), grad = -2 W_i M_i x, §3.1).  Both gradients
+!> are antisymmetric in i <-> j, so every pair force conserves momentum exactly.
 module asph_hydro
   use asph_kinds, only: dp, max_dim, msg_len
   use asph_errors, only: ERR_INPUT, raise_error
@@ -11,11 +13,25 @@ module asph_hydro
   use asph_particles, only: gas_t
   use asph_neighbours, only: pairs_t
   use asph_kernel, only: kernel_norm, kernel_w, kernel_w_grad_factor
-  use asph_viscosity, only: viscosity_params_t, monaghan_pi
+  use asph_viscosity, only: viscosity_params_t, monaghan_pi, balsara_factor
   use asph_domain, only: domain_t, sum_across, max_elementwise
+  use asph_matrix, only: inverse
   implicit none
   private
-  public :: hydro_params_t, read_hydro_nml, write_hydro_nml, density_sum, force_sum, equation_of_state
+  public :: hydro_params_t, read_hydro_nml, write_hydro_nml, density_sum, force_sum, equation_of_state, &
+            force_options_t
+
+  !> What the force loop computes besides the forces (set by the integrator from the
+  !> scene's physics: only what is needed is done).
+  type :: force_options_t
+    logical :: aniso = .false.     !< ASPH kernel (metric) instead of scalar h
+    logical :: viscous = .true.    !< any artificial viscosity
+    logical :: switched = .false.  !< viscosity only for pairs with a particle's switch on
+    logical :: balsara = .false.   !< Balsara shear limiter (needs gas%sigma)
+    logical :: gradient = .false.  !< compute gas%sigma, the linearly exact velocity gradient
+    logical :: moments = .false.   !< compute psi, the ideal-H second moments
+    real(dp) :: dt_cross = 0.0_dp  !< flag pairs that would cross within this time (0: off)
+  end type force_options_t
 
   type :: hydro_params_t
     real(dp) :: gamma = 5.0_dp/3.0_dp   !< adiabatic index of the ideal gas
@@ -56,36 +72,91 @@ contains
   end subroutine write_hydro_nml
 
   !> rho_i = sum_j m_j W_ij, self term included (eq. 2.3).
-  subroutine density_sum(box, gas, pairs, dom)
+  subroutine density_sum(box, gas, pairs, dom, aniso)
     type(box_t), intent(in) :: box
     type(gas_t), intent(inout) :: gas
     type(pairs_t), intent(in) :: pairs
     type(domain_t), intent(in) :: dom
+    logical, intent(in) :: aniso
     integer :: k, i, j, d, ndim
-    real(dp) :: dx(max_dim), r2, w, cnorm
+    real(dp) :: dx(max_dim), r2, w
     real(dp), allocatable :: norm_h(:), inv_h2(:)
 
     ndim = box%ndim
-    cnorm = kernel_norm(ndim)
-    allocate(norm_h(gas%n), inv_h2(gas%n))
-    norm_h = cnorm/gas%h**ndim
-    inv_h2 = 1.0_dp/gas%h**2
+    call kernel_constants(ndim, gas, aniso, norm_h, inv_h2)
     gas%rho = 0.0_dp
+    dx = 0.0_dp
     do k = 1, pairs%n
       i = pairs%i(k)
       j = pairs%j(k)
       call min_image(box, gas%x(:, i), gas%x(:, j), dx)
-      r2 = 0.0_dp
-      do d = 1, ndim
-        r2 = r2 + dx(d)*dx(d)
-      end do
-      w = 0.5_dp*(kernel_w(r2, norm_h(i), inv_h2(i)) + kernel_w(r2, norm_h(j), inv_h2(j)))
+      if (aniso) then
+        w = 0.5_dp*(kernel_w(quad(ndim, gas%metric(:, :, i), dx), norm_h(i), 1.0_dp) + &
+                    kernel_w(quad(ndim, gas%metric(:, :, j), dx), norm_h(j), 1.0_dp))
+      else
+        r2 = 0.0_dp
+        do d = 1, ndim
+          r2 = r2 + dx(d)*dx(d)
+        end do
+        w = 0.5_dp*(kernel_w(r2, norm_h(i), inv_h2(i)) + kernel_w(r2, norm_h(j), inv_h2(j)))
+      end if
       gas%rho(i) = gas%rho(i) + gas%m(j)*w
       gas%rho(j) = gas%rho(j) + gas%m(i)*w
     end do
     call sum_across(dom, gas%rho)
-    gas%rho = gas%rho + gas%m*norm_h      ! self term W(0, h_i)
+    gas%rho = gas%rho + gas%m*norm_h      ! self term W_i(0)
   end subroutine density_sum
+
+  !> Per particle: C_D/h^D and 1/h^2 (SPH), or C_D sqrt(det M) (ASPH; inv_h2 unused).
+  subroutine kernel_constants(ndim, gas, aniso, norm_h, inv_h2)
+    use asph_matrix, only: determinant
+    integer, intent(in) :: ndim
+    type(gas_t), intent(in) :: gas
+    logical, intent(in) :: aniso
+    real(dp), allocatable, intent(out) :: norm_h(:), inv_h2(:)
+    integer :: i
+    real(dp) :: cnorm
+    cnorm = kernel_norm(ndim)
+    allocate(norm_h(gas%n), inv_h2(gas%n))
+    if (aniso) then
+      do i = 1, gas%n
+        norm_h(i) = cnorm*sqrt(determinant(ndim, gas%metric(:, :, i)))
+      end do
+      inv_h2 = 1.0_dp
+    else
+      norm_h = cnorm/gas%h**ndim
+      inv_h2 = 1.0_dp/gas%h**2
+    end if
+  end subroutine kernel_constants
+
+  !> x^T M x for a symmetric M (written out: this is the inner loop of ASPH)
+  pure real(dp) function quad(ndim, m, x)
+    integer, intent(in) :: ndim
+    real(dp), intent(in) :: m(ndim, ndim), x(max_dim)
+    select case (ndim)
+    case (1)
+      quad = m(1, 1)*x(1)*x(1)
+    case (2)
+      quad = m(1, 1)*x(1)*x(1) + 2.0_dp*m(1, 2)*x(1)*x(2) + m(2, 2)*x(2)*x(2)
+    case default
+      quad = m(1, 1)*x(1)*x(1) + m(2, 2)*x(2)*x(2) + m(3, 3)*x(3)*x(3) + &
+             2.0_dp*(m(1, 2)*x(1)*x(2) + m(1, 3)*x(1)*x(3) + m(2, 3)*x(2)*x(3))
+    end select
+  end function quad
+
+  !> M x for a small matrix, into the first ndim entries of y
+  pure subroutine matvec(ndim, m, x, y)
+    integer, intent(in) :: ndim
+    real(dp), intent(in) :: m(ndim, ndim), x(max_dim)
+    real(dp), intent(out) :: y(max_dim)
+    integer :: a, b
+    y = 0.0_dp
+    do b = 1, ndim
+      do a = 1, ndim
+        y(a) = y(a) + m(a, b)*x(b)
+      end do
+    end do
+  end subroutine matvec
 
   !> P = (gamma - 1) rho u and c = sqrt(gamma P / rho) for energies u.
   pure subroutine equation_of_state(p, rho, u, pres, cs)
@@ -96,73 +167,173 @@ contains
     cs = sqrt(p%gamma*pres/rho)
   end subroutine equation_of_state
 
-  !> Accelerations, du/dt, div v and the largest viscous mu of each particle (eq. 2.3, 2.5).
-  !> `vel` is the velocity the forces see (the predicted full-step velocity in KDK), and
-  !> gas%pres, gas%cs must hold the equation of state at the force time.
-  subroutine force_sum(box, gas, pairs, dom, vel, viscous, vp)
+  !> Accelerations, du/dt, div v and the largest viscous mu of each particle (eq. 2.3,
+  !> 2.5, 3.2); on request the velocity gradient sigma (eq. 3.2, linearly exact:
+  !> sigma = C B^-1, falling back to C where B is ill-conditioned), the ideal-H moments
+  !> psi, and the shock-tracking approach flags.  `vel` is the velocity the forces see
+  !> (the predicted full-step velocity in KDK); gas%pres and gas%cs must hold the
+  !> equation of state at the force time.
+  subroutine force_sum(box, gas, pairs, dom, vel, opt, vp, psi)
     type(box_t), intent(in) :: box
     type(gas_t), intent(inout) :: gas
     type(pairs_t), intent(in) :: pairs
     type(domain_t), intent(in) :: dom
     real(dp), intent(in) :: vel(:, :)
-    logical, intent(in) :: viscous
+    type(force_options_t), intent(in) :: opt
     type(viscosity_params_t), intent(in) :: vp
-    integer :: k, i, j, d, ndim
-    real(dp) :: dx(max_dim), dv(max_dim), r2, wi, wj, g, vdotx, vdotg, cnorm
-    real(dp) :: pi_ij, mu, fi, fj, common
-    real(dp), allocatable :: norm_h(:), inv_h2(:), p_rho2(:)
+    real(dp), intent(inout), optional :: psi(:, :, :)
+    integer :: k, i, j, a, b, ndim
+    real(dp) :: dx(max_dim), dv(max_dim), gw(max_dim), eta_i(max_dim), eta_j(max_dim), binv(max_dim, max_dim)
+    real(dp) :: mx_i(max_dim), mx_j(max_dim)
+    real(dp) :: r2, wi, wj, g, vdotx, vdotg, q2i, q2j, mu_s, pi_ij, mu, fi, fj, common, vi, vj
+    real(dp), allocatable :: norm_h(:), inv_h2(:), p_rho2(:), bmat(:, :, :), cmat(:, :, :), limiter(:)
+    logical :: ok, pair_viscous
 
     ndim = box%ndim
-    cnorm = kernel_norm(ndim)
-    allocate(norm_h(gas%n), inv_h2(gas%n), p_rho2(gas%n))
-    norm_h = cnorm/gas%h**ndim
-    inv_h2 = 1.0_dp/gas%h**2
+    call kernel_constants(ndim, gas, opt%aniso, norm_h, inv_h2)
+    allocate(p_rho2(gas%n))
     p_rho2 = gas%pres/gas%rho**2
+    if (opt%balsara) then
+      allocate(limiter(gas%n))
+      do i = 1, gas%n
+        limiter(i) = balsara_factor(ndim, gas%sigma(:, :, i), gas%cs(i), gas%h(i))
+      end do
+    end if
+    if (opt%gradient) then
+      allocate(bmat(ndim, ndim, gas%n), cmat(ndim, ndim, gas%n))
+      bmat = 0.0_dp
+      cmat = 0.0_dp
+    end if
+    if (opt%dt_cross > 0.0_dp) gas%approach = 0.0_dp
     gas%acc = 0.0_dp
     gas%dudt = 0.0_dp
     gas%divv = 0.0_dp
     gas%mu_max = 0.0_dp
+    dv = 0.0_dp
+    dx = 0.0_dp
+    gw = 0.0_dp
     do k = 1, pairs%n
       i = pairs%i(k)
       j = pairs%j(k)
       call min_image(box, gas%x(:, i), gas%x(:, j), dx)
       r2 = 0.0_dp
       vdotx = 0.0_dp
-      do d = 1, ndim
-        dv(d) = vel(d, i) - vel(d, j)
-        r2 = r2 + dx(d)*dx(d)
-        vdotx = vdotx + dv(d)*dx(d)
+      do a = 1, ndim
+        dv(a) = vel(a, i) - vel(a, j)
+        r2 = r2 + dx(a)*dx(a)
+        vdotx = vdotx + dv(a)*dx(a)
       end do
-      ! grad_i W_ij = g x_ij, the average of the two particles' kernels (eq. 2.2)
-      wi = kernel_w(r2, norm_h(i), inv_h2(i))
-      wj = kernel_w(r2, norm_h(j), inv_h2(j))
-      g = 0.5_dp*(kernel_w_grad_factor(wi, inv_h2(i)) + kernel_w_grad_factor(wj, inv_h2(j)))
-      if (g == 0.0_dp) cycle
+      ! the pair kernel's gradient grad_i W_ij = gw (eq. 2.2 / 3.2)
+      if (opt%aniso) then
+        q2i = quad(ndim, gas%metric(:, :, i), dx)
+        q2j = quad(ndim, gas%metric(:, :, j), dx)
+        wi = kernel_w(q2i, norm_h(i), 1.0_dp)
+        wj = kernel_w(q2j, norm_h(j), 1.0_dp)
+        if (wi == 0.0_dp .and. wj == 0.0_dp) cycle
+        call matvec(ndim, gas%metric(:, :, i), dx, mx_i)
+        call matvec(ndim, gas%metric(:, :, j), dx, mx_j)
+        gw = -(wi*mx_i + wj*mx_j)
+      else
+        wi = kernel_w(r2, norm_h(i), inv_h2(i))
+        wj = kernel_w(r2, norm_h(j), inv_h2(j))
+        g = 0.5_dp*(kernel_w_grad_factor(wi, inv_h2(i)) + kernel_w_grad_factor(wj, inv_h2(j)))
+        if (g == 0.0_dp) cycle
+        gw(1:ndim) = g*dx(1:ndim)
+      end if
+
       pi_ij = 0.0_dp
-      if (viscous) then
-        call monaghan_pi(vp, vdotx, r2, 0.5_dp*(gas%h(i) + gas%h(j)), 0.5_dp*(gas%cs(i) + gas%cs(j)), &
-                         0.5_dp*(gas%rho(i) + gas%rho(j)), pi_ij, mu)
+      pair_viscous = opt%viscous
+      if (opt%switched) pair_viscous = gas%visc_on(i) > 0.0_dp .or. gas%visc_on(j) > 0.0_dp
+      if (pair_viscous .and. vdotx < 0.0_dp) then
+        if (opt%aniso) then      ! mu in eta space, averaged over the two kernels (eq. 3.2)
+          call matvec(ndim, gas%gmap(:, :, i), dx, eta_i)
+          call matvec(ndim, gas%gmap(:, :, j), dx, eta_j)
+          mu_s = 0.5_dp*(dot_product(dv, eta_i)/(q2i + vp%eps2) + dot_product(dv, eta_j)/(q2j + vp%eps2))
+        else
+          mu_s = 0.5_dp*(gas%h(i) + gas%h(j))*vdotx/(r2 + vp%eps2*(0.5_dp*(gas%h(i) + gas%h(j)))**2)
+        end if
+        call monaghan_pi(vp, mu_s, 0.5_dp*(gas%cs(i) + gas%cs(j)), 0.5_dp*(gas%rho(i) + gas%rho(j)), pi_ij, mu)
+        if (opt%balsara) pi_ij = pi_ij*0.5_dp*(limiter(i) + limiter(j))
         gas%mu_max(i) = max(gas%mu_max(i), mu)
         gas%mu_max(j) = max(gas%mu_max(j), mu)
       end if
-      common = (p_rho2(i) + p_rho2(j) + pi_ij)*g
-      do d = 1, ndim
-        gas%acc(d, i) = gas%acc(d, i) - gas%m(j)*common*dx(d)
-        gas%acc(d, j) = gas%acc(d, j) + gas%m(i)*common*dx(d)
+      if (opt%dt_cross > 0.0_dp .and. vdotx < 0.0_dp) then
+        if (r2 < -vdotx*opt%dt_cross) then   ! would cross within a step (§4.1 safety net)
+          gas%approach(i) = 1.0_dp
+          gas%approach(j) = 1.0_dp
+        end if
+      end if
+
+      common = p_rho2(i) + p_rho2(j) + pi_ij
+      vdotg = 0.0_dp
+      do a = 1, ndim
+        gas%acc(a, i) = gas%acc(a, i) - gas%m(j)*common*gw(a)
+        gas%acc(a, j) = gas%acc(a, j) + gas%m(i)*common*gw(a)
+        vdotg = vdotg + dv(a)*gw(a)              ! v_ij . grad_i W_ij, symmetric in i <-> j
       end do
-      vdotg = vdotx*g                    ! v_ij . grad_i W_ij, symmetric in i <-> j
       fi = p_rho2(i) + 0.5_dp*pi_ij
       fj = p_rho2(j) + 0.5_dp*pi_ij
       gas%dudt(i) = gas%dudt(i) + gas%m(j)*fi*vdotg
       gas%dudt(j) = gas%dudt(j) + gas%m(i)*fj*vdotg
       gas%divv(i) = gas%divv(i) - gas%m(j)*vdotg
       gas%divv(j) = gas%divv(j) - gas%m(i)*vdotg
+
+      if (opt%gradient) then   ! B = -sum V_j x_ij (x) grad W, C = -sum V_j v_ij (x) grad W
+        vi = gas%m(i)/gas%rho(i)
+        vj = gas%m(j)/gas%rho(j)
+        do b = 1, ndim
+          do a = 1, ndim
+            bmat(a, b, i) = bmat(a, b, i) - vj*dx(a)*gw(b)
+            bmat(a, b, j) = bmat(a, b, j) - vi*dx(a)*gw(b)
+            cmat(a, b, i) = cmat(a, b, i) - vj*dv(a)*gw(b)
+            cmat(a, b, j) = cmat(a, b, j) - vi*dv(a)*gw(b)
+          end do
+        end do
+      end if
+      if (opt%moments .and. present(psi)) then   ! ideal-H: W-weighted eta directions (§3.4)
+        if (wi > 0.0_dp) then
+          call matvec(ndim, gas%gmap(:, :, i), dx, eta_i)
+          call add_direction(psi(:, :, i), eta_i(1:ndim), wi/norm_h(i))
+        end if
+        if (wj > 0.0_dp) then
+          call matvec(ndim, gas%gmap(:, :, j), dx, eta_j)
+          call add_direction(psi(:, :, j), eta_j(1:ndim), wj/norm_h(j))
+        end if
+      end if
     end do
     call sum_across(dom, gas%acc)
     call sum_across(dom, gas%dudt)
     call sum_across(dom, gas%divv)
     call max_elementwise(dom, gas%mu_max)
+    if (opt%dt_cross > 0.0_dp) call max_elementwise(dom, gas%approach)
     gas%divv = gas%divv/gas%rho
+    if (opt%gradient) then
+      call sum_across(dom, bmat)
+      call sum_across(dom, cmat)
+      do i = 1, gas%n
+        call inverse(ndim, bmat(:, :, i), binv(1:ndim, 1:ndim), ok, 1e-3_dp)
+        if (ok) then
+          gas%sigma(:, :, i) = matmul(cmat(:, :, i), binv(1:ndim, 1:ndim))
+        else
+          gas%sigma(:, :, i) = cmat(:, :, i)     ! ill-conditioned B: the plain SPH estimate
+        end if
+      end do
+    end if
+    if (opt%moments .and. present(psi)) call sum_across(dom, psi)
   end subroutine force_sum
+
+  pure subroutine add_direction(psi, eta, w)
+    real(dp), intent(inout) :: psi(:, :)
+    real(dp), intent(in) :: eta(:), w
+    real(dp) :: e2
+    integer :: a, b
+    e2 = dot_product(eta, eta)
+    if (e2 <= 0.0_dp) return
+    do b = 1, size(eta)
+      do a = 1, size(eta)
+        psi(a, b) = psi(a, b) + w*eta(a)*eta(b)/e2
+      end do
+    end do
+  end subroutine add_direction
 
 end module asph_hydro

@@ -7,6 +7,13 @@
 !>   forces   at t + dt with the predicted v + dt/2 a and u + dt/2 du/dt
 !>   kick     v += dt/2 a', u += dt/2 du/dt'
 !>   checks   (always on)
+!>
+!> With expansion = 'eds' the state is advanced in superconformal time tau (the scene's
+!> times are scale factors, s%t = a): the comoving KDK of §1.4 in the variables of §1.3,
+!> p = a^2 dx/dt, u~, with the exact factors of asph_cosmology (drift dtau, hydro kick
+!> dtau/2 for gamma = 5/3, gravity kick int a dtau over each half step; a_(n+1/2) halves
+!> tau).  With gravity = 'pm' gas and dark matter feel g~ from asph_gravity, kicked with
+!> F_kick,g (dt/2 in a static box).
 module asph_integrator
   use asph_kinds, only: dp, i8, msg_len
   use asph_errors, only: ERR_INPUT, ERR_STATE, raise_error
@@ -15,11 +22,17 @@ module asph_integrator
   use asph_kernel, only: eta_max
   use asph_neighbours, only: build_pairs, pairs_still_complete
   use asph_smoothing, only: h_from_density, predict_h
-  use asph_hydro, only: density_sum, force_sum, equation_of_state
+  use asph_hydro, only: density_sum, force_sum, equation_of_state, force_options_t
+  use asph_htensor, only: resolve_asph_limits, metric_from_h, derive_shape, evolve_metric, &
+                          impose_volume_and_limits, ideal_h_blend, max_strain_rate
+  use asph_viscosity, only: inverts_within
+  use asph_particles, only: allocate_gas_extras
   use asph_domain, only: block_range, min_across
-  use asph_checks, only: check_gas
+  use asph_checks, only: check_gas, check_dm
   use asph_timers, only: timer_start, timer_stop, PH_NEIGHBOURS, PH_DENSITY, PH_FORCES, &
-                         PH_INTEGRATE, PH_CHECKS, PH_TIMESTEP
+                         PH_INTEGRATE, PH_CHECKS, PH_TIMESTEP, PH_SMOOTHING, PH_GRAVITY
+  use asph_cosmology, only: eds_tau, eds_a, eds_kick, eds_hubble_tau
+  use asph_gravity, only: gravity_start, gravity_accelerations
   implicit none
   private
   public :: start_run, evolve, compute_timestep
@@ -34,20 +47,45 @@ contains
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
     integer :: it
+    logical :: fresh_tensors
     ierr = 0
     call check_gas(s, .true., ierr)
     if (ierr /= 0) return
+    call start_gravity_and_expansion(s, ierr)
+    if (ierr /= 0) return
+    if (.not. has_gas(s)) then     ! dark matter only: no neighbour search, no hydro
+      s%forces_ready = .true.
+      return
+    end if
     s%rho_bar_gas = sum(s%gas%m)/box_volume(s%cfg%box)
+    fresh_tensors = aniso(s) .and. .not. allocated(s%gas%metric)
+    call allocate_gas_extras(s%gas, s%cfg%ndim, aniso(s), needs_gradient(s), switched(s), &
+                             aniso(s) .and. s%cfg%asph%ideal_h_weight > 0.0_dp)
+    if (aniso(s)) then
+      call resolve_asph_limits(s%cfg%asph, s%cfg%box%size(1:s%cfg%ndim))
+      if (fresh_tensors) then      ! no tensors given with the particles: start isotropic
+        do it = 1, s%gas%n
+          s%gas%metric(:, :, it) = metric_from_h(s%cfg%ndim, s%gas%h(it))
+        end do
+      end if
+      call update_shapes(s)
+    end if
     do it = 1, n_initial_h_iterations
       call ensure_pairs(s, ierr)
       if (ierr /= 0) return
       call timer_start(s%timers, PH_DENSITY)
-      call density_sum(s%cfg%box, s%gas, s%pairs, s%dom)
-      call h_from_density(s%cfg%smoothing, s%cfg%ndim, s%gas%m, s%gas%rho, s%rho_bar_gas, s%gas%h)
+      call density_sum(s%cfg%box, s%gas, s%pairs, s%dom, aniso(s))
+      call smoothing_from_density(s)
       call timer_stop(s%timers, PH_DENSITY)
     end do
+    if (switched(s)) s%gas%visc_on = 0.0_dp
     call hydro_forces(s, s%gas%v, s%gas%u, 0.0_dp, ierr)
     if (ierr /= 0) return
+    if (switched(s)) then          ! the switch needs a velocity gradient: evaluate again
+      call update_switch(s)
+      call hydro_forces(s, s%gas%v, s%gas%u, 0.0_dp, ierr)
+      if (ierr /= 0) return
+    end if
     s%forces_ready = .true.
   end subroutine start_run
 
@@ -61,7 +99,7 @@ contains
     logical, intent(out) :: reached
     integer, intent(out) :: ierr
     integer :: k
-    real(dp) :: dt
+    real(dp) :: dt, w, w_target
     logical :: landing
     character(len=msg_len) :: text
     ierr = 0
@@ -79,49 +117,186 @@ contains
         return
       end if
       dt = compute_timestep(s)
-      landing = s%t + dt >= t_target
+      w = s%t                              ! the integration variable: t, or tau
+      w_target = t_target
+      if (expanding(s)) then
+        w = s%tau
+        w_target = eds_tau(t_target)
+      end if
+      landing = w + dt >= w_target
       if (landing) then
-        dt = t_target - s%t
-      else if (s%t + 2.0_dp*dt > t_target) then
-        dt = 0.5_dp*(t_target - s%t)     ! two even steps rather than a sliver
+        dt = w_target - w
+      else if (w + 2.0_dp*dt > w_target) then
+        dt = 0.5_dp*(w_target - w)         ! two even steps rather than a sliver
       end if
       call kdk_step(s, dt, ierr)
       if (ierr /= 0) return
-      if (landing) s%t = t_target          ! exactly, whatever the round-off of t + dt
+      if (landing) then                    ! exactly, whatever the round-off of t + dt
+        s%t = t_target
+        if (expanding(s)) s%tau = w_target
+      end if
     end do
     reached = s%t >= t_target
   end subroutine evolve
 
+  !> One step of dt in the integration variable (t, or tau with expansion), PHYSICS.md §1.4:
+  !>   kick   p += F_kick,h(a_n, a_h) A + F_kick,g(a_n, a_h) g~,  u += F_drift(a_n, a_h) du/dtau
+  !>   drift  x += F_drift(a_n, a_n+1) p  (then wrap, or reflect at walls)
+  !>   forces at n+1 with the predicted p + F_kick,h(a_h, a_n+1) A + F_kick,g(a_h, a_n+1) g~
+  !>   kick   with the factors of (a_h, a_n+1)
+  !> In a static box every kick factor is dt/2 and the drift dt (the arithmetic of the
+  !> foundation's step, bit for bit).
   subroutine kdk_step(s, dt, ierr)
     type(state_t), intent(inout) :: s
     real(dp), intent(in) :: dt
     integer, intent(out) :: ierr
     real(dp), allocatable :: v_pred(:, :), u_pred(:)
+    real(dp) :: fd, kh1, kh2, kg1, kg2, a_new, tau_new
+    logical :: gravity
     ierr = 0
+    gravity = s%cfg%phys%gravity == 'pm'
     call timer_start(s%timers, PH_INTEGRATE)
-    s%gas%v = s%gas%v + 0.5_dp*dt*s%gas%acc
-    s%gas%u = s%gas%u + 0.5_dp*dt*s%gas%dudt
-    s%gas%x = s%gas%x + dt*s%gas%v
-    call wrap_or_reflect(s%cfg%box, s%gas%x, s%gas%v)
-    v_pred = s%gas%v + 0.5_dp*dt*s%gas%acc
-    u_pred = s%gas%u + 0.5_dp*dt*s%gas%dudt
+    call step_factors(s, dt, fd, kh1, kh2, kg1, kg2, a_new, tau_new)
+    if (has_gas(s)) then
+      s%gas%v = s%gas%v + kh1*s%gas%acc
+      if (gravity) s%gas%v = s%gas%v + kg1*s%grav%gas_acc
+      s%gas%u = s%gas%u + kh1*s%gas%dudt
+      s%gas%x = s%gas%x + fd*s%gas%v
+      call wrap_or_reflect(s%cfg%box, s%gas%x, s%gas%v)
+      v_pred = s%gas%v + kh2*s%gas%acc
+      if (gravity) v_pred = v_pred + kg2*s%grav%gas_acc
+      u_pred = s%gas%u + kh2*s%gas%dudt
+    else
+      allocate(v_pred(s%cfg%ndim, 0), u_pred(0))
+    end if
+    if (s%dm%n > 0) then
+      s%dm%v = s%dm%v + kg1*s%dm%acc
+      s%dm%x = s%dm%x + fd*s%dm%v
+      call wrap_or_reflect(s%cfg%box, s%dm%x, s%dm%v)
+    end if
+    if (expanding(s)) s%hubble_tau = eds_hubble_tau(a_new)   ! the forces are those at a_n+1
     call timer_stop(s%timers, PH_INTEGRATE)
 
-    call hydro_forces(s, v_pred, u_pred, dt, ierr)
+    call forces(s, v_pred, u_pred, dt, ierr)
     if (ierr /= 0) return
 
     call timer_start(s%timers, PH_INTEGRATE)
-    s%gas%v = s%gas%v + 0.5_dp*dt*s%gas%acc
-    s%gas%u = s%gas%u + 0.5_dp*dt*s%gas%dudt
-    s%t = s%t + dt
+    if (has_gas(s)) then
+      s%gas%v = s%gas%v + kh2*s%gas%acc
+      if (gravity) s%gas%v = s%gas%v + kg2*s%grav%gas_acc
+      s%gas%u = s%gas%u + kh2*s%gas%dudt
+    end if
+    if (s%dm%n > 0) s%dm%v = s%dm%v + kg2*s%dm%acc
+    if (expanding(s)) then
+      s%t = a_new
+      s%tau = tau_new
+    else
+      s%t = s%t + dt
+    end if
     s%dt = dt
     s%step = s%step + 1
     call timer_stop(s%timers, PH_INTEGRATE)
 
     call timer_start(s%timers, PH_CHECKS)
     call check_gas(s, .false., ierr)
+    if (ierr == 0) call check_dm(s, .false., ierr)
     call timer_stop(s%timers, PH_CHECKS)
   end subroutine kdk_step
+
+  !> Drift and half-step kick factors of a step dt (§1.4).  EdS: the step is in tau, so the
+  !> drift is dt and the hydro kicks (F_kick,h = F_drift, gamma = 5/3) are the half steps
+  !> in tau; the gravity kicks are int a dtau = 2 (a2^1/2 - a1^1/2) over each half.
+  subroutine step_factors(s, dt, fd, kh1, kh2, kg1, kg2, a_new, tau_new)
+    type(state_t), intent(in) :: s
+    real(dp), intent(in) :: dt
+    real(dp), intent(out) :: fd, kh1, kh2, kg1, kg2, a_new, tau_new
+    real(dp) :: a_half
+    fd = dt
+    kh1 = 0.5_dp*dt
+    kh2 = 0.5_dp*dt
+    kg1 = kh1
+    kg2 = kh2
+    a_new = s%t
+    tau_new = s%tau
+    if (.not. expanding(s)) return
+    tau_new = s%tau + dt
+    a_half = eds_a(s%tau + 0.5_dp*dt)
+    a_new = eds_a(tau_new)
+    kh2 = dt - kh1
+    kg1 = eds_kick(s%t, a_half)
+    kg2 = eds_kick(a_half, a_new)
+  end subroutine step_factors
+
+  !> Gravity (PM: gas and dark matter together) and the hydro forces of the current state.
+  subroutine forces(s, vel, u, dt, ierr)
+    type(state_t), intent(inout) :: s
+    real(dp), intent(in) :: vel(:, :), u(:), dt
+    integer, intent(out) :: ierr
+    ierr = 0
+    if (s%cfg%phys%gravity == 'pm') then
+      call timer_start(s%timers, PH_GRAVITY)
+      call gravity_accelerations(s%grav, s%dom, s%cfg%ndim, s%gas, s%dm, ierr)
+      call timer_stop(s%timers, PH_GRAVITY)
+      if (ierr /= 0) return
+    end if
+    if (has_gas(s)) call hydro_forces(s, vel, u, dt, ierr)
+  end subroutine forces
+
+  !> The dark matter's initial check, the EdS clock (tau, d ln a/d tau) and its checks, and
+  !> with gravity the PM mesh and the initial accelerations.
+  subroutine start_gravity_and_expansion(s, ierr)
+    type(state_t), intent(inout) :: s
+    integer, intent(out) :: ierr
+    real(dp) :: total
+    character(len=msg_len) :: text
+    ierr = 0
+    if (s%cfg%phys%hydro /= 'none' .and. s%gas%n == 0) then
+      call raise_error(ERR_INPUT, 'the scene has gas (hydro = '''//trim(s%cfg%phys%hydro)// &
+                       ''') but no gas particles were loaded', ierr)
+      return
+    end if
+    if (s%cfg%phys%dark_matter .neqv. s%dm%n > 0) then
+      call raise_error(ERR_INPUT, 'the scene''s dark_matter and the loaded dark-matter particles disagree', ierr)
+      return
+    end if
+    call check_dm(s, .true., ierr)
+    if (ierr /= 0) return
+    s%hubble_tau = 0.0_dp
+    if (expanding(s)) then
+      if (abs(s%t - s%cfg%time%a_start) > 1.0e-12_dp*s%cfg%time%a_start) then
+        write(text, '(a,es16.9,a,es16.9)') 'the initial conditions are at scale factor ', s%t, &
+          ', the scene''s &time a_start is ', s%cfg%time%a_start
+        call raise_error(ERR_INPUT, trim(text), ierr)
+        return
+      end if
+      total = 0.0_dp
+      if (s%gas%n > 0) total = total + sum(s%gas%m)
+      if (s%dm%n > 0) total = total + sum(s%dm%m)
+      if (abs(total/box_volume(s%cfg%box) - 1.0_dp) > 1.0e-9_dp) then
+        write(text, '(a,es16.9,a)') 'expansion = ''eds'': the mean total comoving density is ', &
+          total/box_volume(s%cfg%box), '; the code units of PHYSICS.md 1.6 need 1 (masses sum to 1)'
+        call raise_error(ERR_INPUT, trim(text), ierr)
+        return
+      end if
+      s%tau = eds_tau(s%t)
+      s%hubble_tau = eds_hubble_tau(s%t)
+    end if
+    if (s%cfg%phys%gravity /= 'pm') return
+    call timer_start(s%timers, PH_GRAVITY)
+    call gravity_start(s%grav, s%cfg%pm, s%cfg%ndim, s%cfg%box%size(1), s%gas%n, s%dom, ierr)
+    if (ierr == 0) call gravity_accelerations(s%grav, s%dom, s%cfg%ndim, s%gas, s%dm, ierr)
+    call timer_stop(s%timers, PH_GRAVITY)
+  end subroutine start_gravity_and_expansion
+
+  logical function expanding(s)
+    type(state_t), intent(in) :: s
+    expanding = s%cfg%phys%expansion == 'eds'
+  end function expanding
+
+  logical function has_gas(s)
+    type(state_t), intent(in) :: s
+    has_gas = s%cfg%phys%hydro /= 'none'
+  end function has_gas
 
   !> A pair list complete for kernel radii 3h: reused while it still is, else rebuilt
   !> with radii 3h (1 + skin).
@@ -131,7 +306,14 @@ contains
     integer :: lo, hi
     ierr = 0
     call timer_start(s%timers, PH_NEIGHBOURS)
-    if (.not. pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h, s%pairs)) then
+    if (aniso(s)) then            ! pairs inside either ellipsoid |G x| < 3 (1 + skin)
+      if (.not. pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h_hi, s%pairs, &
+                                     s%gas%gmap, s%gas%h_lo)) then
+        call block_range(s%dom, s%gas%n, lo, hi)
+        call build_pairs(s%cfg%box, s%gas%x, eta_max*(1.0_dp + s%cfg%neighbours%skin)*s%gas%h_hi, lo, hi, &
+                         s%pairs, ierr, s%gas%metric, eta_max*(1.0_dp + s%cfg%neighbours%skin))
+      end if
+    else if (.not. pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h, s%pairs)) then
       call block_range(s%dom, s%gas%n, lo, hi)
       call build_pairs(s%cfg%box, s%gas%x, eta_max*(1.0_dp + s%cfg%neighbours%skin)*s%gas%h, lo, hi, &
                        s%pairs, ierr)
@@ -139,21 +321,35 @@ contains
     call timer_stop(s%timers, PH_NEIGHBOURS)
   end subroutine ensure_pairs
 
-  !> Density with h predicted over dt from div v, then h from that density, then the
-  !> forces.  The pair list is checked (and if need be rebuilt) for both h.
+  !> Density with h (or the ASPH tensor) carried over dt by the flow, then h (or the
+  !> tensor's volume) from that density, the shock-tracking switch, and the forces.  The
+  !> pair list is checked (and if need be rebuilt) for both smoothing states.
   subroutine hydro_forces(s, vel, u, dt, ierr)
     type(state_t), intent(inout) :: s
     real(dp), intent(in) :: vel(:, :), u(:), dt
     integer, intent(out) :: ierr
+    integer :: i
+    type(force_options_t) :: opt
     ierr = 0
     if (dt > 0.0_dp) then
-      call predict_h(s%cfg%smoothing, s%cfg%ndim, dt, s%gas%divv, s%gas%h)
+      call timer_start(s%timers, PH_SMOOTHING)
+      if (aniso(s)) then          ! M <- E^T M E with the last velocity gradient (eq. 3.3)
+        do i = 1, s%gas%n
+          call evolve_metric(s%cfg%ndim, dt, s%gas%sigma(:, :, i), s%gas%metric(:, :, i))
+          call derive_shape(s%cfg%ndim, s%gas%metric(:, :, i), s%gas%gmap(:, :, i), s%gas%h_lo(i), &
+                            s%gas%h_hi(i), s%gas%h(i))
+        end do
+      else
+        call predict_h(s%cfg%smoothing, s%cfg%ndim, dt, s%gas%divv, s%gas%h)
+      end if
+      call timer_stop(s%timers, PH_SMOOTHING)
       call ensure_pairs(s, ierr)
       if (ierr /= 0) return
       call timer_start(s%timers, PH_DENSITY)
-      call density_sum(s%cfg%box, s%gas, s%pairs, s%dom)
-      call h_from_density(s%cfg%smoothing, s%cfg%ndim, s%gas%m, s%gas%rho, s%rho_bar_gas, s%gas%h)
+      call density_sum(s%cfg%box, s%gas, s%pairs, s%dom, aniso(s))
+      call smoothing_from_density(s)
       call timer_stop(s%timers, PH_DENSITY)
+      if (switched(s)) call update_switch(s)
     end if
     call ensure_pairs(s, ierr)
     if (ierr /= 0) return
@@ -164,9 +360,92 @@ contains
       return
     end if
     call equation_of_state(s%cfg%hydro, s%gas%rho, u, s%gas%pres, s%gas%cs)
-    call force_sum(s%cfg%box, s%gas, s%pairs, s%dom, vel, s%cfg%phys%viscosity /= 'none', s%cfg%visc)
+    opt%aniso = aniso(s)
+    opt%viscous = s%cfg%phys%viscosity /= 'none'
+    opt%switched = switched(s)
+    opt%balsara = s%cfg%visc%balsara .and. opt%viscous
+    opt%gradient = needs_gradient(s)
+    opt%moments = allocated(s%gas%psi)
+    if (opt%switched) opt%dt_cross = max(dt, s%dt)
+    if (opt%moments) s%gas%psi = 0.0_dp
+    if (opt%moments) then
+      call force_sum(s%cfg%box, s%gas, s%pairs, s%dom, vel, opt, s%cfg%visc, s%gas%psi)
+    else
+      call force_sum(s%cfg%box, s%gas, s%pairs, s%dom, vel, opt, s%cfg%visc)
+    end if
     call timer_stop(s%timers, PH_FORCES)
   end subroutine hydro_forces
+
+  !> After a density sum: SPH h from the density rule; ASPH the tensor's volume from the
+  !> density (and the optional ideal-H nudge), the limits, and the derived shapes.
+  subroutine smoothing_from_density(s)
+    type(state_t), intent(inout) :: s
+    integer :: i
+    if (.not. aniso(s)) then
+      call h_from_density(s%cfg%smoothing, s%cfg%ndim, s%gas%m, s%gas%rho, s%rho_bar_gas, s%gas%h)
+      return
+    end if
+    do i = 1, s%gas%n
+      if (allocated(s%gas%psi)) call ideal_h_blend(s%cfg%asph, s%cfg%ndim, s%gas%psi(:, :, i), s%gas%metric(:, :, i))
+      call impose_volume_and_limits(s%cfg%asph, s%cfg%ndim, s%cfg%smoothing%h_factor, s%gas%m(i), s%gas%rho(i), &
+                                    s%gas%metric(:, :, i), s%gas%gmap(:, :, i), s%gas%h_lo(i), s%gas%h_hi(i), &
+                                    s%gas%h(i))
+    end do
+  end subroutine smoothing_from_density
+
+  !> G = M^(1/2), the shortest/longest principal lengths, and h = their geometric mean.
+  subroutine update_shapes(s)
+    type(state_t), intent(inout) :: s
+    integer :: i
+    do i = 1, s%gas%n
+      call derive_shape(s%cfg%ndim, s%gas%metric(:, :, i), s%gas%gmap(:, :, i), s%gas%h_lo(i), s%gas%h_hi(i), &
+                        s%gas%h(i))
+    end do
+  end subroutine update_shapes
+
+  !> Paper I's switch (PHYSICS.md §4.1): on while the kernel would invert within the
+  !> horizon, or a pair would cross within a step; held for switch_hold steps.
+  subroutine update_switch(s)
+    type(state_t), intent(inout) :: s
+    integer :: i
+    real(dp) :: horizon
+    horizon = s%cfg%visc%switch_horizon*switch_reference_time(s)
+    do i = 1, s%gas%n
+      if (inverts_within(s%cfg%ndim, s%gas%sigma(:, :, i), horizon) .or. s%gas%approach(i) > 0.0_dp) then
+        s%gas%visc_hold(i) = s%cfg%visc%switch_hold
+        s%gas%visc_on(i) = 1.0_dp
+      else if (s%gas%visc_hold(i) > 0) then
+        s%gas%visc_hold(i) = s%gas%visc_hold(i) - 1
+        s%gas%visc_on(i) = 1.0_dp
+      else
+        s%gas%visc_on(i) = 0.0_dp
+      end if
+    end do
+  end subroutine update_switch
+
+  !> t_ref of the switch's horizon in a static box: switch_time if given, else 10 t_end,
+  !> so that at the default switch_horizon = 0.1 a kernel fires when it would invert
+  !> within the run's duration.  (With expansion t_ref is the Hubble time.)
+  real(dp) function switch_reference_time(s) result(t_ref)
+    type(state_t), intent(in) :: s
+    t_ref = s%cfg%visc%switch_time
+    if (t_ref <= 0.0_dp) t_ref = 10.0_dp*s%cfg%time%t_end
+  end function switch_reference_time
+
+  logical function aniso(s)
+    type(state_t), intent(in) :: s
+    aniso = s%cfg%phys%hydro == 'asph'
+  end function aniso
+
+  logical function switched(s)
+    type(state_t), intent(in) :: s
+    switched = s%cfg%phys%viscosity == 'shock_tracking'
+  end function switched
+
+  logical function needs_gradient(s)
+    type(state_t), intent(in) :: s
+    needs_gradient = aniso(s) .or. switched(s) .or. (s%cfg%visc%balsara .and. s%cfg%phys%viscosity /= 'none')
+  end function needs_gradient
 
   subroutine report_bad_energy(s, u, ierr)
     type(state_t), intent(in) :: s
@@ -183,12 +462,18 @@ contains
   end subroutine report_bad_energy
 
   !> The global step: min over gas of the Courant step (with the viscous signal speed)
-  !> and the force step (PHYSICS.md §1.5).
+  !> and the force step, over dark matter of the force step with the PM cell size, and
+  !> the expansion step Delta ln a <= dlna_max (PHYSICS.md §1.5).  With expansion the
+  !> step is in tau and the forces are |dp/dtau| = |A + a g~|.
   real(dp) function compute_timestep(s) result(dt)
     type(state_t), intent(inout) :: s
     integer :: i
-    real(dp) :: signal, amag, alpha, beta, dt_i
+    real(dp) :: signal, amag, alpha, beta, dt_i, h, rate, a
+    logical :: gravity
     call timer_start(s%timers, PH_TIMESTEP)
+    gravity = s%cfg%phys%gravity == 'pm'
+    a = 1.0_dp
+    if (expanding(s)) a = s%t
     alpha = 0.0_dp
     beta = 0.0_dp
     if (s%cfg%phys%viscosity /= 'none') then
@@ -197,12 +482,29 @@ contains
     end if
     dt = huge(1.0_dp)
     do i = 1, s%gas%n
+      h = s%gas%h(i)
+      if (aniso(s)) h = s%gas%h_lo(i)      ! the shortest axis sets the step
       signal = s%gas%cs(i) + 1.2_dp*(alpha*s%gas%cs(i) + beta*s%gas%mu_max(i))
-      dt_i = s%cfg%time%cfl*s%gas%h(i)/signal
-      amag = sqrt(sum(s%gas%acc(:, i)**2))
-      if (amag > 0.0_dp) dt_i = min(dt_i, s%cfg%time%force_coeff*sqrt(s%gas%h(i)/amag))
+      dt_i = s%cfg%time%cfl*h/signal
+      if (gravity) then
+        amag = sqrt(sum((s%gas%acc(:, i) + a*s%grav%gas_acc(:, i))**2))
+      else
+        amag = sqrt(sum(s%gas%acc(:, i)**2))
+      end if
+      if (amag > 0.0_dp) dt_i = min(dt_i, s%cfg%time%force_coeff*sqrt(h/amag))
+      if (aniso(s)) then                  ! no axis changes by more than ~C_H per step
+        rate = max_strain_rate(s%cfg%ndim, s%gas%sigma(:, :, i))
+        if (rate > 0.0_dp) dt_i = min(dt_i, s%cfg%asph%tensor_coeff/rate)
+      end if
       dt = min(dt, dt_i)
     end do
+    if (gravity) then
+      do i = 1, s%dm%n
+        amag = a*sqrt(sum(s%dm%acc(:, i)**2))
+        if (amag > 0.0_dp) dt = min(dt, s%cfg%time%force_coeff*sqrt(s%grav%cell/amag))
+      end do
+    end if
+    if (expanding(s)) dt = min(dt, s%cfg%cosmo%dlna_max/s%hubble_tau)
     dt = min_across(s%dom, dt)
     call timer_stop(s%timers, PH_TIMESTEP)
   end function compute_timestep

@@ -17,6 +17,7 @@ module asph_neighbours
   use asph_kinds, only: dp, max_dim, msg_len
   use asph_box, only: box_t, min_image
   use asph_errors, only: ERR_INPUT, ERR_STATE, raise_error
+  use asph_matrix, only: inverse
   implicit none
   private
   public :: pairs_t, neighbour_params_t, read_neighbours_nml, write_neighbours_nml, &
@@ -36,6 +37,8 @@ module asph_neighbours
     integer :: candidates = 0           !< distance tests of the last build (cost measure)
     real(dp), allocatable :: x_build(:, :)  !< positions at the build
     real(dp), allocatable :: r_build(:)     !< search radii of the build
+    real(dp), allocatable :: m_build(:, :, :) !< ASPH: metrics of the build
+    real(dp) :: eta_build = 0.0_dp            !< ASPH: eta_cut of the build
   end type pairs_t
 
 contains
@@ -76,46 +79,90 @@ contains
   end subroutine write_neighbours_nml
 
   !> May the list be used for kernel radii `cut` at positions x?  Counts the reuse.
-  logical function pairs_still_complete(box, p, x, cut, pairs) result(ok)
+  !> ASPH (`gmap`, `h_lo` given, list built with metrics): a pair left out had
+  !> |G_k,b x_b| >= eta_b for both particles k at the build; now |G_k x| >= eta_b / c_k
+  !> - 2 d_max / h_lo,k with c_k = |G_k,b G_k^-1| (the shape change), which must stay
+  !> >= eta_max = 3 for every particle.
+  logical function pairs_still_complete(box, p, x, cut, pairs, gmap, h_lo) result(ok)
     type(box_t), intent(in) :: box
     type(neighbour_params_t), intent(in) :: p
     real(dp), intent(in) :: x(:, :), cut(:)
     type(pairs_t), intent(inout) :: pairs
-    integer :: i
-    real(dp) :: dx(max_dim), d2max
+    real(dp), intent(in), optional :: gmap(:, :, :), h_lo(:)
+    integer :: i, nd
+    real(dp) :: dx(max_dim), d2max, hinv(max_dim, max_dim), a(max_dim, max_dim), c2
+    logical :: inv_ok
     ok = .false.
     if (.not. allocated(pairs%r_build)) return
     if (size(pairs%r_build) /= size(cut) .or. pairs%reuses >= p%max_reuse) return
+    if (present(gmap) .neqv. allocated(pairs%m_build)) return
     d2max = 0.0_dp
     do i = 1, size(cut)
       call min_image(box, x(:, i), pairs%x_build(:, i), dx)
       d2max = max(d2max, sum(dx(1:box%ndim)**2))
     end do
-    ok = all(cut + 2.0_dp*sqrt(d2max) <= pairs%r_build)
+    if (present(gmap) .and. present(h_lo)) then
+      nd = box%ndim
+      ok = .true.
+      do i = 1, size(cut)
+        call inverse(nd, gmap(:, :, i), hinv(1:nd, 1:nd), inv_ok, 0.0_dp)
+        a(1:nd, 1:nd) = matmul(hinv(1:nd, 1:nd), matmul(pairs%m_build(:, :, i), hinv(1:nd, 1:nd)))
+        c2 = largest_eigenvalue(nd, a(1:nd, 1:nd))
+        if (.not. inv_ok .or. pairs%eta_build/sqrt(c2) - 2.0_dp*sqrt(d2max)/h_lo(i) < 3.0_dp) then
+          ok = .false.
+          exit
+        end if
+      end do
+    else
+      ok = all(cut + 2.0_dp*sqrt(d2max) <= pairs%r_build)
+    end if
     if (ok) then
       pairs%reuses = pairs%reuses + 1
       pairs%total_reuses = pairs%total_reuses + 1
     end if
   end function pairs_still_complete
 
-  subroutine build_pairs(box, x, radius, i_lo, i_hi, pairs, ierr)
+  !> With `metric` (ASPH) a pair is listed when |G_i x_ij| < eta_cut or |G_j x_ij| < eta_cut
+  !> (either ellipsoid, |G x|^2 = x^T M x) and `radius` only sizes the cells; particle i
+  !> scans the box of half-widths eta_cut sqrt((M_i^-1)_dd) around it (§3.1).
+  subroutine build_pairs(box, x, radius, i_lo, i_hi, pairs, ierr, metric, eta_cut)
     type(box_t), intent(in) :: box
     real(dp), intent(in) :: x(:, :)        !< positions (ndim, n)
     real(dp), intent(in) :: radius(:)      !< search radius of each particle
     integer, intent(in) :: i_lo, i_hi      !< particles whose pairs this rank lists
     type(pairs_t), intent(inout) :: pairs
     integer, intent(out) :: ierr
+    real(dp), intent(in), optional :: metric(:, :, :)  !< ASPH metrics (ndim, ndim, n)
+    real(dp), intent(in), optional :: eta_cut          !< the ellipsoids' size in eta space
 
     integer :: n, ndim, d, i, j, k, c, ncell, a1, a2, a3, jj, reach
     integer :: nc(max_dim), ci(max_dim), lo(max_dim), hi(max_dim), cc(max_dim)
     real(dp) :: rmax, rmin, side, cell(max_dim), dx(max_dim), r2, ri2, frac(max_dim), gap2(3)
-    logical :: whole(max_dim)
+    logical :: whole(max_dim), ellip
     integer, allocatable :: cell_of(:), start(:), order(:), fill(:)
+    real(dp), allocatable :: ext(:, :)
+    real(dp) :: minv(max_dim, max_dim), cut2, q2i, q2j
+    logical :: ok
     character(len=200) :: text
 
     ierr = 0
     n = size(x, 2)
     ndim = box%ndim
+    ellip = present(metric) .and. present(eta_cut)
+    allocate(ext(ndim, n))
+    if (ellip) then                 ! half-widths of each ellipsoid's bounding box
+      cut2 = eta_cut*eta_cut
+      do i = 1, n
+        call inverse(ndim, metric(:, :, i), minv(1:ndim, 1:ndim), ok, 0.0_dp)
+        do d = 1, ndim
+          ext(d, i) = eta_cut*sqrt(max(minv(d, d), 0.0_dp))
+        end do
+      end do
+    else
+      do d = 1, ndim
+        ext(d, :) = radius
+      end do
+    end if
     rmax = maxval(radius)
     rmin = minval(radius)
     if (.not. (rmin > 0.0_dp) .or. .not. (rmax < huge(1.0_dp))) then
@@ -123,8 +170,8 @@ contains
       return
     end if
     do d = 1, ndim
-      if (box%periodic .and. rmax >= 0.5_dp*box%size(d)) then
-        write(text, '(a,es10.3,a,i0,a,es10.3,a)') 'the kernel radius 3h = ', rmax, &
+      if (box%periodic .and. maxval(ext(d, :)) >= 0.5_dp*box%size(d)) then
+        write(text, '(a,es10.3,a,i0,a,es10.3,a)') 'the kernel radius 3h = ', maxval(ext(d, :)), &
           ' reaches half the periodic box along axis ', d, ' (size ', box%size(d), &
           '): too few particles for the kernel'
         call raise_error(ERR_INPUT, trim(text), ierr)
@@ -183,7 +230,7 @@ contains
         if (d > ndim) cycle
         ci(d) = min(max(int(x(d, i)/cell(d)), 0), nc(d) - 1)
         frac(d) = x(d, i) - ci(d)*cell(d)
-        reach = ceiling(radius(i)/cell(d))
+        reach = ceiling(ext(d, i)/cell(d))
         whole(d) = box%periodic .and. 2*reach + 1 >= nc(d)
         if (whole(d)) then
           lo(d) = 0                      ! the whole axis, each cell once
@@ -198,14 +245,31 @@ contains
         end if
       end do
       ! cells wholly farther than r_i are skipped (gap2: squared distance to the cell)
+      ! (ellipsoids: cells beyond the bounding box along any axis are skipped)
       do a3 = lo(3), hi(3)
         gap2(3) = axis_gap2(a3 - ci(3), frac(3), cell(3), whole(3))
+        if (ellip) then
+          if (ndim == 3) then
+            if (gap2(3) >= ext(3, i)**2) cycle
+          end if
+          gap2(3) = 0.0_dp
+        end if
         if (gap2(3) >= ri2) cycle
         do a2 = lo(2), hi(2)
           gap2(2) = gap2(3) + axis_gap2(a2 - ci(2), frac(2), cell(2), whole(2))
+          if (ellip) then
+            if (ndim >= 2) then
+              if (gap2(2) >= ext(2, i)**2) cycle
+            end if
+            gap2(2) = 0.0_dp
+          end if
           if (gap2(2) >= ri2) cycle
           do a1 = lo(1), hi(1)
             gap2(1) = gap2(2) + axis_gap2(a1 - ci(1), frac(1), cell(1), whole(1))
+            if (ellip) then
+              if (gap2(1) >= ext(1, i)**2) cycle
+              gap2(1) = 0.0_dp
+            end if
             if (gap2(1) >= ri2) cycle
             cc = [modulo(a1, nc(1)), modulo(a2, nc(2)), modulo(a3, nc(3))]
             c = cell_index(cc, nc)
@@ -218,8 +282,15 @@ contains
               do k = 1, ndim
                 r2 = r2 + dx(k)*dx(k)
               end do
-              if (r2 >= ri2) cycle
-              if (r2 < radius(j)*radius(j) .and. j < i) cycle   ! j lists it
+              if (ellip) then
+                q2i = quad_form(ndim, metric(:, :, i), dx)
+                if (q2i >= cut2) cycle
+                q2j = quad_form(ndim, metric(:, :, j), dx)
+                if (q2j < cut2 .and. j < i) cycle               ! j lists it
+              else
+                if (r2 >= ri2) cycle
+                if (r2 < radius(j)*radius(j) .and. j < i) cycle   ! j lists it
+              end if
               call push(pairs, i, j)
             end do
           end do
@@ -230,6 +301,12 @@ contains
     pairs%reuses = 0
     pairs%x_build = x
     pairs%r_build = radius
+    if (ellip) then
+      pairs%m_build = metric
+      pairs%eta_build = eta_cut
+    else if (allocated(pairs%m_build)) then
+      deallocate(pairs%m_build)
+    end if
   end subroutine build_pairs
 
   !> Squared distance along one axis from a point (at `frac` inside its cell) to the cell
@@ -272,6 +349,27 @@ contains
     end do
     r = sample(max(1, min(k, nint(q*k))))
   end function percentile_radius
+
+  real(dp) function largest_eigenvalue(n, a) result(lmax)
+    use asph_matrix, only: sym_eigen
+    integer, intent(in) :: n
+    real(dp), intent(in) :: a(n, n)
+    real(dp) :: lam(n), vec(n, n)
+    call sym_eigen(n, 0.5_dp*(a + transpose(a)), lam, vec)
+    lmax = lam(n)
+  end function largest_eigenvalue
+
+  pure real(dp) function quad_form(ndim, m, x)
+    integer, intent(in) :: ndim
+    real(dp), intent(in) :: m(:, :), x(:)
+    integer :: a, b
+    quad_form = 0.0_dp
+    do b = 1, ndim
+      do a = 1, ndim
+        quad_form = quad_form + x(a)*m(a, b)*x(b)
+      end do
+    end do
+  end function quad_form
 
   integer pure function cell_index(ci, nc)
     integer, intent(in) :: ci(max_dim), nc(max_dim)

@@ -46,23 +46,18 @@ contains
     phys%gravity = lower_case(gravity)
     phys%expansion = lower_case(expansion)
     phys%dark_matter = dark_matter
-    call check_choice('hydro', phys%hydro, [character(len=name_len) :: 'sph', 'none'], &
-                      [character(len=name_len) :: 'asph'], ierr)
+    call check_choice('hydro', phys%hydro, [character(len=name_len) :: 'sph', 'asph', 'none'], &
+                      [character(len=name_len) ::], ierr)
     if (ierr /= 0) return
-    call check_choice('viscosity', phys%viscosity, [character(len=name_len) :: 'monaghan', 'none'], &
-                      [character(len=name_len) :: 'shock_tracking'], ierr)
+    call check_choice('viscosity', phys%viscosity, [character(len=name_len) :: 'monaghan', 'shock_tracking', &
+                      'none'], [character(len=name_len) ::], ierr)
     if (ierr /= 0) return
-    call check_choice('gravity', phys%gravity, [character(len=name_len) :: 'none'], &
-                      [character(len=name_len) :: 'pm'], ierr)
+    call check_choice('gravity', phys%gravity, [character(len=name_len) :: 'pm', 'none'], &
+                      [character(len=name_len) ::], ierr)
     if (ierr /= 0) return
-    call check_choice('expansion', phys%expansion, [character(len=name_len) :: 'none'], &
-                      [character(len=name_len) :: 'eds'], ierr)
+    call check_choice('expansion', phys%expansion, [character(len=name_len) :: 'eds', 'none'], &
+                      [character(len=name_len) ::], ierr)
     if (ierr /= 0) return
-    if (phys%dark_matter) then
-      call raise_error(ERR_UNAVAILABLE, 'scene group &physics: dark_matter = .true. is not available yet'// &
-                       ' (it arrives with PM gravity)', ierr)
-      return
-    end if
     if (phys%hydro == 'none' .and. .not. phys%dark_matter) then
       call raise_error(ERR_INPUT, 'scene group &physics: hydro = ''none'' and no dark matter: nothing to simulate', ierr)
       return

@@ -27,7 +27,7 @@ module asph_pm
   use, intrinsic :: iso_c_binding
   use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
   use mpi_f08
-  use asph_kinds, only: dp, i8
+  use asph_kinds, only: dp, i8, msg_len
   use asph_errors, only: ERR_INPUT, ERR_STATE, ERR_INTERNAL, raise_error
   use asph_domain, only: domain_t
   implicit none
@@ -35,7 +35,14 @@ module asph_pm
   include 'fftw3-mpi.f03'
 
   public :: pm_t, pm_create, pm_destroy, pm_accelerations, pm_density, pm_gather_mesh, &
-            pm_timers_reset, pm_mesh_size
+            pm_timers_reset, pm_mesh_size, pm_time_transforms
+  public :: pm_params_t, read_pm_nml, write_pm_nml
+
+  !> The scene's namelist group `&pm` (read only when gravity = 'pm').
+  type :: pm_params_t
+    integer :: n_mesh = 64          !< mesh points per dimension
+    integer :: gradient_order = 4   !< finite-difference gradient: 4 or 2 points
+  end type pm_params_t
 
   !> Timed phases (seconds per rank, accumulated until pm_timers_reset).
   integer, parameter, public :: pm_n_phases = 5
@@ -47,6 +54,7 @@ module asph_pm
   integer, parameter, public :: PM_MESH_DENSITY = 1, PM_MESH_POTENTIAL = 2
 
   real(dp), parameter :: four_pi_g = 1.5_dp   !< code units, PHYSICS.md §1.6
+  integer, parameter :: blk = 256              !< particles per block of the CIC loops
 
   logical, save :: fftw_mpi_ready = .false.
 
@@ -73,7 +81,7 @@ module asph_pm
     real(c_double), pointer, contiguous :: r(:, :, :) => null()              !< (n1pad, nax2, nloc)
     complex(c_double_complex), pointer, contiguous :: c(:, :, :) => null()   !< (n/2+1, nax2, nloc)
     real(dp), allocatable :: phi(:, :, :)      !< potential (n, nax2, 1-ng:nloc+ng)
-    real(dp), allocatable :: accm(:, :, :, :)  !< (ndim+1, n, nax2, nloc): -grad phi, then phi
+    real(dp), allocatable :: accm(:, :, :, :)  !< (ndim, n, nax2, nloc): -grad phi on the mesh
     real(dp), allocatable :: s2(:)             !< sin^2(pi j/n), j = 0..n-1
     integer, allocatable :: ip1(:), im1(:), ip2(:), im2(:)   !< periodic neighbours, 1-based
     ! ghost-plane exchange of the potential along axis 3 (precomputed in pm_create)
@@ -88,6 +96,79 @@ module asph_pm
   end type pm_t
 
 contains
+
+  subroutine read_pm_nml(unit, p, ierr)
+    integer, intent(in) :: unit
+    type(pm_params_t), intent(inout) :: p
+    integer, intent(out) :: ierr
+    integer :: n_mesh, gradient_order, ios
+    character(len=msg_len) :: iom
+    namelist /pm/ n_mesh, gradient_order
+    n_mesh = p%n_mesh
+    gradient_order = p%gradient_order
+    ierr = 0
+    rewind(unit)
+    read(unit, nml=pm, iostat=ios, iomsg=iom)
+    if (ios > 0) then
+      call raise_error(ERR_INPUT, 'scene group &pm: '//trim(iom), ierr)
+      return
+    end if
+    if (n_mesh < 4 .or. n_mesh > 32768) then
+      call raise_error(ERR_INPUT, 'scene group &pm: n_mesh must lie in [4, 32768]', ierr)
+      return
+    end if
+    if (gradient_order /= 2 .and. gradient_order /= 4) then
+      call raise_error(ERR_INPUT, 'scene group &pm: gradient_order must be 2 or 4', ierr)
+      return
+    end if
+    p = pm_params_t(n_mesh, gradient_order)
+  end subroutine read_pm_nml
+
+  subroutine write_pm_nml(unit, p)
+    integer, intent(in) :: unit
+    type(pm_params_t), intent(in) :: p
+    integer :: n_mesh, gradient_order
+    namelist /pm/ n_mesh, gradient_order
+    n_mesh = p%n_mesh
+    gradient_order = p%gradient_order
+    write(unit, nml=pm)
+  end subroutine write_pm_nml
+
+  !> Seconds per forward + backward transform pair of this solver's plans (the bare
+  !> FFTW cost the benchmark compares the whole force with), the minimum over nrep
+  !> repetitions, maximum over ranks.  Transforms the mesh buffer's current content (after
+  !> a force computation: the potential), rescaled between repetitions.  Collective.
+  subroutine pm_time_transforms(pm, nrep, seconds, ierr)
+    type(pm_t), intent(inout) :: pm
+    integer, intent(in) :: nrep
+    real(dp), intent(out) :: seconds
+    integer, intent(out) :: ierr
+    real(dp) :: t0, best
+    integer :: k, e
+    ierr = 0
+    seconds = 0.0_dp
+    if (.not. pm%ready) then
+      call raise_error(ERR_STATE, 'pm_time_transforms: the PM solver has not been created', ierr)
+      return
+    end if
+    best = huge(1.0_dp)
+    do k = 1, max(1, nrep)
+      pm%r = pm%r*(1.0_dp/real(pm%n, dp)**pm%ndim)   ! the mesh's own data, kept finite
+      call MPI_Barrier(pm%comm, e)
+      t0 = MPI_Wtime()
+      if (pm%distributed) then
+        call fftw_mpi_execute_dft_r2c(pm%plan_fwd, pm%r, pm%c)
+        call fftw_mpi_execute_dft_c2r(pm%plan_bwd, pm%c, pm%r)
+      else
+        call fftw_execute_dft_r2c(pm%plan_fwd, pm%r, pm%c)
+        call fftw_execute_dft_c2r(pm%plan_bwd, pm%c, pm%r)
+      end if
+      best = min(best, MPI_Wtime() - t0)
+    end do
+    call MPI_Allreduce(best, seconds, 1, MPI_DOUBLE_PRECISION, MPI_MAX, pm%comm, e)
+    pm%density_valid = .false.
+    pm%potential_valid = .false.
+  end subroutine pm_time_transforms
 
   !> Set up the mesh, the FFTW plans and the slab layout.  Collective over dom%comm.
   !> gradient_order: 4 (default) or 2.
@@ -250,7 +331,7 @@ contains
       pm%im2(j) = modulo(j - 3, n_mesh) + 1
     end do
     allocate(pm%phi(pm%nax(1), pm%nax(2), 1 - pm%ng:pm%nloc + pm%ng))
-    allocate(pm%accm(ndim + 1, pm%nax(1), pm%nax(2), pm%nloc))
+    allocate(pm%accm(ndim, pm%nax(1), pm%nax(2), pm%nloc))
     pm%phi = 0.0_dp
     pm%accm = 0.0_dp
     call build_ghost_plan(pm)
@@ -334,16 +415,13 @@ contains
       call deposit(pm, xr, mr)
       call solve(pm)
       allocate(vr(nv, size(mr)))
-      call interpolate(pm, xr, vr)
+      call interpolate(pm, xr, vr(1:pm%ndim, :), vr(nv, :))
       call route_back(pm, vr, scnt, rcnt, sidx, acc, pot)
     else
       call deposit(pm, x, m)
       if (pm%nranks > 1) call sum_density(pm)
       call solve(pm)
-      allocate(vr(nv, np))
-      call interpolate(pm, x, vr)
-      acc = vr(1:pm%ndim, :)
-      if (present(pot)) pot = vr(nv, :)
+      call interpolate(pm, x, acc, pot)    ! straight into the caller's arrays
     end if
   end subroutine pm_accelerations
 
@@ -472,31 +550,71 @@ contains
     end if
   end subroutine check_input
 
-  !> Cell of a coordinate: s = x/Delta, i0 = floor(s) mod N (0-based), f = s - floor(s).
-  !> The single definition used by the routing and by both CIC kernels (they must agree).
+  !> Cell of a coordinate: s = x/Delta (as x (1/Delta)), i0 = floor(s) mod N (0-based),
+  !> f = s - floor(s).  The single definition used by the routing and by both CIC kernels
+  !> (they must agree).  Small enough to be inlined; the rare periodic wrap is out of line.
   pure subroutine cell_of(pm, xd, i0, f)
     type(pm_t), intent(in) :: pm
     real(dp), intent(in) :: xd
     integer, intent(out) :: i0
     real(dp), intent(out) :: f
     real(dp) :: s, fl
-    s = xd/pm%delta
-    fl = floor(s)
+    s = xd*pm%inv_delta
+    fl = aint(s)
+    if (fl > s) fl = fl - 1.0_dp          ! floor in real arithmetic (no integer overflow)
     f = s - fl
     if (fl >= 0.0_dp .and. fl < pm%rn) then
       i0 = int(fl)
-    else                                   ! outside [0, L): periodic image (|x| <= 1e12 L)
-      i0 = int(modulo(fl, pm%rn))
-      if (i0 >= pm%n .or. i0 < 0) i0 = 0   ! guard against modulo rounding
+    else
+      call wrap_cell(pm, fl, i0)
     end if
   end subroutine cell_of
+
+  !> Outside [0, L): the periodic image of cell fl (|x| <= 1e12 L).
+  pure subroutine wrap_cell(pm, fl, i0)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: fl
+    integer, intent(out) :: i0
+    i0 = int(modulo(fl, pm%rn))
+    if (i0 >= pm%n .or. i0 < 0) i0 = 0    ! guard against modulo rounding
+  end subroutine wrap_cell
+
+  !> cell_of for the particles p0 .. p0+nb-1 of x, dimension by dimension: the same
+  !> numbers, in a loop the compiler can vectorise (the rare wrap is redone by cell_of).
+  subroutine block_cells(pm, x, p0, nb, ic, fc)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: x(:, :)
+    integer, intent(in) :: p0, nb
+    integer, intent(out) :: ic(blk, 3)
+    real(dp), intent(out) :: fc(blk, 3)
+    real(dp) :: s, fl, top
+    integer :: d, q
+    logical :: outside
+    top = pm%rn - 1.0_dp
+    do d = 1, pm%ndim
+      outside = .false.
+      do q = 1, nb
+        s = x(d, p0 + q - 1)*pm%inv_delta
+        fl = aint(s)
+        if (fl > s) fl = fl - 1.0_dp
+        fc(q, d) = s - fl
+        outside = outside .or. fl < 0.0_dp .or. fl > top
+        ic(q, d) = int(min(max(fl, 0.0_dp), top))
+      end do
+      if (outside) then
+        do q = 1, nb
+          call cell_of(pm, x(d, p0 + q - 1), ic(q, d), fc(q, d))
+        end do
+      end if
+    end do
+  end subroutine block_cells
 
   !> CIC density rho~ = sum m w / Delta^ndim into this rank's planes (axis 3; all in 1D).
   subroutine deposit(pm, x, m)
     type(pm_t), intent(inout) :: pm
     real(dp), intent(in) :: x(:, :), m(:)
-    integer :: p, i0, i1, j0, j1, k0, k1, kl0, kl1, n
-    real(dp) :: fx, fy, fz, gx, gy, gz, wm, inv_vol, t0
+    integer :: p, p0, q, nb, ic(blk, 3), i0, i1, j0, j1, k0, k1, kl0, kl1, n
+    real(dp) :: fc(blk, 3), fx, fy, fz, gx, gy, gz, wm, inv_vol, t0
     t0 = MPI_Wtime()
     pm%density_valid = .false.
     pm%r = 0.0_dp
@@ -505,65 +623,86 @@ contains
     associate (r => pm%r)
       select case (pm%ndim)
       case (1)
-        do p = 1, size(m)
-          call cell_of(pm, x(1, p), i0, fx)
-          i1 = i0 + 1
-          if (i1 == n) i1 = 0
-          wm = m(p)*inv_vol
-          r(i0 + 1, 1, 1) = r(i0 + 1, 1, 1) + (1.0_dp - fx)*wm
-          r(i1 + 1, 1, 1) = r(i1 + 1, 1, 1) + fx*wm
+        do p0 = 1, size(m), blk
+          nb = min(blk, size(m) - p0 + 1)
+          call block_cells(pm, x, p0, nb, ic, fc)
+          do q = 1, nb
+            p = p0 + q - 1
+            i0 = ic(q, 1)
+            fx = fc(q, 1)
+            i1 = i0 + 1
+            if (i1 == n) i1 = 0
+            wm = m(p)*inv_vol
+            r(i0 + 1, 1, 1) = r(i0 + 1, 1, 1) + (1.0_dp - fx)*wm
+            r(i1 + 1, 1, 1) = r(i1 + 1, 1, 1) + fx*wm
+          end do
         end do
       case (2)
-        do p = 1, size(m)
-          call cell_of(pm, x(1, p), i0, fx)
-          call cell_of(pm, x(2, p), k0, fz)
-          i1 = i0 + 1
-          if (i1 == n) i1 = 0
-          k1 = k0 + 1
-          if (k1 == n) k1 = 0
-          kl0 = k0 - pm%start + 1
-          kl1 = k1 - pm%start + 1
-          wm = m(p)*inv_vol
-          gx = 1.0_dp - fx
-          gz = 1.0_dp - fz
-          if (kl0 >= 1 .and. kl0 <= pm%nloc) then
-            r(i0 + 1, 1, kl0) = r(i0 + 1, 1, kl0) + gx*gz*wm
-            r(i1 + 1, 1, kl0) = r(i1 + 1, 1, kl0) + fx*gz*wm
-          end if
-          if (kl1 >= 1 .and. kl1 <= pm%nloc) then
-            r(i0 + 1, 1, kl1) = r(i0 + 1, 1, kl1) + gx*fz*wm
-            r(i1 + 1, 1, kl1) = r(i1 + 1, 1, kl1) + fx*fz*wm
-          end if
+        do p0 = 1, size(m), blk
+          nb = min(blk, size(m) - p0 + 1)
+          call block_cells(pm, x, p0, nb, ic, fc)
+          do q = 1, nb
+            p = p0 + q - 1
+            i0 = ic(q, 1)
+            fx = fc(q, 1)
+            k0 = ic(q, 2)
+            fz = fc(q, 2)
+            i1 = i0 + 1
+            if (i1 == n) i1 = 0
+            k1 = k0 + 1
+            if (k1 == n) k1 = 0
+            kl0 = k0 - pm%start + 1
+            kl1 = k1 - pm%start + 1
+            wm = m(p)*inv_vol
+            gx = 1.0_dp - fx
+            gz = 1.0_dp - fz
+            if (kl0 >= 1 .and. kl0 <= pm%nloc) then
+              r(i0 + 1, 1, kl0) = r(i0 + 1, 1, kl0) + gx*gz*wm
+              r(i1 + 1, 1, kl0) = r(i1 + 1, 1, kl0) + fx*gz*wm
+            end if
+            if (kl1 >= 1 .and. kl1 <= pm%nloc) then
+              r(i0 + 1, 1, kl1) = r(i0 + 1, 1, kl1) + gx*fz*wm
+              r(i1 + 1, 1, kl1) = r(i1 + 1, 1, kl1) + fx*fz*wm
+            end if
+          end do
         end do
       case default
-        do p = 1, size(m)
-          call cell_of(pm, x(1, p), i0, fx)
-          call cell_of(pm, x(2, p), j0, fy)
-          call cell_of(pm, x(3, p), k0, fz)
-          i1 = i0 + 1
-          if (i1 == n) i1 = 0
-          j1 = j0 + 1
-          if (j1 == n) j1 = 0
-          k1 = k0 + 1
-          if (k1 == n) k1 = 0
-          kl0 = k0 - pm%start + 1
-          kl1 = k1 - pm%start + 1
-          wm = m(p)*inv_vol
-          gx = 1.0_dp - fx
-          gy = 1.0_dp - fy
-          gz = 1.0_dp - fz
-          if (kl0 >= 1 .and. kl0 <= pm%nloc) then
-            r(i0 + 1, j0 + 1, kl0) = r(i0 + 1, j0 + 1, kl0) + gx*gy*gz*wm
-            r(i1 + 1, j0 + 1, kl0) = r(i1 + 1, j0 + 1, kl0) + fx*gy*gz*wm
-            r(i0 + 1, j1 + 1, kl0) = r(i0 + 1, j1 + 1, kl0) + gx*fy*gz*wm
-            r(i1 + 1, j1 + 1, kl0) = r(i1 + 1, j1 + 1, kl0) + fx*fy*gz*wm
-          end if
-          if (kl1 >= 1 .and. kl1 <= pm%nloc) then
-            r(i0 + 1, j0 + 1, kl1) = r(i0 + 1, j0 + 1, kl1) + gx*gy*fz*wm
-            r(i1 + 1, j0 + 1, kl1) = r(i1 + 1, j0 + 1, kl1) + fx*gy*fz*wm
-            r(i0 + 1, j1 + 1, kl1) = r(i0 + 1, j1 + 1, kl1) + gx*fy*fz*wm
-            r(i1 + 1, j1 + 1, kl1) = r(i1 + 1, j1 + 1, kl1) + fx*fy*fz*wm
-          end if
+        do p0 = 1, size(m), blk
+          nb = min(blk, size(m) - p0 + 1)
+          call block_cells(pm, x, p0, nb, ic, fc)
+          do q = 1, nb
+            p = p0 + q - 1
+            i0 = ic(q, 1)
+            fx = fc(q, 1)
+            j0 = ic(q, 2)
+            fy = fc(q, 2)
+            k0 = ic(q, 3)
+            fz = fc(q, 3)
+            i1 = i0 + 1
+            if (i1 == n) i1 = 0
+            j1 = j0 + 1
+            if (j1 == n) j1 = 0
+            k1 = k0 + 1
+            if (k1 == n) k1 = 0
+            kl0 = k0 - pm%start + 1
+            kl1 = k1 - pm%start + 1
+            wm = m(p)*inv_vol
+            gx = 1.0_dp - fx
+            gy = 1.0_dp - fy
+            gz = 1.0_dp - fz
+            if (kl0 >= 1 .and. kl0 <= pm%nloc) then
+              r(i0 + 1, j0 + 1, kl0) = r(i0 + 1, j0 + 1, kl0) + gx*gy*gz*wm
+              r(i1 + 1, j0 + 1, kl0) = r(i1 + 1, j0 + 1, kl0) + fx*gy*gz*wm
+              r(i0 + 1, j1 + 1, kl0) = r(i0 + 1, j1 + 1, kl0) + gx*fy*gz*wm
+              r(i1 + 1, j1 + 1, kl0) = r(i1 + 1, j1 + 1, kl0) + fx*fy*gz*wm
+            end if
+            if (kl1 >= 1 .and. kl1 <= pm%nloc) then
+              r(i0 + 1, j0 + 1, kl1) = r(i0 + 1, j0 + 1, kl1) + gx*gy*fz*wm
+              r(i1 + 1, j0 + 1, kl1) = r(i1 + 1, j0 + 1, kl1) + fx*gy*fz*wm
+              r(i0 + 1, j1 + 1, kl1) = r(i0 + 1, j1 + 1, kl1) + gx*fy*fz*wm
+              r(i1 + 1, j1 + 1, kl1) = r(i1 + 1, j1 + 1, kl1) + fx*fy*fz*wm
+            end if
+          end do
         end do
       end select
     end associate
@@ -583,7 +722,7 @@ contains
   !> Density in pm%r -> potential in pm%phi (with ghost planes) -> acceleration in pm%accm.
   subroutine solve(pm)
     type(pm_t), intent(inout) :: pm
-    real(dp) :: t0, norm, s3, s23, ssum, inv
+    real(dp) :: t0, norm, s3, s23
     integer :: i, j, k, nh
     logical :: three_d
 
@@ -606,14 +745,13 @@ contains
       do j = 1, pm%nax(2)
         s23 = s3
         if (three_d) s23 = s23 + pm%s2(j - 1)
-        do i = 1, nh
-          ssum = pm%s2(i - 1) + s23
-          if (ssum > 0.0_dp) then
-            inv = norm/ssum
-            pm%c(i, j, k) = pm%c(i, j, k)*inv
-          else
-            pm%c(i, j, k) = (0.0_dp, 0.0_dp)     ! k = 0: mean subtraction
-          end if
+        if (s23 > 0.0_dp) then
+          pm%c(1, j, k) = pm%c(1, j, k)*(norm/s23)
+        else
+          pm%c(1, j, k) = (0.0_dp, 0.0_dp)     ! k = 0: mean subtraction
+        end if
+        do i = 2, nh                           ! sin^2 > 0: no zero divisor
+          pm%c(i, j, k) = pm%c(i, j, k)*(norm/(pm%s2(i - 1) + s23))
         end do
       end do
     end do
@@ -639,11 +777,12 @@ contains
   end subroutine solve
 
   !> accm(1:ndim) = -grad phi by 2- or 4-point central differences (periodic in axes 1 and
-  !> 2, ghost planes along axis 3); accm(ndim+1) = phi, so that the interpolation reads one
-  !> contiguous record per mesh point.
+  !> 2, ghost planes along axis 3): one contiguous record per mesh point for the
+  !> interpolation.  Along axis 1 the interior points are differenced
+  !> directly (vectorisable), the two at each end through the periodic index tables.
   subroutine gradient(pm)
     type(pm_t), intent(inout) :: pm
-    integer :: i, j, k, jp1, jm1, jp2, jm2
+    integer :: i, j, k, jp1, jm1, jp2, jm2, n1, ilo, ihi
     real(dp) :: c1, c2
     if (pm%order == 4) then
       c1 = -8.0_dp/(12.0_dp*pm%delta)
@@ -652,6 +791,9 @@ contains
       c1 = -1.0_dp/(2.0_dp*pm%delta)
       c2 = 0.0_dp
     end if
+    n1 = pm%nax(1)
+    ilo = 3                       ! i-2 >= 1 and i+2 <= n1 in [ilo, ihi]
+    ihi = n1 - 2
     jp1 = 1
     jm1 = 1
     jp2 = 1
@@ -662,25 +804,32 @@ contains
           if (pm%ndim == 3) then
             jp1 = ip1(j); jm1 = im1(j); jp2 = ip2(j); jm2 = im2(j)
           end if
-          do i = 1, pm%nax(1)
+          do i = 1, min(ilo - 1, n1)
             pm%accm(1, i, j, k) = c1*(phi(ip1(i), j, k) - phi(im1(i), j, k)) &
                                   + c2*(phi(ip2(i), j, k) - phi(im2(i), j, k))
-            pm%accm(pm%ndim + 1, i, j, k) = phi(i, j, k)
+          end do
+          do i = ilo, ihi
+            pm%accm(1, i, j, k) = c1*(phi(i + 1, j, k) - phi(i - 1, j, k)) &
+                                  + c2*(phi(i + 2, j, k) - phi(i - 2, j, k))
+          end do
+          do i = max(ihi + 1, ilo), n1
+            pm%accm(1, i, j, k) = c1*(phi(ip1(i), j, k) - phi(im1(i), j, k)) &
+                                  + c2*(phi(ip2(i), j, k) - phi(im2(i), j, k))
           end do
           if (pm%ndim == 3) then
-            do i = 1, pm%nax(1)
+            do i = 1, n1
               pm%accm(2, i, j, k) = c1*(phi(i, jp1, k) - phi(i, jm1, k)) &
                                     + c2*(phi(i, jp2, k) - phi(i, jm2, k))
             end do
           end if
           if (pm%distributed) then
             if (pm%order == 4) then
-              do i = 1, pm%nax(1)
+              do i = 1, n1
                 pm%accm(pm%ndim, i, j, k) = c1*(phi(i, j, k + 1) - phi(i, j, k - 1)) &
                                             + c2*(phi(i, j, k + 2) - phi(i, j, k - 2))
               end do
             else
-              do i = 1, pm%nax(1)
+              do i = 1, n1
                 pm%accm(pm%ndim, i, j, k) = c1*(phi(i, j, k + 1) - phi(i, j, k - 1))
               end do
             end if
@@ -690,90 +839,127 @@ contains
     end associate
   end subroutine gradient
 
-  !> v(1:ndim, p) = CIC-interpolated mesh acceleration, v(ndim+1, p) = potential, from this
+  !> acc(1:ndim, p) = CIC-interpolated mesh acceleration and pot(p) = potential, from this
   !> rank's planes only (a partial sum when the cloud straddles a slab edge).  Each plane's
   !> contribution is summed separately and then added, so the grouping of the floating-point
   !> sums is the same on any number of ranks.
-  subroutine interpolate(pm, x, v)
+  subroutine interpolate(pm, x, acc, pot)
     type(pm_t), intent(inout) :: pm
     real(dp), intent(in) :: x(:, :)
-    real(dp), intent(out) :: v(:, :)
-    integer :: p, i0, i1, j0, j1, k0, k1, kl0, kl1, n
-    real(dp) :: fx, fy, fz, gx, gy, gz, t0, w00, w10, w01, w11
+    real(dp), intent(out) :: acc(:, :)
+    real(dp), intent(out), optional :: pot(:)
+    integer :: p, p0, q, nb, ic(blk, 3), i0, i1, j0, j1, k0, k1, kl0, kl1, n, nloc
+    real(dp) :: fc(blk, 3), fx, fy, fz, gx, gy, gz, t0, w00, w10, w01, w11
     real(dp) :: v0(4), v1(4)
+    logical :: want_pot
     t0 = MPI_Wtime()
     n = pm%n
-    associate (a => pm%accm)
+    nloc = pm%nloc
+    want_pot = present(pot)
+    associate (a => pm%accm, phi => pm%phi)
       select case (pm%ndim)
       case (1)
-        do p = 1, size(x, 2)
-          call cell_of(pm, x(1, p), i0, fx)
-          i1 = i0 + 1
-          if (i1 == n) i1 = 0
-          gx = 1.0_dp - fx
-          v(1:2, p) = gx*a(:, i0 + 1, 1, 1) + fx*a(:, i1 + 1, 1, 1)
+        do p0 = 1, size(x, 2), blk
+          nb = min(blk, size(x, 2) - p0 + 1)
+          call block_cells(pm, x, p0, nb, ic, fc)
+          do q = 1, nb
+            p = p0 + q - 1
+            i0 = ic(q, 1)
+            fx = fc(q, 1)
+            i1 = i0 + 1
+            if (i1 == n) i1 = 0
+            gx = 1.0_dp - fx
+            acc(1, p) = gx*a(1, i0 + 1, 1, 1) + fx*a(1, i1 + 1, 1, 1)
+            if (want_pot) pot(p) = gx*phi(i0 + 1, 1, 1) + fx*phi(i1 + 1, 1, 1)
+          end do
         end do
       case (2)
-        do p = 1, size(x, 2)
-          call cell_of(pm, x(1, p), i0, fx)
-          call cell_of(pm, x(2, p), k0, fz)
-          i1 = i0 + 1
-          if (i1 == n) i1 = 0
-          k1 = k0 + 1
-          if (k1 == n) k1 = 0
-          kl0 = k0 - pm%start + 1
-          kl1 = k1 - pm%start + 1
-          gx = 1.0_dp - fx
-          gz = 1.0_dp - fz
-          v0(1:3) = 0.0_dp
-          v1(1:3) = 0.0_dp
-          if (kl0 >= 1 .and. kl0 <= pm%nloc) then
-            w00 = gx*gz
-            w10 = fx*gz
-            v0(1:3) = w00*a(:, i0 + 1, 1, kl0) + w10*a(:, i1 + 1, 1, kl0)
-          end if
-          if (kl1 >= 1 .and. kl1 <= pm%nloc) then
-            w01 = gx*fz
-            w11 = fx*fz
-            v1(1:3) = w01*a(:, i0 + 1, 1, kl1) + w11*a(:, i1 + 1, 1, kl1)
-          end if
-          v(1:3, p) = v0(1:3) + v1(1:3)
+        do p0 = 1, size(x, 2), blk
+          nb = min(blk, size(x, 2) - p0 + 1)
+          call block_cells(pm, x, p0, nb, ic, fc)
+          do q = 1, nb
+            p = p0 + q - 1
+            i0 = ic(q, 1)
+            fx = fc(q, 1)
+            k0 = ic(q, 2)
+            fz = fc(q, 2)
+            i1 = i0 + 1
+            if (i1 == n) i1 = 0
+            k1 = k0 + 1
+            if (k1 == n) k1 = 0
+            kl0 = k0 - pm%start + 1
+            kl1 = k1 - pm%start + 1
+            gx = 1.0_dp - fx
+            gz = 1.0_dp - fz
+            v0(1:3) = 0.0_dp
+            v1(1:3) = 0.0_dp
+            if (kl0 >= 1 .and. kl0 <= nloc) then
+              w00 = gx*gz
+              w10 = fx*gz
+              v0(1:2) = w00*a(1:2, i0 + 1, 1, kl0) + w10*a(1:2, i1 + 1, 1, kl0)
+              if (want_pot) v0(3) = w00*phi(i0 + 1, 1, kl0) + w10*phi(i1 + 1, 1, kl0)
+            end if
+            if (kl1 >= 1 .and. kl1 <= nloc) then
+              w01 = gx*fz
+              w11 = fx*fz
+              v1(1:2) = w01*a(1:2, i0 + 1, 1, kl1) + w11*a(1:2, i1 + 1, 1, kl1)
+              if (want_pot) v1(3) = w01*phi(i0 + 1, 1, kl1) + w11*phi(i1 + 1, 1, kl1)
+            end if
+            acc(1, p) = v0(1) + v1(1)
+            acc(2, p) = v0(2) + v1(2)
+            if (want_pot) pot(p) = v0(3) + v1(3)
+          end do
         end do
       case default
-        do p = 1, size(x, 2)
-          call cell_of(pm, x(1, p), i0, fx)
-          call cell_of(pm, x(2, p), j0, fy)
-          call cell_of(pm, x(3, p), k0, fz)
-          i1 = i0 + 1
-          if (i1 == n) i1 = 0
-          j1 = j0 + 1
-          if (j1 == n) j1 = 0
-          k1 = k0 + 1
-          if (k1 == n) k1 = 0
-          kl0 = k0 - pm%start + 1
-          kl1 = k1 - pm%start + 1
-          gx = 1.0_dp - fx
-          gy = 1.0_dp - fy
-          gz = 1.0_dp - fz
-          v0 = 0.0_dp
-          v1 = 0.0_dp
-          if (kl0 >= 1 .and. kl0 <= pm%nloc) then
-            w00 = gx*gy*gz
-            w10 = fx*gy*gz
-            w01 = gx*fy*gz
-            w11 = fx*fy*gz
-            v0 = w00*a(:, i0 + 1, j0 + 1, kl0) + w10*a(:, i1 + 1, j0 + 1, kl0) &
-                 + w01*a(:, i0 + 1, j1 + 1, kl0) + w11*a(:, i1 + 1, j1 + 1, kl0)
-          end if
-          if (kl1 >= 1 .and. kl1 <= pm%nloc) then
-            w00 = gx*gy*fz
-            w10 = fx*gy*fz
-            w01 = gx*fy*fz
-            w11 = fx*fy*fz
-            v1 = w00*a(:, i0 + 1, j0 + 1, kl1) + w10*a(:, i1 + 1, j0 + 1, kl1) &
-                 + w01*a(:, i0 + 1, j1 + 1, kl1) + w11*a(:, i1 + 1, j1 + 1, kl1)
-          end if
-          v(1:4, p) = v0 + v1
+        do p0 = 1, size(x, 2), blk
+          nb = min(blk, size(x, 2) - p0 + 1)
+          call block_cells(pm, x, p0, nb, ic, fc)
+          do q = 1, nb
+            p = p0 + q - 1
+            i0 = ic(q, 1)
+            fx = fc(q, 1)
+            j0 = ic(q, 2)
+            fy = fc(q, 2)
+            k0 = ic(q, 3)
+            fz = fc(q, 3)
+            i1 = i0 + 1
+            if (i1 == n) i1 = 0
+            j1 = j0 + 1
+            if (j1 == n) j1 = 0
+            k1 = k0 + 1
+            if (k1 == n) k1 = 0
+            kl0 = k0 - pm%start + 1
+            kl1 = k1 - pm%start + 1
+            gx = 1.0_dp - fx
+            gy = 1.0_dp - fy
+            gz = 1.0_dp - fz
+            v0 = 0.0_dp
+            v1 = 0.0_dp
+            if (kl0 >= 1 .and. kl0 <= nloc) then
+              w00 = gx*gy*gz
+              w10 = fx*gy*gz
+              w01 = gx*fy*gz
+              w11 = fx*fy*gz
+              v0(1:3) = w00*a(:, i0 + 1, j0 + 1, kl0) + w10*a(:, i1 + 1, j0 + 1, kl0) &
+                        + w01*a(:, i0 + 1, j1 + 1, kl0) + w11*a(:, i1 + 1, j1 + 1, kl0)
+              if (want_pot) v0(4) = w00*phi(i0 + 1, j0 + 1, kl0) + w10*phi(i1 + 1, j0 + 1, kl0) &
+                                    + w01*phi(i0 + 1, j1 + 1, kl0) + w11*phi(i1 + 1, j1 + 1, kl0)
+            end if
+            if (kl1 >= 1 .and. kl1 <= nloc) then
+              w00 = gx*gy*fz
+              w10 = fx*gy*fz
+              w01 = gx*fy*fz
+              w11 = fx*fy*fz
+              v1(1:3) = w00*a(:, i0 + 1, j0 + 1, kl1) + w10*a(:, i1 + 1, j0 + 1, kl1) &
+                        + w01*a(:, i0 + 1, j1 + 1, kl1) + w11*a(:, i1 + 1, j1 + 1, kl1)
+              if (want_pot) v1(4) = w00*phi(i0 + 1, j0 + 1, kl1) + w10*phi(i1 + 1, j0 + 1, kl1) &
+                                    + w01*phi(i0 + 1, j1 + 1, kl1) + w11*phi(i1 + 1, j1 + 1, kl1)
+            end if
+            acc(1, p) = v0(1) + v1(1)
+            acc(2, p) = v0(2) + v1(2)
+            acc(3, p) = v0(3) + v1(3)
+            if (want_pot) pot(p) = v0(4) + v1(4)
+          end do
         end do
       end select
     end associate

@@ -8,7 +8,7 @@ module asph_pm_api
   private
   public :: pm_api_create, pm_api_destroy, pm_api_accelerations, pm_api_accelerations_potential, &
             pm_api_density_mesh, pm_api_potential_mesh, pm_api_timers, pm_api_timers_reset, &
-            pm_api_phase_names, pm_api_layout, pm_api_error_message
+            pm_api_phase_names, pm_api_layout, pm_api_error_message, pm_api_time_transforms
 
 contains
 
@@ -146,6 +146,19 @@ contains
     start = pm_session%start
     nranks = pm_session%nranks
   end subroutine pm_api_layout
+
+  !> Seconds of one bare forward + backward FFTW transform pair of the solver's mesh (the
+  !> best of nrep, maximum over ranks; the mesh contents are destroyed).  Collective.
+  subroutine pm_api_time_transforms(nrep, seconds, ierr)
+    use asph_pm_session, only: pm_session
+    use asph_pm, only: pm_time_transforms
+    integer(c_int), intent(in) :: nrep
+    real(c_double), intent(out) :: seconds
+    integer(c_int), intent(out) :: ierr
+    integer :: e
+    call pm_time_transforms(pm_session, int(nrep), seconds, e)
+    ierr = e
+  end subroutine pm_api_time_transforms
 
   subroutine pm_api_error_message(message)
     use asph_errors, only: last_error_message

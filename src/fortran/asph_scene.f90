@@ -15,15 +15,20 @@ module asph_scene
   use asph_viscosity, only: viscosity_params_t, read_viscosity_nml, write_viscosity_nml
   use asph_clock, only: time_params_t, read_time_nml, write_time_nml
   use asph_neighbours, only: neighbour_params_t, read_neighbours_nml, write_neighbours_nml
+  use asph_htensor, only: asph_params_t, read_asph_nml, write_asph_nml
+  use asph_pm, only: pm_params_t, read_pm_nml, write_pm_nml
+  use asph_cosmology, only: cosmology_params_t, read_cosmology_nml, write_cosmology_nml
   implicit none
   private
   public :: config_t, read_scene, write_resolved_scene
 
   !> Groups the engine reads, and groups only the Python driver reads (initial conditions,
   !> output); a group in neither list is an error.
-  character(len=16), parameter :: engine_groups(9) = [character(len=16) :: 'scene', 'box', &
-    'physics', 'hydro', 'smoothing', 'viscosity', 'neighbours', 'time', 'output']
-  character(len=16), parameter :: driver_groups(1) = [character(len=16) :: 'shocktube']
+  character(len=16), parameter :: engine_groups(12) = [character(len=16) :: 'scene', 'box', &
+    'physics', 'hydro', 'smoothing', 'asph', 'viscosity', 'neighbours', 'time', 'output', &
+    'pm', 'cosmology']
+  character(len=16), parameter :: driver_groups(3) = [character(len=16) :: 'shocktube', &
+    'zeldovich', 'linear_mode']
 
   type :: config_t
     character(len=name_len) :: name = 'unnamed'
@@ -38,7 +43,10 @@ module asph_scene
     type(smoothing_params_t) :: smoothing
     type(viscosity_params_t) :: visc
     type(neighbour_params_t) :: neighbours
+    type(asph_params_t) :: asph
     type(time_params_t) :: time
+    type(pm_params_t) :: pm
+    type(cosmology_params_t) :: cosmo
   end type config_t
 
 contains
@@ -67,10 +75,86 @@ contains
     if (ierr == 0) call read_smoothing_nml(unit, cfg%smoothing, cfg%ndim, ierr)
     if (ierr == 0) call read_viscosity_nml(unit, cfg%visc, ierr)
     if (ierr == 0) call read_neighbours_nml(unit, cfg%neighbours, ierr)
+    if (ierr == 0) call read_asph_nml(unit, cfg%asph, ierr)
     if (ierr == 0) call read_time_nml(unit, cfg%time, ierr)
     if (ierr == 0) call read_output_nml(unit, cfg, ierr)
+    if (ierr == 0) call read_pm_nml(unit, cfg%pm, ierr)
+    if (ierr == 0) call read_cosmology_nml(unit, cfg%cosmo, ierr)
     close(unit)
+    if (ierr == 0) call check_gravity_and_expansion(cfg, ierr)
   end subroutine read_scene
+
+  !> What PM gravity and the EdS background need of the rest of the scene.
+  subroutine check_gravity_and_expansion(cfg, ierr)
+    type(config_t), intent(in) :: cfg
+    integer, intent(out) :: ierr
+    character(len=msg_len) :: text
+    integer :: d, k
+    ierr = 0
+    if (cfg%phys%gravity == 'pm') then
+      if (.not. cfg%box%periodic) then
+        call raise_error(ERR_INPUT, 'scene: gravity = ''pm'' needs a periodic box (&box periodic = .true.)', ierr)
+        return
+      end if
+      do d = 2, cfg%ndim
+        if (cfg%box%size(d) /= cfg%box%size(1)) then
+          call raise_error(ERR_INPUT, 'scene: gravity = ''pm'' needs a cubic box (&box size equal in '// &
+                           'every dimension)', ierr)
+          return
+        end if
+      end do
+    end if
+    if (cfg%phys%expansion /= 'eds') then
+      if (cfg%time%a_start /= 0.0_dp) then
+        call raise_error(ERR_INPUT, 'scene: &time a_start is a scale factor, used only with expansion = ''eds''', ierr)
+      end if
+      return
+    end if
+    ! EdS: code units of PHYSICS.md §1.6 and scale factors as times
+    do d = 1, cfg%ndim
+      if (cfg%box%size(d) /= 1.0_dp) then
+        call raise_error(ERR_INPUT, 'scene: expansion = ''eds'' uses the code units of PHYSICS.md 1.6: '// &
+                         '&box size must be 1 (the physical size is &cosmology box_mpc)', ierr)
+        return
+      end if
+    end do
+    if (.not. (cfg%time%a_start > 0.0_dp)) then
+      call raise_error(ERR_INPUT, 'scene: expansion = ''eds'' needs &time a_start, the scale factor of the '// &
+                       'initial conditions (t_end and outputs are scale factors too)', ierr)
+      return
+    end if
+    do k = 1, size(cfg%time%outputs)
+      if (cfg%time%outputs(k) >= 0.0_dp .and. cfg%time%outputs(k) < cfg%time%a_start) then
+        write(text, '(a,es12.5,a,es12.5,a)') 'scene: &time outputs: scale factor ', cfg%time%outputs(k), &
+          ' precedes a_start = ', cfg%time%a_start, ' (with expansion = ''eds'' outputs are scale factors)'
+        call raise_error(ERR_INPUT, trim(text), ierr)
+        return
+      end if
+    end do
+    if (cfg%phys%hydro /= 'none' .and. abs(cfg%hydro%gamma - 5.0_dp/3.0_dp) > 1.0e-12_dp) then
+      write(text, '(a,es12.5,a)') 'scene: expansion = ''eds'' with gas needs &hydro gamma = 5/3 (got ', &
+        cfg%hydro%gamma, '): only then is the hydro kick factor the drift factor (PHYSICS.md 1.3-1.4)'
+      call raise_error(ERR_INPUT, trim(text), ierr)
+      return
+    end if
+    if (abs(cfg%cosmo%omega_b + cfg%cosmo%omega_dm - 1.0_dp) > 1.0e-12_dp) then
+      call raise_error(ERR_INPUT, 'scene: &cosmology omega_b + omega_dm must be 1 (Einstein-de Sitter)', ierr)
+      return
+    end if
+    if (cfg%phys%hydro == 'none' .and. cfg%cosmo%omega_b /= 0.0_dp) then
+      call raise_error(ERR_INPUT, 'scene: hydro = ''none'' (no gas) needs &cosmology omega_b = 0, omega_dm = 1', ierr)
+      return
+    end if
+    if (.not. cfg%phys%dark_matter .and. cfg%cosmo%omega_dm /= 0.0_dp) then
+      call raise_error(ERR_INPUT, 'scene: no dark matter needs &cosmology omega_dm = 0, omega_b = 1', ierr)
+      return
+    end if
+    if (cfg%phys%hydro /= 'none' .and. cfg%phys%dark_matter .and. &
+        .not. (cfg%cosmo%omega_b > 0.0_dp .and. cfg%cosmo%omega_dm > 0.0_dp)) then
+      call raise_error(ERR_INPUT, 'scene: gas and dark matter need &cosmology omega_b > 0 and omega_dm > 0', ierr)
+      return
+    end if
+  end subroutine check_gravity_and_expansion
 
   subroutine read_scene_nml(unit, cfg, ierr)
     integer, intent(in) :: unit
@@ -182,7 +266,10 @@ contains
     call write_smoothing_nml(unit, cfg%smoothing)
     call write_viscosity_nml(unit, cfg%visc)
     call write_neighbours_nml(unit, cfg%neighbours)
+    call write_asph_nml(unit, cfg%asph)
     call write_time_nml(unit, cfg%time)
+    call write_pm_nml(unit, cfg%pm)
+    call write_cosmology_nml(unit, cfg%cosmo)
     close(unit)
   end subroutine write_resolved_scene
 end module asph_scene

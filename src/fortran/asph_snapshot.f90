@@ -12,11 +12,12 @@ module asph_snapshot
   use, intrinsic :: iso_fortran_env, only: int64, real64
   use hdf5, only: hid_t, hsize_t, h5fcreate_f, h5fopen_f, h5fclose_f, H5F_ACC_TRUNC_F, H5F_ACC_RDONLY_F
   use asph_kinds, only: dp, i8, msg_len
-  use asph_errors, only: ERR_INPUT, ERR_IO, ERR_UNAVAILABLE, raise_error
+  use asph_errors, only: ERR_INPUT, ERR_IO, raise_error
   use asph_state, only: state_t
   use asph_scene, only: config_t, write_resolved_scene
   use asph_particles, only: allocate_gas, allocate_dm
   use asph_physics, only: describe_physics
+  use asph_cosmology, only: code_units_t, code_units
   use asph_timers, only: n_phases, phase_names
   use asph_nml_flatten, only: nml_entry_t, flatten_namelist, nml_is_true, KIND_STR, KIND_INT, KIND_REAL, &
                               KIND_BOOL
@@ -80,15 +81,18 @@ contains
     end select
   end function field_info
 
-  !> SWIFT's attributes of one dataset (units are 1: the conversion factor is 1).
-  subroutine dataset_attributes(dset, name, comoving, gamma, err)
+  !> SWIFT's attributes of one dataset; the CGS factor from the code units (1 in a static
+  !> box), multiplied out as asph/snapshot.py's _cgs_factor does (same doubles).
+  subroutine dataset_attributes(dset, name, comoving, gamma, units, err)
     integer(hid_t), intent(in) :: dset
     character(len=*), intent(in) :: name
     logical, intent(in) :: comoving
     real(dp), intent(in) :: gamma
+    type(code_units_t), intent(in) :: units
     integer, intent(inout) :: err
     type(field_t) :: f
-    integer :: k
+    integer :: k, j
+    real(dp) :: base(5), factor
     f = field_info(name, gamma)
     if (comoving) then
       call attr_real(dset, 'a-scale exponent', f%a_exp, err)
@@ -96,7 +100,18 @@ contains
       call attr_real(dset, 'a-scale exponent', 0.0_dp, err)
     end if
     call attr_real(dset, 'h-scale exponent', 0.0_dp, err)
-    call attr_real(dset, cgs_key, 1.0_dp, err)
+    base = [units%length_cm, units%mass_g, units%time_s, 1.0_dp, 1.0_dp]
+    factor = 1.0_dp
+    do k = 1, 5
+      do j = 1, abs(f%dims(k))
+        if (f%dims(k) > 0) then
+          factor = factor*base(k)
+        else
+          factor = factor/base(k)
+        end if
+      end do
+    end do
+    call attr_real(dset, cgs_key, factor, err)
     do k = 1, 5
       call attr_real(dset, trim(unit_exponent_keys(k)), real(f%dims(k), dp), err)
     end do
@@ -118,11 +133,6 @@ contains
     character(len=msg_len) :: text
 
     ierr = 0
-    if (s%cfg%phys%expansion /= 'none') then
-      ! /Cosmology, Time = a and the a-scale exponents arrive with the cosmology module.
-      call raise_error(ERR_UNAVAILABLE, 'asph_snapshot: snapshots of comoving runs are not written yet', ierr)
-      return
-    end if
     call flatten_namelist(scene_text, entries, n_entries, ierr)
     if (ierr /= 0) return
     tmp = trim(path)//tmp_suffix
@@ -139,7 +149,8 @@ contains
       return
     end if
     call write_header(file, s, err)
-    call write_units_parameters(file, err)
+    call write_units_parameters(file, s, err)
+    if (s%cfg%phys%expansion == 'eds') call write_cosmology(file, s, err)
     call write_scene(file, scene_text, entries(1:n_entries), err)
     call write_code(file, s, version, git_revision, err)
     if (s%gas%n > 0) call write_gas(file, s, err)
@@ -171,6 +182,15 @@ contains
     real(dp) :: box(3)
     integer(int64) :: counts(n_types)
     integer :: ndim
+    real(dp) :: redshift, omega0, hubble_h
+    redshift = 0.0_dp
+    omega0 = 0.0_dp
+    hubble_h = 1.0_dp
+    if (s%cfg%phys%expansion == 'eds') then   ! GADGET: Time is the scale factor
+      redshift = 1.0_dp/s%t - 1.0_dp
+      omega0 = 1.0_dp
+      hubble_h = s%cfg%cosmo%hubble_h
+    end if
     ndim = s%cfg%ndim
     box = 1.0_dp                       ! unused dimensions: unit extent
     box(1:ndim) = s%cfg%box%size(1:ndim)
@@ -180,7 +200,7 @@ contains
     call h5_group(file, 'Header', g, err)
     call attr_reals(g, 'BoxSize', box, err)
     call attr_real(g, 'Time', s%t, err)
-    call attr_real(g, 'Redshift', 0.0_dp, err)
+    call attr_real(g, 'Redshift', redshift, err)
     call attr_uint32s(g, 'NumPart_ThisFile', counts, err)
     call attr_uint32s(g, 'NumPart_Total', modulo(counts, 2_int64**32), err)
     call attr_uint32s(g, 'NumPart_Total_HighWord', counts/2_int64**32, err)
@@ -192,36 +212,82 @@ contains
     call attr_int32(g, 'Flag_Sfr', 0, err)
     call attr_int32(g, 'Flag_Feedback', 0, err)
     call attr_int32(g, 'Flag_DoublePrecision', 1, err)
-    call attr_real(g, 'Omega0', 0.0_dp, err)
+    call attr_real(g, 'Omega0', omega0, err)
     call attr_real(g, 'OmegaLambda', 0.0_dp, err)
-    call attr_real(g, 'HubbleParam', 1.0_dp, err)
+    call attr_real(g, 'HubbleParam', hubble_h, err)
     call attr_int32(g, 'Periodic', merge(1, 0, s%cfg%box%periodic), err)
     call h5_close_group(g, err)
   end subroutine write_header
 
-  !> /Units and /Parameters of a static, dimensionless run.
-  subroutine write_units_parameters(file, err)
+  !> The code units of the run: 1 in a static box; with expansion those of PHYSICS.md §1.6
+  !> for the scene's &cosmology (asph_cosmology's code_units).
+  type(code_units_t) function run_units(s) result(u)
+    type(state_t), intent(in) :: s
+    if (s%cfg%phys%expansion == 'eds') u = code_units(s%cfg%cosmo)
+  end function run_units
+
+  !> /Units and /Parameters (GADGET-4's keys): dimensionless in a static box.
+  subroutine write_units_parameters(file, s, err)
     integer(hid_t), intent(in) :: file
+    type(state_t), intent(in) :: s
     integer, intent(inout) :: err
     integer(hid_t) :: g
     integer :: k
+    type(code_units_t) :: u
+    real(dp) :: values(6)
+    logical :: eds
+    eds = s%cfg%phys%expansion == 'eds'
+    u = run_units(s)
+    values = [u%length_cm, u%mass_g, u%velocity_cm_s, u%time_s, 1.0_dp, 1.0_dp]
     call h5_group(file, 'Units', g, err)
     do k = 1, size(unit_keys)
-      call attr_real(g, trim(unit_keys(k)), 1.0_dp, err)
+      call attr_real(g, trim(unit_keys(k)), values(k), err)
     end do
     call h5_close_group(g, err)
     call h5_group(file, 'Parameters', g, err)
-    call attr_int32(g, 'ComovingIntegrationOn', 0, err)
-    call attr_real(g, 'Omega0', 0.0_dp, err)
-    call attr_real(g, 'OmegaLambda', 0.0_dp, err)
-    call attr_real(g, 'OmegaBaryon', 0.0_dp, err)
-    call attr_real(g, 'HubbleParam', 1.0_dp, err)
-    call attr_real(g, 'Hubble', 0.0_dp, err)
+    call attr_int32(g, 'ComovingIntegrationOn', merge(1, 0, eds), err)
+    if (eds) then
+      call attr_real(g, 'Omega0', 1.0_dp, err)
+      call attr_real(g, 'OmegaLambda', 0.0_dp, err)
+      call attr_real(g, 'OmegaBaryon', s%cfg%cosmo%omega_b, err)
+      call attr_real(g, 'HubbleParam', s%cfg%cosmo%hubble_h, err)
+      call attr_real(g, 'Hubble', 1.0_dp, err)
+    else
+      call attr_real(g, 'Omega0', 0.0_dp, err)
+      call attr_real(g, 'OmegaLambda', 0.0_dp, err)
+      call attr_real(g, 'OmegaBaryon', 0.0_dp, err)
+      call attr_real(g, 'HubbleParam', 1.0_dp, err)
+      call attr_real(g, 'Hubble', 0.0_dp, err)
+    end if
     do k = 1, 3
-      call attr_real(g, trim(unit_keys(k)), 1.0_dp, err)
+      call attr_real(g, trim(unit_keys(k)), values(k), err)
     end do
     call h5_close_group(g, err)
   end subroutine write_units_parameters
+
+  !> /Cosmology (SWIFT's keys, and ours: Omega_dm, the box in Mpc, the temperature unit);
+  !> asph/units.py gives the Python writer the same values.
+  subroutine write_cosmology(file, s, err)
+    integer(hid_t), intent(in) :: file
+    type(state_t), intent(in) :: s
+    integer, intent(inout) :: err
+    integer(hid_t) :: g
+    type(code_units_t) :: u
+    u = run_units(s)
+    call h5_group(file, 'Cosmology', g, err)
+    call attr_int32(g, 'Cosmological run', 1, err)
+    call attr_real(g, 'Omega_m', 1.0_dp, err)
+    call attr_real(g, 'Omega_lambda', 0.0_dp, err)
+    call attr_real(g, 'Omega_b', s%cfg%cosmo%omega_b, err)
+    call attr_real(g, 'h', s%cfg%cosmo%hubble_h, err)
+    call attr_real(g, 'H0 [internal units]', 1.0_dp, err)
+    call attr_real(g, 'Scale-factor', s%t, err)
+    call attr_real(g, 'Redshift', 1.0_dp/s%t - 1.0_dp, err)
+    call attr_real(g, 'Omega_dm', s%cfg%cosmo%omega_dm, err)
+    call attr_real(g, 'Box size [Mpc]', s%cfg%cosmo%box_mpc, err)
+    call attr_real(g, 'Temperature unit [K]', u%temp_unit_k, err)
+    call h5_close_group(g, err)
+  end subroutine write_cosmology
 
   subroutine write_scene(file, scene_text, entries, err)
     integer(hid_t), intent(in) :: file
@@ -329,37 +395,79 @@ contains
     real(dp) :: gamma
     logical :: comoving
     integer :: ndim
+    type(code_units_t) :: units
     ndim = s%cfg%ndim
     gamma = s%cfg%hydro%gamma
     comoving = s%cfg%phys%expansion /= 'none'
+    units = run_units(s)
     call h5_group(file, 'PartType0', g, err)
     allocate(pad(3, s%gas%n))
     pad = 0.0_dp
     pad(1:ndim, :) = s%gas%x(1:ndim, :)
     call dset_reals2(g, 'Coordinates', pad, d, err)
-    call dataset_attributes(d, 'Coordinates', comoving, gamma, err)
+    call dataset_attributes(d, 'Coordinates', comoving, gamma, units, err)
     pad(1:ndim, :) = s%gas%v(1:ndim, :)
     call dset_reals2(g, 'Velocities', pad, d, err)
-    call dataset_attributes(d, 'Velocities', comoving, gamma, err)
+    call dataset_attributes(d, 'Velocities', comoving, gamma, units, err)
     call dset_reals(g, 'Masses', s%gas%m, d, err)
-    call dataset_attributes(d, 'Masses', comoving, gamma, err)
+    call dataset_attributes(d, 'Masses', comoving, gamma, units, err)
     call dset_ids(g, 'ParticleIDs', s%gas%id, d, err)
-    call dataset_attributes(d, 'ParticleIDs', comoving, gamma, err)
+    call dataset_attributes(d, 'ParticleIDs', comoving, gamma, units, err)
     call dset_reals(g, 'InternalEnergy', s%gas%u, d, err)
-    call dataset_attributes(d, 'InternalEnergy', comoving, gamma, err)
+    call dataset_attributes(d, 'InternalEnergy', comoving, gamma, units, err)
     call dset_reals(g, 'Density', s%gas%rho, d, err)
-    call dataset_attributes(d, 'Density', comoving, gamma, err)
+    call dataset_attributes(d, 'Density', comoving, gamma, units, err)
     call dset_reals(g, 'SmoothingLength', s%gas%h, d, err)
-    call dataset_attributes(d, 'SmoothingLength', comoving, gamma, err)
+    call dataset_attributes(d, 'SmoothingLength', comoving, gamma, units, err)
     call dset_reals(g, 'Pressure', s%gas%pres, d, err)
-    call dataset_attributes(d, 'Pressure', comoving, gamma, err)
+    call dataset_attributes(d, 'Pressure', comoving, gamma, units, err)
     if (s%cfg%phys%viscosity == 'shock_tracking') then
       call dset_reals(g, 'ViscosityOn', s%gas%visc_on, d, err)
-      call dataset_attributes(d, 'ViscosityOn', comoving, gamma, err)
+      call dataset_attributes(d, 'ViscosityOn', comoving, gamma, units, err)
     end if
-    ! SmoothingTensor (hydro = 'asph') is written here once the particle store holds H.
+    if (s%cfg%phys%hydro == 'asph' .and. allocated(s%gas%metric)) then
+      call dset_reals3(g, 'SmoothingTensor', length_tensors(ndim, s%gas%metric), d, err)
+      call dataset_attributes(d, 'SmoothingTensor', comoving, gamma, units, err)
+    end if
     call h5_close_group(g, err)
   end subroutine write_gas
+
+  !> ASPH: the IC file's length tensors H become the metrics M = H^-2.
+  subroutine read_tensors(file, ndim, n, s, ierr, err)
+    use asph_particles, only: allocate_gas_extras
+    use asph_matrix, only: sym_eigen, sym_function
+    integer(hid_t), intent(in) :: file
+    integer, intent(in) :: ndim, n
+    type(state_t), intent(inout) :: s
+    integer, intent(inout) :: ierr, err
+    real(dp), allocatable :: h(:, :, :)
+    real(dp) :: lam(ndim), vec(ndim, ndim)
+    integer :: i
+    allocate(h(ndim, ndim, n))
+    call read_dset_reals3(file, 'PartType0/SmoothingTensor', h, err)
+    if (err /= 0) return
+    call allocate_gas_extras(s%gas, ndim, .true., .false., .false., .false.)
+    do i = 1, n
+      call sym_eigen(ndim, 0.5_dp*(h(:, :, i) + transpose(h(:, :, i))), lam, vec)
+      if (.not. (minval(lam) > 0.0_dp)) then
+        call raise_error(ERR_INPUT, 'IC file: a SmoothingTensor is not positive definite', ierr)
+        return
+      end if
+      s%gas%metric(:, :, i) = sym_function(ndim, vec, 1.0_dp/lam**2)
+    end do
+  end subroutine read_tensors
+
+  !> H = M^(-1/2) of every particle (asph_htensor's convention).
+  function length_tensors(ndim, metric) result(h)
+    use asph_htensor, only: length_tensor
+    integer, intent(in) :: ndim
+    real(dp), intent(in) :: metric(:, :, :)
+    real(dp) :: h(ndim, ndim, size(metric, 3))
+    integer :: i
+    do i = 1, size(metric, 3)
+      h(:, :, i) = length_tensor(ndim, metric(:, :, i))
+    end do
+  end function length_tensors
 
   subroutine write_dm(file, s, err)
     integer(hid_t), intent(in) :: file
@@ -370,22 +478,24 @@ contains
     real(dp) :: gamma
     logical :: comoving
     integer :: ndim
+    type(code_units_t) :: units
     ndim = s%cfg%ndim
     gamma = s%cfg%hydro%gamma
     comoving = s%cfg%phys%expansion /= 'none'
+    units = run_units(s)
     call h5_group(file, 'PartType1', g, err)
     allocate(pad(3, s%dm%n))
     pad = 0.0_dp
     pad(1:ndim, :) = s%dm%x(1:ndim, :)
     call dset_reals2(g, 'Coordinates', pad, d, err)
-    call dataset_attributes(d, 'Coordinates', comoving, gamma, err)
+    call dataset_attributes(d, 'Coordinates', comoving, gamma, units, err)
     pad(1:ndim, :) = s%dm%v(1:ndim, :)
     call dset_reals2(g, 'Velocities', pad, d, err)
-    call dataset_attributes(d, 'Velocities', comoving, gamma, err)
+    call dataset_attributes(d, 'Velocities', comoving, gamma, units, err)
     call dset_reals(g, 'Masses', s%dm%m, d, err)
-    call dataset_attributes(d, 'Masses', comoving, gamma, err)
+    call dataset_attributes(d, 'Masses', comoving, gamma, units, err)
     call dset_ids(g, 'ParticleIDs', s%dm%id, d, err)
-    call dataset_attributes(d, 'ParticleIDs', comoving, gamma, err)
+    call dataset_attributes(d, 'ParticleIDs', comoving, gamma, units, err)
     call h5_close_group(g, err)
   end subroutine write_dm
 
@@ -468,6 +578,10 @@ contains
         call read_part(file, 'PartType0', ndim, int(counts(1)), s%gas%x, s%gas%v, s%gas%m, s%gas%id, ierr, err, &
                        s%gas%u, s%gas%h)
         if (ierr /= 0 .or. err /= 0) exit reading
+        if (s%cfg%phys%hydro == 'asph' .and. h5_exists(file, 'PartType0/SmoothingTensor', err)) then
+          call read_tensors(file, ndim, int(counts(1)), s, ierr, err)
+          if (ierr /= 0 .or. err /= 0) exit reading
+        end if
       else if (counts(1) > 0) then
         call raise_error(ERR_INPUT, trim(where)//' has gas particles, and the scene has hydro = ''none''', ierr)
         exit reading

@@ -7,6 +7,7 @@ module asph_state
   use asph_particles, only: gas_t, dm_t
   use asph_neighbours, only: pairs_t
   use asph_timers, only: timers_t
+  use asph_gravity, only: gravity_t
   implicit none
   private
   public :: state_t
@@ -18,8 +19,13 @@ module asph_state
     type(dm_t) :: dm
     type(pairs_t) :: pairs
     type(timers_t) :: timers
-    real(dp) :: t = 0.0_dp            !< time (tau with expansion)
-    real(dp) :: dt = 0.0_dp           !< the last step taken
+    type(gravity_t) :: grav           !< PM mesh and plans (gravity = 'pm' only)
+    real(dp) :: t = 0.0_dp            !< the scene's time: t, or the scale factor a with expansion
+    real(dp) :: dt = 0.0_dp           !< the last step taken (in t, or in tau with expansion)
+    real(dp) :: tau = 0.0_dp          !< superconformal time tau(a) (expansion only, PHYSICS.md §1.1)
+    !> d ln a / d tau at the state's time (0 in a static box): the Hubble term of the
+    !> viscosity (Hdot x_ij, PHYSICS.md §2.5) and the switch's Hubble time use it.
+    real(dp) :: hubble_tau = 0.0_dp
     integer(i8) :: step = 0           !< steps taken since the start of the run
     real(dp) :: rho_bar_gas = 0.0_dp  !< mean gas density (total gas mass / box volume)
     logical :: forces_ready = .false. !< accelerations are those of the current state

@@ -4,13 +4,13 @@ module asph_timers
   implicit none
   private
   public :: timers_t, n_phases, phase_names, PH_NEIGHBOURS, PH_DENSITY, PH_FORCES, &
-            PH_INTEGRATE, PH_CHECKS, PH_TIMESTEP, PH_GRAVITY, timer_start, timer_stop, timers_reset
+            PH_INTEGRATE, PH_CHECKS, PH_TIMESTEP, PH_GRAVITY, PH_SMOOTHING, timer_start, timer_stop, timers_reset
 
-  integer, parameter :: n_phases = 7
+  integer, parameter :: n_phases = 8
   integer, parameter :: PH_NEIGHBOURS = 1, PH_DENSITY = 2, PH_FORCES = 3, PH_INTEGRATE = 4, &
-                        PH_CHECKS = 5, PH_TIMESTEP = 6, PH_GRAVITY = 7
+                        PH_CHECKS = 5, PH_TIMESTEP = 6, PH_GRAVITY = 7, PH_SMOOTHING = 8
   character(len=12), parameter :: phase_names(n_phases) = [character(len=12) :: &
-    'neighbours', 'density', 'forces', 'integrate', 'checks', 'timestep', 'gravity']
+    'neighbours', 'density', 'forces', 'integrate', 'checks', 'timestep', 'gravity', 'smoothing']
 
   type :: timers_t
     real(dp) :: seconds(n_phases) = 0.0_dp

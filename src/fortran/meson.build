@@ -8,11 +8,16 @@ core_sources = files(
   'asph_box.f90',
   'asph_particles.f90',
   'asph_kernel.f90',
+  'asph_matrix.f90',
+  'asph_htensor.f90',
   'asph_neighbours.f90',
   'asph_physics.f90',
   'asph_viscosity.f90',
   'asph_smoothing.f90',
   'asph_domain.f90',
+  'asph_cosmology.f90',
+  'asph_pm.f90',
+  'asph_gravity.f90',
   'asph_hydro.f90',
   'asph_clock.f90',
   'asph_scene.f90',
@@ -21,10 +26,10 @@ core_sources = files(
   'asph_integrator.f90',
   'asph_session.f90',
   'asph_api.f90',
-  'asph_pm.f90',
+  'asph_gravity_api.f90',
   'asph_pm_api.f90',
 )
-api_source = files('asph_api.f90', 'asph_pm_api.f90')
+api_source = files('asph_api.f90', 'asph_gravity_api.f90', 'asph_pm_api.f90')
 
 asph_core = static_library('asph_core', core_sources,
   dependencies: [mpi, fftw, fftw_mpi],

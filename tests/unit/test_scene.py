@@ -63,10 +63,26 @@ def test_bad_scenes_are_refused_with_a_clear_message(tmp_path: Path, text: str, 
     assert needle in str(err.value)
 
 
-def test_unavailable_physics_says_so() -> None:
-    scene = scene_from("&physics gravity = 'pm' /")
-    with pytest.raises(FortranError, match="not available yet"):
-        Simulation(scene)
+EDS = "&physics expansion='eds' / &time a_start=0.1, t_end=0.5 / "
+
+
+@pytest.mark.parametrize("text,needle", [
+    ("&physics gravity='pm' / &box periodic=.false. /", "needs a periodic box"),
+    ("&scene ndim=2 / &physics gravity='pm' / &box size=1.0, 2.0 /", "needs a cubic box"),
+    ("&physics expansion='eds' / &time t_end=0.5 /", "needs &time a_start"),
+    ("&time a_start=0.1 /", "used only with expansion"),
+    (EDS + "&box size=2.0 /", "&box size must be 1"),
+    (EDS + "&hydro gamma=1.4 /", "needs &hydro gamma = 5/3"),
+    (EDS + "&cosmology omega_b=0.5, omega_dm=0.6 /", "omega_b + omega_dm must be 1"),
+    ("&physics expansion='eds' / &time a_start=0.1, t_end=0.5, outputs=0.05 /", "precedes a_start"),
+    (EDS, "no dark matter needs &cosmology omega_dm = 0"),
+    (EDS.replace("'eds'", "'eds', dark_matter=.true., hydro='none'") + "&cosmology omega_b=0.5, omega_dm=0.5 /",
+     "hydro = 'none' (no gas) needs &cosmology omega_b = 0"),
+])
+def test_gravity_and_expansion_requirements_are_explained(text: str, needle: str) -> None:
+    with pytest.raises(FortranError) as err:
+        Simulation(scene_from(text))
+    assert needle in str(err.value) and err.value.is_input_error
 
 
 def test_engine_refuses_bad_values() -> None:

@@ -1,6 +1,7 @@
 """`asph bench`: the benchmark table (numbers about speed live here, not in tests).
 
-For each case: gas particles, steps, wall seconds of the evolution, particle-updates per
+For each case, with standard SPH (viscosity always on) and with ASPH (Paper I's shock
+tracking): gas particles, steps, wall seconds of the evolution, particle-updates per
 second (particles x steps / wall), neighbour pairs per second (pairs evaluated in the
 density and force loops / wall), pair-list builds and reuses, and the density L1 error
 against the exact Riemann solution over |x - x0| <= 0.5.  `startup` is the wall time of
@@ -14,11 +15,9 @@ import sys
 import time
 
 
-from .analysis import shocktube_l1
+from .analysis import along_normal, shocktube_l1
 from .driver import Run
 from .scene import Scene
-
-
 
 #: (label, scene text) of the benchmark cases; the 1D case is runs/sod1d.nml's problem.
 CASES = {
@@ -30,7 +29,7 @@ CASES = {
 }
 QUICK = {
     "sod1d": "&scene name='bench_sod1d', ndim=1 / &box size=2.0 / &time t_end=0.05 / &shocktube x0=1.0, n_left=200 /",
-    "sod2d": "&scene name='bench_sod2d', ndim=2 / &box size=2.0, 0.3125 / &time t_end=0.02 / "
+    "sod2d": "&scene name='bench_sod2d', ndim=2 / &box size=2.0, 0.625 / &time t_end=0.02 / "
              "&shocktube x0=1.0, n_left=48 /",
     "sod3d": "&scene name='bench_sod3d', ndim=3 / &box size=2.0, 0.75, 0.75 / &smoothing h_factor=1.0 / "
              "&time t_end=0.01 / &shocktube x0=1.0, n_left=24 /",
@@ -43,8 +42,10 @@ def _import_seconds() -> float:
     return time.perf_counter() - start
 
 
-def measure(text: str) -> dict[str, float]:
+def measure(text: str, overrides: list[str] | None = None) -> dict[str, float]:
     scene = Scene.from_text(text.replace(" / ", " /\n"))
+    for item in overrides or []:
+        scene = scene.with_override(item)
     t0 = time.perf_counter()
     run = Run(scene)
     t_start = time.perf_counter() - t0
@@ -52,7 +53,8 @@ def measure(text: str) -> dict[str, float]:
     result = run.evolve(out=None, progress=False, figure=False)
     gas = result.final_gas
     assert gas is not None
-    err = shocktube_l1(scene, gas.x[:, 0], gas.rho, gas.v[:, 0], gas.pressure, run.sim.time)
+    s, vs = along_normal(scene, gas.x, gas.v)
+    err = shocktube_l1(scene, s, gas.rho, vs, gas.pressure, run.sim.time)
     n = gas.m.size
     steps = result.steps
     # each step evaluates the listed pairs twice (density and force loops)
@@ -63,21 +65,40 @@ def measure(text: str) -> dict[str, float]:
             "builds": result.pairs["builds"], "reuses": result.pairs["reuses"], "L1_rho": err.rho}
 
 
+METHODS = {  # label -> overrides: standard SPH against ASPH with Paper I's shock tracking
+    "sph": ["physics.hydro='sph'", "physics.viscosity='monaghan'"],
+    "asph": ["physics.hydro='asph'", "physics.viscosity='shock_tracking'", "viscosity.switch_time=5.0"],
+}
+
+
 def main(quick: bool = False, repeat: int = 1) -> int:
     cases = QUICK if quick else CASES
     imports = _import_seconds()
     print(f"asph bench ({'quick' if quick else 'full'}; one rank; python start-up + imports {imports:.2f} s)")
-    header = (f"{'case':8} {'particles':>9} {'steps':>6} {'wall s':>8} {'startup s':>9} {'updates/s':>10} "
-              f"{'pairs/s':>10} {'builds':>6} {'reuses':>6} {'L1 rho':>9}")
+    header = (f"{'case':8} {'method':6} {'particles':>9} {'steps':>6} {'wall s':>8} {'startup s':>9} "
+              f"{'updates/s':>10} {'pairs/s':>10} {'builds':>6} {'reuses':>6} {'L1 rho':>9}")
     print(header)
     print("-" * len(header))
+    ratios = []
     for label, text in cases.items():
-        best = min((measure(text) for _ in range(max(1, repeat))), key=lambda r: r["wall"])
-        print(f"{label:8} {best['particles']:9d} {best['steps']:6d} {best['wall']:8.3f} "
-              f"{imports + best['start']:9.3f} {best['updates_per_s']:10.3e} {best['pairs_per_s']:10.3e} "
-              f"{best['builds']:6d} {best['reuses']:6d} {best['L1_rho']:9.2e}")
+        rows = {}
+        for method, overrides in METHODS.items():
+            def once() -> dict[str, float]:
+                return measure(text, overrides)
+            best = min((once() for _ in range(max(1, repeat))), key=lambda r: r["wall"])
+            rows[method] = best
+            print(f"{label:8} {method:6} {best['particles']:9d} {best['steps']:6d} {best['wall']:8.3f} "
+                  f"{imports + best['start']:9.3f} {best['updates_per_s']:10.3e} {best['pairs_per_s']:10.3e} "
+                  f"{best['builds']:6d} {best['reuses']:6d} {best['L1_rho']:9.2e}")
+        # cost of one pair evaluation (density + force loops and everything per step,
+        # divided by the pairs evaluated): ASPH over SPH at their own neighbour counts
+        ratios.append((label, rows["sph"]["pairs_per_s"] / rows["asph"]["pairs_per_s"],
+                       rows["sph"]["updates_per_s"] / rows["asph"]["updates_per_s"]))
+    print()
+    for label, per_pair, per_update in ratios:
+        print(f"{label}: ASPH/SPH cost per pair evaluation {per_pair:.2f}x, per particle-update {per_update:.2f}x")
     if not quick:
-        print("target (1D): L1 rho <= 2.6e-3 with 900 particles in < 1.4 s wall including start-up")
+        print("target (1D SPH): L1 rho <= 2.6e-3 with 900 particles in < 1.4 s wall including start-up")
     return 0
 
 

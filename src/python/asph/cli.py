@@ -4,7 +4,8 @@
     asph ic SCENE [--out DIR] [--set ...] [--force]
     asph check SCENE [--set ...]
     asph info SNAPSHOT
-    asph bench [--quick]
+    asph plot --ellipses SNAPSHOT [--region X0 X1 Y0 Y1] [--scale 0.15]
+    asph bench [--quick] [--pm]
 
 Exit codes: 0 success; 2 bad input (scene, initial conditions, output directory), with
 one line `asph: error: ...` on stderr and nothing written; 3 the run failed (the state
@@ -66,6 +67,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check", help="check a scene and print it resolved (every key, defaults filled in)")
     _add_scene_args(p)
 
+    p = sub.add_parser("plot", help="draw a figure from a snapshot (ASPH smoothing ellipses)",
+                       description="Draw the ASPH smoothing ellipses of a 2D snapshot's gas in a region "
+                                   "(Paper I, Fig. 4 style): semi-axes scaled by --scale, coloured by a "
+                                   "gas dataset.")
+    p.add_argument("snapshot", type=Path, help="a 2D HDF5 snapshot of an ASPH run")
+    p.add_argument("--ellipses", action="store_true", required=True, help="draw the smoothing ellipses")
+    p.add_argument("--region", type=float, nargs=4, metavar=("X0", "X1", "Y0", "Y1"), default=None,
+                   help="the region to draw (default: the central eighth of the box)")
+    p.add_argument("--scale", type=float, default=0.15, help="semi-axes drawn as scale x h_k (Paper I: 0.15)")
+    p.add_argument("--colour", default="Density", help="gas dataset for the colour (default Density)")
+    p.add_argument("--out", type=Path, default=None, help="PNG file (default: <snapshot>_ellipses.png)")
+
     p = sub.add_parser("info", help="summarise a snapshot or IC file")
     p.add_argument("snapshot", type=Path, help="an HDF5 snapshot written by asph or asphpm")
 
@@ -75,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "L1 error against the exact Riemann solution.")
     p.add_argument("--quick", action="store_true", help="smaller problems (a smoke test of the table)")
     p.add_argument("--repeat", type=int, default=1, help="run each case this many times, report the fastest")
+    p.add_argument("--pm", action="store_true",
+                   help="the PM gravity step instead: one force computation (2D 1024^2 mesh, 512^2 particles; 3D "
+                        "128^3, 128^3) by phase, against the bare FFTW transforms (runs under mpirun too)")
     return parser
 
 
@@ -88,12 +104,15 @@ def _run(args: argparse.Namespace, write_only_inputs: bool) -> int:
     run.write_inputs(out)
     if write_only_inputs:
         if run.rank == 0:
+            ngas = run.gas0.n if run.gas0 is not None else 0
+            ndm = run.dm0.n if run.dm0 is not None else 0
             print(f"asph: wrote {out / 'scene.nml'} and {out / scene['scene']['ic_file']} "
-                  f"({run.gas0.n} gas particles)")
+                  f"({ngas} gas, {ndm} dark-matter particles)")
         return 0
     result = run.evolve(out, progress=not args.no_progress, figure=not args.no_figure)
     if run.rank == 0:
-        print(f"asph: {scene.name}: {result.steps} steps to t = {run.sim.time:g} in {result.wall:.2f} s "
+        clock = "a" if scene.comoving else "t"
+        print(f"asph: {scene.name}: {result.steps} steps to {clock} = {run.sim.time:g} in {result.wall:.2f} s "
               f"({run.sim.active_physics()})")
         print(f"asph: snapshots: {', '.join(str(p) for p in result.snapshots)}")
         if result.figure is not None:
@@ -115,12 +134,27 @@ def main(argv: Sequence[str] | None = None) -> int:
             scene = Scene.read(args.scene, args.overrides)
             print(scene.to_text(), end="")
             return 0
+        if args.command == "plot":
+            from . import plots
+            if not args.snapshot.is_file():
+                raise AsphError(f"snapshot '{args.snapshot}' does not exist")
+            out = args.out or args.snapshot.with_name(args.snapshot.stem + "_ellipses.png")
+            try:
+                path = plots.ellipses_figure(args.snapshot, out, tuple(args.region) if args.region else None,
+                                             args.scale, args.colour)
+            except (ValueError, KeyError) as exc:
+                raise AsphError(str(exc)) from None
+            print(f"asph: figure: {path}")
+            return 0
         if args.command == "info":
             from . import snapshot
             if not args.snapshot.is_file():
                 raise AsphError(f"snapshot '{args.snapshot}' does not exist")
             print(snapshot.summarise(str(args.snapshot)))
             return 0
+        if args.command == "bench" and args.pm:
+            from .bench_pm import main as bench_pm_main
+            return bench_pm_main(quick=args.quick, repeat=args.repeat)
         if args.command == "bench":
             from .bench import main as bench_main
             return bench_main(quick=args.quick, repeat=args.repeat)

@@ -15,8 +15,8 @@ import numpy as np
 
 from . import AsphError, __version__
 from . import ic as ic_makers
-from .engine import GasState, Simulation
-from .ic.particles import GasParticles
+from .engine import DMState, GasState, Simulation
+from .ic.particles import DMParticles, GasParticles
 from .scene import Scene
 
 
@@ -40,16 +40,27 @@ def check_out_dir(out: Path, force: bool) -> None:
         raise AsphError(f"output directory '{out}' exists and is not empty; use --force to overwrite it")
 
 
-def gas_datasets(gas: GasState | GasParticles, scene: Scene) -> dict[str, np.ndarray]:
-    """Snapshot dataset names (DESIGN.md) for the gas arrays; the switch state only
-    where shock tracking exists."""
+def gas_datasets(gas: GasState | GasParticles, scene: Scene,
+                 h_tensor: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Snapshot dataset names (DESIGN.md) for the gas arrays; the smoothing tensor only
+    with ASPH, the switch state only where shock tracking exists."""
     data = {"Coordinates": gas.x, "Velocities": gas.v, "Masses": gas.m, "ParticleIDs": gas.ids,
             "InternalEnergy": gas.u, "SmoothingLength": gas.h}
+    if scene["physics"]["hydro"] == "asph":
+        if h_tensor is None and isinstance(gas, GasParticles):
+            h_tensor = gas.H
+        if h_tensor is not None:
+            data["SmoothingTensor"] = h_tensor
     if isinstance(gas, GasState):
         data.update({"Density": gas.rho, "Pressure": gas.pressure})
         if scene["physics"]["viscosity"] == "shock_tracking":
             data["ViscosityOn"] = gas.viscosity_on
     return data
+
+
+def dm_datasets(dm: DMState | DMParticles) -> dict[str, np.ndarray]:
+    """Snapshot dataset names of /PartType1 for the dark-matter arrays."""
+    return {"Coordinates": dm.x, "Velocities": dm.v, "Masses": dm.m, "ParticleIDs": dm.ids}
 
 
 @dataclass
@@ -62,6 +73,7 @@ class RunResult:
     timers: dict[str, float] = field(default_factory=dict)
     pairs: dict[str, int] = field(default_factory=dict)
     final_gas: GasState | None = None
+    final_dm: DMState | None = None
 
 
 class Run:
@@ -72,11 +84,23 @@ class Run:
         self.scene = scene
         self.comm = comm if comm is not None else MPI.COMM_WORLD
         self.rank = self.comm.Get_rank()
-        self.gas0 = ic_makers.make(scene)
-        self.gas0.check(scene["box"]["size"], scene["box"]["periodic"])
-        self.sim = Simulation(scene, self.comm)
-        self.sim.load_gas(self.gas0)
+        self.sim = Simulation(scene, self.comm)  # the engine checks the scene first
+        particles = ic_makers.make_particles(scene)
+        self.gas0: GasParticles | None = particles.gas
+        self.dm0: DMParticles | None = particles.dm
+        box = scene["box"]
+        if self.gas0 is not None:
+            self.gas0.check(box["size"], box["periodic"])
+            self.sim.load_gas(self.gas0)
+            if self.gas0.H is not None and scene["physics"]["hydro"] == "asph":
+                self.sim.load_tensors(self.gas0.H)
+        if self.dm0 is not None:
+            self.dm0.check(box["size"], box["periodic"])
+            self.sim.load_dm(self.dm0)
         self.sim.start()  # the engine checks the particles and computes the first forces
+
+    def _h_tensor(self) -> np.ndarray | None:
+        return self.sim.tensors()["H"] if self.scene["physics"]["hydro"] == "asph" else None
 
     # -- files ---------------------------------------------------------------------
     def _code(self) -> dict[str, Any]:
@@ -85,13 +109,23 @@ class Run:
         code.update({f"Timer_{k}": v for k, v in self.sim.timers().items()})
         return code
 
-    def _write(self, path: Path, gas: dict[str, np.ndarray], t: float, ic: bool = False) -> None:
+    def _write(self, path: Path, gas: dict[str, np.ndarray] | None, t: float, ic: bool = False,
+               dm: dict[str, np.ndarray] | None = None) -> None:
         from . import snapshot
+        from .units import snapshot_units
         writer = snapshot.write_ic if ic else snapshot.write_snapshot
         box = self.scene["box"]
+        units, cosmology = snapshot_units(self.scene)  # None, None in a static box
         writer(str(path), ndim=self.scene.ndim, box_size=box["size"][: self.scene.ndim],
-               periodic=box["periodic"], time=t, gas=gas, dm=None, scene_text=self.scene.to_text(),
-               scene_attrs=None, code=self._code())  # attributes from the text, as asphpm does
+               periodic=box["periodic"], time=t, gas=gas, dm=dm, scene_text=self.scene.to_text(),
+               scene_attrs=None, code=self._code(), units=units,
+               cosmology=cosmology)  # attributes from the text, as asphpm does
+
+    def _datasets(self, gas: GasState | GasParticles | None,
+                  dm: DMState | DMParticles | None) -> dict[str, Any]:
+        h_tensor = self._h_tensor() if isinstance(gas, GasState) else None
+        return {"gas": gas_datasets(gas, self.scene, h_tensor) if gas is not None and gas.m.size else None,
+                "dm": dm_datasets(dm) if dm is not None and dm.m.size else None}
 
     def write_inputs(self, out: Path) -> None:
         """The resolved scene and the IC file (what `asphpm` reads)."""
@@ -99,7 +133,8 @@ class Run:
             return
         out.mkdir(parents=True, exist_ok=True)
         self.scene.write(out / "scene.nml")
-        self._write(out / self.scene["scene"]["ic_file"], gas_datasets(self.gas0, self.scene), self.sim.time, ic=True)
+        self._write(out / self.scene["scene"]["ic_file"], t=self.sim.time, ic=True,
+                    **self._datasets(self.gas0, self.dm0))
 
     # -- evolution -----------------------------------------------------------------
     def evolve(self, out: Path | None, progress: bool = True, figure: bool = True) -> RunResult:
@@ -109,8 +144,10 @@ class Run:
         bar = None
         if progress and self.rank == 0:
             from tqdm import tqdm
-            bar = tqdm(total=t_end, unit="t", desc=self.scene.name, leave=False, disable=None,
-                       bar_format="{l_bar}{bar}| t={n:.4g}/{total:.4g} [{elapsed}<{remaining}]")
+            label = "a" if self.scene.comoving else "t"   # scale factors with expansion
+            bar = tqdm(total=t_end, initial=self.sim.time, unit=label, desc=self.scene.name, leave=False,
+                       disable=None,
+                       bar_format="{l_bar}{bar}| " + label + "={n:.4g}/{total:.4g} [{elapsed}<{remaining}]")
         start = time.perf_counter()
         t_last = self.sim.time
         for k, t_out in enumerate(self.scene.output_times()):
@@ -120,7 +157,7 @@ class Run:
                 t_last = t
             if out is not None and self.rank == 0:
                 path = out / f"{prefix}_{k:03d}.h5"
-                self._write(path, gas_datasets(self.sim.gas(), self.scene), self.sim.time)
+                self._write(path, t=self.sim.time, **self._datasets(self.sim.gas(), self.sim.dm()))
                 result.snapshots.append(path)
         if bar is not None:
             bar.close()
@@ -129,15 +166,33 @@ class Run:
         result.timers = self.sim.timers()
         result.pairs = self.sim.pairs()
         result.final_gas = self.sim.gas()
+        result.final_dm = self.sim.dm()
         if figure and out is not None and self.rank == 0 and self.scene["output"]["figure"]:
-            result.figure = self.figure(out, result.final_gas)
+            result.figure = self.figure(out, result.final_gas, result.snapshots)
         return result
 
-    def figure(self, out: Path, gas: GasState) -> Path | None:
+    def figure(self, out: Path, gas: GasState, snapshots: list[Path] | None = None) -> Path | None:
         from . import plots
-        if self.scene["scene"]["ic"] == "shocktube":
-            data = gas_datasets(gas, self.scene)
-            return plots.shocktube_figure(self.scene, data, self.sim.time, out / f"{self.scene.name}.png")
+        ic = self.scene["scene"]["ic"]
+        path = out / f"{self.scene.name}.png"
+        if ic == "shocktube":
+            data = gas_datasets(gas, self.scene, self._h_tensor())
+            figure = plots.shocktube_figure(self.scene, data, self.sim.time, path)
+            if self.scene.ndim == 2 and self.scene["physics"]["hydro"] == "asph" and snapshots:
+                # and the smoothing ellipses around the interface (where the kernels deform)
+                from .ic.shocktube import tube_geometry
+                normal, _ = tube_geometry(self.scene)
+                size = np.asarray(self.scene["box"]["size"][:2])
+                # the interface's point nearest the box centre: x0 n + (I - n n^T) size/2
+                centre = self.scene["shocktube"]["x0"] * normal + (np.eye(2) - np.outer(normal, normal)) @ (size / 2)
+                half = 0.1 * min(size)
+                region = (centre[0] - half, centre[0] + half, centre[1] - half, centre[1] + half)
+                plots.ellipses_figure(snapshots[-1], out / f"{self.scene.name}_ellipses.png", region)
+            return figure
+        if ic == "zeldovich":
+            return plots.zeldovich_figure(self.scene, snapshots or [], path)
+        if ic == "linear_mode":
+            return plots.growth_figure(self.scene, snapshots or [], path)
         return None
 
     def close(self) -> None:

@@ -15,7 +15,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from . import FortranError
-from .ic.particles import GasParticles
+from .ic.particles import DMParticles, GasParticles
 from .scene import Scene
 
 #: Engine error codes (asph_errors.f90) that are the user's input, not the engine's fault.
@@ -65,6 +65,22 @@ class GasState:
                 "kinetic": kinetic, "thermal": thermal, "energy": kinetic + thermal}
 
 
+@dataclass
+class DMState:
+    """The dark-matter particles as the engine holds them; acc is g~ of the last force
+    evaluation (velocities are p = a^2 dx/dt with expansion)."""
+
+    x: np.ndarray
+    v: np.ndarray
+    m: np.ndarray
+    acc: np.ndarray
+    ids: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(self.m.shape[0])
+
+
 class Simulation:
     """One run of the engine: configure from a scene, load particles, evolve, read back.
 
@@ -108,9 +124,64 @@ class Simulation:
 
     def gas(self) -> GasState:
         ngas, _, ndim = self.ext.asph_api.api_counts()
+        if ngas == 0:  # a dark-matter-only run has no gas arrays
+            e, e2 = np.zeros(0), np.zeros((0, ndim))
+            return GasState(x=e2, v=e2.copy(), m=e, u=e.copy(), h=e.copy(), rho=e.copy(), pressure=e.copy(),
+                            dudt=e.copy(), viscosity_on=e.copy(), ids=np.zeros(0, dtype=np.int64))
         x, v, m, u, h, rho, pres, dudt, von, ids = self.ext.asph_api.api_get_gas(ndim, ngas)
         return GasState(x=np.array(x.T), v=np.array(v.T), m=m, u=u, h=h, rho=rho, pressure=pres,
                         dudt=dudt, viscosity_on=von, ids=ids)
+
+    def load_dm(self, dm: DMParticles) -> None:
+        ndim = self.scene.ndim
+        if dm.ndim != ndim:
+            raise FortranError(f"dark matter has {dm.ndim} dimensions, the scene {ndim}", code=2)
+        x = np.ascontiguousarray(dm.x, dtype=np.float64).T
+        v = np.ascontiguousarray(dm.v, dtype=np.float64).T
+        ierr = self.ext.asph_gravity_api.api_load_dm(x, v, np.ascontiguousarray(dm.m, dtype=np.float64),
+                                                     np.ascontiguousarray(dm.ids, dtype=np.int64))
+        self._raise(ierr, "loading the dark matter")
+
+    def dm(self) -> DMState:
+        _, ndm, ndim = self.ext.asph_api.api_counts()
+        if ndm == 0:
+            e2 = np.zeros((0, ndim))
+            return DMState(x=e2, v=e2.copy(), m=np.zeros(0), acc=e2.copy(), ids=np.zeros(0, dtype=np.int64))
+        x, v, m, acc, ids = self.ext.asph_gravity_api.api_get_dm(ndim, ndm)
+        return DMState(x=np.array(x.T), v=np.array(v.T), m=m, acc=np.array(acc.T), ids=ids)
+
+    def gas_gravity(self) -> np.ndarray:
+        """g~ at the gas particles (n, ndim) of the last force evaluation (zeros without gravity)."""
+        ngas, _, ndim = self.ext.asph_api.api_counts()
+        if ngas == 0:
+            return np.zeros((0, ndim))
+        return np.array(self.ext.asph_gravity_api.api_get_gravity(ndim, ngas).T)
+
+    def allocations(self) -> dict[str, int]:
+        """What the engine holds: gas and dark-matter arrays, the PM mesh/plans (1 or 0),
+        and the number of pair-list builds."""
+        gas, dm, pm, builds = self.ext.asph_gravity_api.api_allocations()
+        return {"gas": int(gas), "dm": int(dm), "pm": int(pm), "pair_builds": int(builds)}
+
+    def cosmic_clock(self) -> dict[str, float]:
+        """Superconformal time tau and d ln a/d tau of the state (expansion only; else 0)."""
+        tau, hubble = self.ext.asph_gravity_api.api_cosmic_clock()
+        return {"a": self.time, "tau": float(tau), "hubble_tau": float(hubble)}
+
+    def load_tensors(self, h_tensor: np.ndarray) -> None:
+        """ASPH: initial length tensors H (n, ndim, ndim), eigenvalues = smoothing lengths."""
+        h = np.asarray(h_tensor, dtype=np.float64)
+        # (n, ndim, ndim) C order -> (ndim, ndim, n) Fortran order; H is symmetric
+        ierr = self.ext.asph_api.api_load_tensors(np.ascontiguousarray(h).T)
+        self._raise(ierr, "loading the smoothing tensors")
+
+    def tensors(self) -> dict[str, np.ndarray]:
+        """ASPH length tensors H (n, ndim, ndim), velocity gradients sigma[i, a, b] =
+        dv_a/dx_b, the shortest and longest principal lengths, and the switch states."""
+        ngas, _, ndim = self.ext.asph_api.api_counts()
+        h, sigma, von, h_lo, h_hi = self.ext.asph_api.api_get_tensors(ndim, ngas)
+        return {"H": np.array(h.T), "sigma": np.array(np.transpose(sigma, (2, 0, 1))),
+                "viscosity_on": von, "h_min": h_lo, "h_max": h_hi}
 
     # -- time ----------------------------------------------------------------------
     def start(self) -> None:
@@ -136,6 +207,7 @@ class Simulation:
 
     @property
     def time(self) -> float:
+        """The state's time: t, or the scale factor a with expansion = 'eds'."""
         return float(self.ext.asph_api.api_clock()[0])
 
     @property

@@ -39,7 +39,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "scene": {
         "name": Key("str", "unnamed", "name of the run; the default output directory is out/<name>"),
         "ndim": Key("int", 1, "number of space dimensions: 1, 2 or 3"),
-        "ic": Key("str", "shocktube", "initial-condition generator", choices=("shocktube",)),
+        "ic": Key("str", "shocktube", "initial-condition generator: 'shocktube' (&shocktube), 'zeldovich' "
+                  "(plane-wave pancake, &zeldovich), 'linear_mode' (small single mode, &linear_mode)",
+                  choices=("shocktube", "zeldovich", "linear_mode")),
         "ic_file": Key("str", "ic.h5", "IC file inside the output directory (written by `asph ic`, read by asphpm)"),
     },
     "box": {
@@ -48,15 +50,18 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "physics": {
         "hydro": Key("str", "sph", "gas dynamics: 'sph' (isotropic Gaussian kernel, scalar h), "
-                     "'asph' (anisotropic, not available yet), 'none'", choices=("sph", "asph", "none")),
+                     "'asph' (anisotropic kernel, tensor H evolved with the flow, &asph), 'none'",
+                     choices=("sph", "asph", "none")),
         "viscosity": Key("str", "monaghan", "artificial viscosity: 'monaghan' (always on for approaching pairs), "
-                         "'shock_tracking' (not available yet), 'none'",
+                         "'shock_tracking' (Paper I: on only where a kernel is about to invert), 'none'",
                          choices=("monaghan", "shock_tracking", "none")),
-        "gravity": Key("str", "none", "self-gravity: 'pm' (particle-mesh, not available yet), 'none'",
-                       choices=("pm", "none")),
-        "expansion": Key("str", "none", "background: 'eds' (Einstein-de Sitter, not available yet), 'none'",
-                         choices=("eds", "none")),
-        "dark_matter": Key("bool", False, "collisionless dark-matter particles (not available yet)"),
+        "gravity": Key("str", "none", "self-gravity of gas and dark matter: 'pm' (periodic particle-mesh, "
+                       "&pm; needs a periodic cubic box), 'none'", choices=("pm", "none")),
+        "expansion": Key("str", "none", "background: 'eds' (Einstein-de Sitter, comoving code units of "
+                         "PHYSICS.md §1.6: box size 1, H0 = 1; &time t_end, outputs, a_start are scale "
+                         "factors; &cosmology), 'none' (static box)", choices=("eds", "none")),
+        "dark_matter": Key("bool", False, "collisionless dark-matter particles (PartType1); with hydro = 'none' "
+                           "a dark-matter-only run"),
     },
     "hydro": {
         "gamma": Key("float", 5.0 / 3.0, "adiabatic index of the ideal gas"),
@@ -66,21 +71,51 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "h_rule": Key("str", "density", "'density' (h ∝ rho^(-1/D)) or 'pseudo3d' (1D only, h ∝ rho^(-1/3))",
                       choices=("density", "pseudo3d")),
     },
+    "asph": {
+        "aspect_max": Key("float", 1000.0, "largest ratio of the longest to the shortest principal smoothing length"),
+        "h_min": Key("float", 0.0, "smallest principal smoothing length (0: 1e-5 of the largest box side)"),
+        "h_max": Key("float", 0.0, "largest principal smoothing length (0: the smallest box side / 8)"),
+        "tensor_coeff": Key("float", 0.2, "C_H of the timestep dt <= C_H / max |eigenvalue of sym(dv/dx)|"),
+        "ideal_h_weight": Key("float", 0.0, "omega of the ideal-H relaxation per step (PHYSICS.md §3.4); 0: off"),
+        "ideal_h_power": Key("float", 0.25, "p of the ideal-H correction (D psi)^p"),
+    },
     "viscosity": {
         "alpha": Key("float", 1.0, "Monaghan viscosity, linear coefficient"),
         "beta": Key("float", 2.0, "Monaghan viscosity, quadratic coefficient"),
-        "eps2": Key("float", 0.01, "eps^2 in mu = h v.x/(r^2 + eps^2 h^2)"),
+        "eps2": Key("float", 0.01, "eps^2 in mu = h v.x/(r^2 + eps^2 h^2) (ASPH: v.eta/(|eta|^2 + eps^2))"),
+        "balsara": Key("bool", False, "multiply the viscosity by the Balsara shear limiter (mean of i and j)"),
+        "switch_horizon": Key("float", 0.1, "shock tracking: on if the kernel would invert within "
+                              "switch_horizon x t_ref (t_ref: the Hubble time with expansion, else switch_time)"),
+        "switch_time": Key("float", 0.0, "shock tracking without expansion: t_ref (0: 10 t_end, so that the "
+                           "horizon is the run's duration at the default switch_horizon)"),
+        "switch_hold": Key("int", 5, "shock tracking: steps the switch stays on after it last fired"),
     },
     "neighbours": {
         "skin": Key("float", 0.2, "pair lists are built with radius 3h (1 + skin) and reused while still complete"),
         "max_reuse": Key("int", 50, "rebuild the pair list at the latest after this many reuses"),
     },
     "time": {
-        "t_end": Key("float", 1.0, "end time of the run"),
-        "outputs": Key("floats", [], "snapshot times, increasing, in [0, t_end]; empty: t_end only"),
+        "t_end": Key("float", 1.0, "end of the run: the time t, or with expansion = 'eds' the scale factor a"),
+        "outputs": Key("floats", [], "snapshot times (scale factors with expansion = 'eds'), increasing, in "
+                       "[0, t_end] ([a_start, t_end] with expansion); empty: t_end only"),
         "cfl": Key("float", 0.3, "Courant number of dt = cfl h / (c + 1.2 (alpha c + beta mu_max))"),
         "force_coeff": Key("float", 0.25, "C_f of the force criterion dt = C_f sqrt(h/|a|)"),
         "max_steps": Key("int", 10_000_000, "the run stops with an error after this many steps"),
+        "a_start": Key("float", 0.0, "expansion = 'eds' only (required there): the scale factor of the initial "
+                       "conditions; snapshots' Time is a, Redshift 1/a - 1"),
+    },
+    "pm": {
+        "n_mesh": Key("int", 64, "gravity = 'pm': mesh points per dimension (CIC, discrete Green's function; "
+                      "docs/pm-gravity.md)"),
+        "gradient_order": Key("int", 4, "finite-difference gradient of the mesh potential: 4 or 2 points"),
+    },
+    "cosmology": {
+        "box_mpc": Key("float", 10.0, "expansion = 'eds': the comoving box side L in Mpc (physical units only: "
+                       "the code length unit is L)"),
+        "hubble_h": Key("float", 0.5, "h of H0 = 100 h km/s/Mpc (physical units only: the code time unit is 1/H0)"),
+        "omega_b": Key("float", 0.0, "gas share of Omega_0 = 1 (the gas mass fraction of the initial conditions)"),
+        "omega_dm": Key("float", 1.0, "dark-matter share of Omega_0 = 1; omega_b + omega_dm = 1"),
+        "dlna_max": Key("float", 0.02, "expansion criterion of the timestep, Delta ln a <= dlna_max (§1.5)"),
     },
     "output": {
         "snapshot_prefix": Key("str", "snap", "snapshots are <out>/<prefix>_NNN.h5"),
@@ -94,13 +129,41 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "rho_r": Key("float", 0.125, "density right of x0", engine=False),
         "p_r": Key("float", 0.1, "pressure right of x0", engine=False),
         "v_r": Key("float", 0.0, "velocity (along x) right of x0", engine=False),
-        "n_left": Key("int", 800, "lattice columns along x in [0, x0) (the right state gets the number of "
-                      "columns that makes equal-mass particles give rho_r)", engine=False),
+        "n_left": Key("int", 800, "lattice = 'blocks': lattice columns along x in [0, x0) (the right state gets "
+                      "the number of columns that makes equal-mass particles give rho_r)", engine=False),
+        "lattice": Key("str", "blocks", "'blocks': a near-cubic lattice per state, normal along x; 'displaced': "
+                       "one uniform lattice displaced along the normal so that equal masses give both "
+                       "densities (any periodic normal)", choices=("blocks", "displaced"), engine=False),
+        "normal": Key("floats", [1.0, 0.0, 0.0], "lattice = 'displaced': the tube's normal as integer "
+                      "multiples of 2 pi / L_d, e.g. 1, 1 for the diagonal of a square box; the tube's "
+                      "length is 1/|k| with k_d = normal_d / L_d", length=3, engine=False),
+        "n_lattice": Key("int", 64, "lattice = 'displaced': undisplaced lattice sites per unit length", engine=False),
+    },
+    "zeldovich": {
+        "a_c": Key("float", 1.0 / 7.0, "scale factor of the caustic (shell crossing on the central plane)",
+                   engine=False),
+        "wavevector": Key("floats", [1.0, 0.0, 0.0], "integer components n of k = 2 pi n / L (first ndim used), "
+                          "e.g. 1, 1 for the 45-degree 2D pancake", length=3, engine=False),
+        "centre": Key("floats", [0.5, 0.5, 0.5], "a point q_c on the central plane (shift it off the lattice's "
+                      "symmetry lines, PHYSICS.md §5.5)", length=3, engine=False),
+        "n_side": Key("int", 64, "lattice particles per dimension (gas and dark matter on the same lattice)",
+                      engine=False),
+        "u_start": Key("float", 1e-8, "cold gas: u~ = u_start (rho/rho_bar)^(2/3) (PHYSICS.md §5.3)",
+                       engine=False),
+    },
+    "linear_mode": {
+        "amplitude": Key("float", 1e-3, "density contrast b = a_start/a_c of the single Zel'dovich mode at a_start",
+                         engine=False),
+        "wavevector": Key("floats", [1.0, 0.0, 0.0], "integer components n of k = 2 pi n / L (first ndim used)",
+                          length=3, engine=False),
+        "phase": Key("float", 0.0, "phase of the mode: delta = amplitude cos(k.q + phase)", engine=False),
+        "n_side": Key("int", 32, "lattice particles per dimension", engine=False),
+        "u_start": Key("float", 1e-8, "cold gas: u~ = u_start (rho/rho_bar)^(2/3)", engine=False),
     },
 }
 
 #: Groups that exist only for one initial-condition generator.
-IC_GROUPS = {"shocktube": "shocktube"}
+IC_GROUPS = {"shocktube": "shocktube", "zeldovich": "zeldovich", "linear_mode": "linear_mode"}
 
 
 def _nearest(word: str, candidates: list[str]) -> str:
@@ -253,6 +316,30 @@ class Scene:
                     raise SceneError(f"&shocktube {k} = {st[k]} must be positive")
             if st["n_left"] < 1:
                 raise SceneError("&shocktube n_left must be >= 1")
+        if ic in ("zeldovich", "linear_mode"):
+            self._check_plane_wave(ic)
+
+    def _check_plane_wave(self, ic: str) -> None:
+        v = self.values
+        if v["physics"]["expansion"] != "eds":
+            raise SceneError(f"ic = '{ic}' is a cosmological set-up: it needs &physics expansion = 'eds'")
+        g = v[ic]
+        n = g["wavevector"][: self.ndim]
+        if any(c != round(c) for c in n) or not any(n):
+            raise SceneError(f"&{ic} wavevector = {n}: the first ndim components must be integers, not all 0")
+        if g["n_side"] < 2:
+            raise SceneError(f"&{ic} n_side must be >= 2")
+        if not g["u_start"] > 0.0:
+            raise SceneError(f"&{ic} u_start must be positive")
+        a_start = v["time"]["a_start"]
+        if ic == "zeldovich":
+            if not g["a_c"] > 0.0:
+                raise SceneError("&zeldovich a_c must be positive")
+            if a_start > 0.0 and not a_start < g["a_c"]:
+                raise SceneError(f"&zeldovich a_c = {g['a_c']:g}: the initial conditions (a_start = {a_start:g}) "
+                                 "must precede shell crossing")
+        elif not 0.0 < g["amplitude"] < 1.0:
+            raise SceneError("&linear_mode amplitude must lie in (0, 1)")
 
     # -- views ---------------------------------------------------------------------
     @property
@@ -265,6 +352,11 @@ class Scene:
 
     def __getitem__(self, group: str) -> dict[str, Any]:
         return self.values[group]
+
+    @property
+    def comoving(self) -> bool:
+        """Expansion on: the scene's times are scale factors."""
+        return self.values["physics"]["expansion"] == "eds"
 
     def output_times(self) -> list[float]:
         outs = list(self.values["time"]["outputs"])

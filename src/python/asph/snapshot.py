@@ -247,11 +247,15 @@ def _units(units: Mapping[str, float] | None) -> dict[str, float]:
 
 
 def _cgs_factor(dims: tuple[int, ...], u: Mapping[str, float]) -> float:
+    """prod base^e, multiplied (or divided) out one factor at a time: the Fortran writer
+    (asph_snapshot.f90, dataset_attributes) does the same operations, so both store the
+    same double."""
     base = (u["UnitLength_in_cm"], u["UnitMass_in_g"], u["UnitTime_in_s"], u["UnitCurrent_in_cgs"],
             u["UnitTemp_in_cgs"])
     factor = 1.0
     for b, e in zip(base, dims):
-        factor *= b**e
+        for _ in range(abs(int(e))):
+            factor = factor * b if e > 0 else factor / b
     return float(factor)
 
 

@@ -44,8 +44,12 @@ def _right_counts(n_right: int, ideal: list[float]) -> list[int]:
 
 
 def shock_tube(scene: Scene) -> GasParticles:
+    if scene["shocktube"]["lattice"] == "displaced":
+        return displaced_shock_tube(scene)
     ndim = scene.ndim
     st = scene["shocktube"]
+    if any(st["normal"][1:ndim]) or st["normal"][0] != 1.0:
+        raise SceneError("&shocktube normal other than the x axis needs lattice = 'displaced'")
     gamma = scene["hydro"]["gamma"]
     size = scene["box"]["size"][:ndim]
     x0, length = st["x0"], size[0]
@@ -83,3 +87,64 @@ def shock_tube(scene: Scene) -> GasParticles:
     h = scene["smoothing"]["h_factor"] * (m / rho) ** (1.0 / ndim)
     ids = np.arange(1, n + 1, dtype=np.int64)
     return GasParticles(x=x, v=v, m=m, u=u, h=h, ids=ids)
+
+
+def tube_geometry(scene: Scene) -> tuple[np.ndarray, float]:
+    """The unit normal and the tube's length (the period along the normal)."""
+    ndim = scene.ndim
+    st = scene["shocktube"]
+    size = np.asarray(scene["box"]["size"][:ndim], dtype=float)
+    if st["lattice"] == "blocks":
+        normal = np.zeros(ndim)
+        normal[0] = 1.0
+        return normal, float(size[0])
+    k = np.asarray(st["normal"][:ndim], dtype=float) / size
+    return k / np.linalg.norm(k), float(1.0 / np.linalg.norm(k))
+
+
+def normal_coordinate(scene: Scene, x: np.ndarray) -> np.ndarray:
+    """Position along the tube's normal, in [0, length)."""
+    normal, length = tube_geometry(scene)
+    return np.mod(x @ normal, length)
+
+
+def displaced_shock_tube(scene: Scene) -> GasParticles:
+    """One uniform lattice, displaced along the normal by the map that gives equal-mass
+    particles the densities rho_l on [0, x0) and rho_r on [x0, length) of the normal
+    coordinate (a Lagrangian map like the Zel'dovich one).  ASPH tensors start as the
+    lattice deformation: H = h0 F, F = I + (ds_x/ds_q - 1) n n^T."""
+    ndim = scene.ndim
+    st = scene["shocktube"]
+    gamma = scene["hydro"]["gamma"]
+    if not scene["box"]["periodic"]:
+        raise SceneError("&shocktube lattice = 'displaced' needs a periodic box")
+    normal_int = np.asarray(st["normal"][:ndim])
+    if np.any(normal_int != np.round(normal_int)) or not np.any(normal_int):
+        raise SceneError("&shocktube normal must be integers (multiples of 2 pi / L), not all zero")
+    size = np.asarray(scene["box"]["size"][:ndim], dtype=float)
+    normal, length = tube_geometry(scene)
+    x0 = st["x0"]
+    if not 0.0 < x0 < length:
+        raise SceneError(f"&shocktube x0 = {x0} must lie inside the tube (0, {length:.6g}) along the normal")
+    counts = [max(1, int(round(st["n_lattice"] * L))) for L in size]
+    axes = [(np.arange(c) + 0.5) * L / c for c, L in zip(counts, size)]
+    q = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, ndim)
+    rho_l, rho_r = st["rho_l"], st["rho_r"]
+    rho_bar = (rho_l * x0 + rho_r * (length - x0)) / length
+    s_q = np.mod(q @ normal, length)
+    s_c = x0 * rho_l / rho_bar                       # Lagrangian position of the interface
+    left = s_q < s_c
+    s_x = np.where(left, s_q * rho_bar / rho_l, x0 + (rho_bar * s_q - rho_l * x0) / rho_r)
+    x = np.mod(q + (s_x - s_q)[:, None] * normal, size)
+    n = x.shape[0]
+    rho = np.where(left, rho_l, rho_r)
+    m = np.full(n, rho_bar * float(np.prod(size)) / n)
+    v = np.where(left, st["v_l"], st["v_r"])[:, None] * normal
+    u = np.where(left, st["p_l"], st["p_r"]) / ((gamma - 1.0) * rho)
+    h_factor = scene["smoothing"]["h_factor"]
+    h = h_factor * (m / rho) ** (1.0 / ndim)
+    h0 = h_factor * float(np.prod(size / counts)) ** (1.0 / ndim)
+    stretch = np.where(left, rho_bar / rho_l, rho_bar / rho_r)
+    nn = np.outer(normal, normal)
+    H = h0 * (np.eye(ndim)[None, :, :] + (stretch - 1.0)[:, None, None] * nn[None, :, :])
+    return GasParticles(x=x, v=v, m=m, u=u, h=h, ids=np.arange(1, n + 1, dtype=np.int64), H=H)

@@ -1,0 +1,87 @@
+!> Self-gravity of gas and dark matter through the PM solver (PHYSICS.md §9.4).
+!>
+!> The particles are replicated on every rank (asph_domain).  At each force evaluation
+!> rank r hands its block [lo, hi] of the concatenated gas + dark-matter arrays to
+!> asph_pm, which routes the particles to the owners of the FFTW-MPI slabs
+!> (MPI_Alltoallv) and back; the blocks of accelerations are zero-filled elsewhere and
+!> summed over the ranks, so every rank holds all accelerations g~ = -grad Phi~.
+!> Exists (a mesh, FFTW plans) only when the scene has gravity = 'pm'.
+module asph_gravity
+  use asph_kinds, only: dp, i8
+  use asph_errors, only: ERR_INTERNAL, raise_error
+  use asph_domain, only: domain_t, block_range, sum_across
+  use asph_particles, only: gas_t, dm_t
+  use asph_pm, only: pm_t, pm_params_t, pm_create, pm_destroy, pm_accelerations
+  implicit none
+  private
+  public :: gravity_t, gravity_start, gravity_accelerations, gravity_release
+
+  type :: gravity_t
+    type(pm_t) :: pm
+    real(dp), allocatable :: gas_acc(:, :)  !< g~ at the gas particles (ndim, ngas)
+    real(dp) :: cell = 0.0_dp               !< PM cell size (the DM force criterion, §1.5)
+    integer(i8) :: evaluations = 0          !< force evaluations since gravity_start
+  end type gravity_t
+
+contains
+
+  !> Create the mesh and the plans (collective over dom).  box_side: the cubic box.
+  subroutine gravity_start(grav, params, ndim, box_side, ngas, dom, ierr)
+    type(gravity_t), intent(inout) :: grav
+    type(pm_params_t), intent(in) :: params
+    integer, intent(in) :: ndim, ngas
+    real(dp), intent(in) :: box_side
+    type(domain_t), intent(in) :: dom
+    integer, intent(out) :: ierr
+    call gravity_release(grav)
+    call pm_create(grav%pm, ndim, params%n_mesh, box_side, dom, ierr, params%gradient_order)
+    if (ierr /= 0) return
+    grav%cell = box_side/real(params%n_mesh, dp)
+    allocate(grav%gas_acc(ndim, ngas))
+    grav%gas_acc = 0.0_dp
+  end subroutine gravity_start
+
+  !> g~ at every gas particle (grav%gas_acc) and dark-matter particle (dm%acc).  Collective.
+  subroutine gravity_accelerations(grav, dom, ndim, gas, dm, ierr)
+    type(gravity_t), intent(inout) :: grav
+    type(domain_t), intent(in) :: dom
+    integer, intent(in) :: ndim
+    type(gas_t), intent(in) :: gas
+    type(dm_t), intent(inout) :: dm
+    integer, intent(out) :: ierr
+    real(dp), allocatable :: x(:, :), m(:), acc(:, :)
+    integer :: ng, ntot, lo, hi
+    ierr = 0
+    if (.not. grav%pm%ready) then
+      call raise_error(ERR_INTERNAL, 'gravity_accelerations: gravity was not started', ierr)
+      return
+    end if
+    ng = gas%n
+    ntot = ng + dm%n
+    allocate(x(ndim, ntot), m(ntot), acc(ndim, ntot))
+    if (ng > 0) then
+      x(:, 1:ng) = gas%x(1:ndim, :)
+      m(1:ng) = gas%m
+    end if
+    if (dm%n > 0) then
+      x(:, ng + 1:ntot) = dm%x(1:ndim, :)
+      m(ng + 1:ntot) = dm%m
+    end if
+    call block_range(dom, ntot, lo, hi)
+    acc = 0.0_dp
+    call pm_accelerations(grav%pm, x(:, lo:hi), m(lo:hi), acc(:, lo:hi), ierr)
+    if (ierr /= 0) return
+    call sum_across(dom, acc)
+    if (ng > 0) grav%gas_acc = acc(:, 1:ng)
+    if (dm%n > 0) dm%acc = acc(:, ng + 1:ntot)
+    grav%evaluations = grav%evaluations + 1
+  end subroutine gravity_accelerations
+
+  subroutine gravity_release(grav)
+    type(gravity_t), intent(inout) :: grav
+    call pm_destroy(grav%pm)
+    if (allocated(grav%gas_acc)) deallocate(grav%gas_acc)
+    grav%cell = 0.0_dp
+    grav%evaluations = 0
+  end subroutine gravity_release
+end module asph_gravity
