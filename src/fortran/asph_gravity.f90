@@ -19,6 +19,7 @@ module asph_gravity
   type :: gravity_t
     type(pm_t) :: pm
     real(dp), allocatable :: gas_acc(:, :)  !< g~ at the gas particles (ndim, ngas)
+    real(dp), allocatable :: x(:, :), m(:), acc(:, :)   !< gas + dark matter, reused each evaluation
     real(dp) :: cell = 0.0_dp               !< PM cell size (the DM force criterion, §1.5)
     integer(i8) :: evaluations = 0          !< force evaluations since gravity_start
   end type gravity_t
@@ -49,7 +50,6 @@ contains
     type(gas_t), intent(in) :: gas
     type(dm_t), intent(inout) :: dm
     integer, intent(out) :: ierr
-    real(dp), allocatable :: x(:, :), m(:), acc(:, :)
     integer :: ng, ntot, lo, hi
     ierr = 0
     if (.not. grav%pm%ready) then
@@ -58,22 +58,27 @@ contains
     end if
     ng = gas%n
     ntot = ng + dm%n
-    allocate(x(ndim, ntot), m(ntot), acc(ndim, ntot))
-    if (ng > 0) then
-      x(:, 1:ng) = gas%x(1:ndim, :)
-      m(1:ng) = gas%m
+    if (allocated(grav%m)) then
+      if (size(grav%m) /= ntot) deallocate(grav%x, grav%m, grav%acc)
     end if
-    if (dm%n > 0) then
-      x(:, ng + 1:ntot) = dm%x(1:ndim, :)
-      m(ng + 1:ntot) = dm%m
-    end if
-    call block_range(dom, ntot, lo, hi)
-    acc = 0.0_dp
-    call pm_accelerations(grav%pm, x(:, lo:hi), m(lo:hi), acc(:, lo:hi), ierr)
-    if (ierr /= 0) return
-    call sum_across(dom, acc)
-    if (ng > 0) grav%gas_acc = acc(:, 1:ng)
-    if (dm%n > 0) dm%acc = acc(:, ng + 1:ntot)
+    if (.not. allocated(grav%m)) allocate(grav%x(ndim, ntot), grav%m(ntot), grav%acc(ndim, ntot))
+    associate (x => grav%x, m => grav%m, acc => grav%acc)
+      if (ng > 0) then
+        x(:, 1:ng) = gas%x(1:ndim, :)
+        m(1:ng) = gas%m
+      end if
+      if (dm%n > 0) then
+        x(:, ng + 1:ntot) = dm%x(1:ndim, :)
+        m(ng + 1:ntot) = dm%m
+      end if
+      call block_range(dom, ntot, lo, hi)
+      acc = 0.0_dp
+      call pm_accelerations(grav%pm, x(:, lo:hi), m(lo:hi), acc(:, lo:hi), ierr)
+      if (ierr /= 0) return
+      call sum_across(dom, acc)
+      if (ng > 0) grav%gas_acc = acc(:, 1:ng)
+      if (dm%n > 0) dm%acc = acc(:, ng + 1:ntot)
+    end associate
     grav%evaluations = grav%evaluations + 1
   end subroutine gravity_accelerations
 
@@ -81,6 +86,7 @@ contains
     type(gravity_t), intent(inout) :: grav
     call pm_destroy(grav%pm)
     if (allocated(grav%gas_acc)) deallocate(grav%gas_acc)
+    if (allocated(grav%m)) deallocate(grav%x, grav%m, grav%acc)
     grav%cell = 0.0_dp
     grav%evaluations = 0
   end subroutine gravity_release

@@ -15,7 +15,7 @@ module asph_hydro
   use asph_kernel, only: kernel_norm, kernel_w, kernel_w_grad_factor
   use asph_viscosity, only: viscosity_params_t, monaghan_pi, balsara_factor
   use asph_domain, only: domain_t, sum_across, max_elementwise
-  use asph_matrix, only: inverse
+  use asph_matrix, only: inverse, sym_quadratic
   implicit none
   private
   public :: hydro_params_t, read_hydro_nml, write_hydro_nml, density_sum, force_sum, equation_of_state, &
@@ -31,6 +31,7 @@ module asph_hydro
     logical :: gradient = .false.  !< compute gas%sigma, the linearly exact velocity gradient
     logical :: moments = .false.   !< compute psi, the ideal-H second moments
     real(dp) :: dt_cross = 0.0_dp  !< flag pairs that would cross within this time (0: off)
+    real(dp) :: hubble = 0.0_dp    !< d ln a / d tau: the Hubble flow in the viscosity (eq. 2.5)
   end type force_options_t
 
   type :: hydro_params_t
@@ -91,8 +92,8 @@ contains
       j = pairs%j(k)
       call min_image(box, gas%x(:, i), gas%x(:, j), dx)
       if (aniso) then
-        w = 0.5_dp*(kernel_w(quad(ndim, gas%metric(:, :, i), dx), norm_h(i), 1.0_dp) + &
-                    kernel_w(quad(ndim, gas%metric(:, :, j), dx), norm_h(j), 1.0_dp))
+        w = 0.5_dp*(kernel_w(sym_quadratic(ndim, gas%metric(:, :, i), dx), norm_h(i), 1.0_dp) + &
+                    kernel_w(sym_quadratic(ndim, gas%metric(:, :, j), dx), norm_h(j), 1.0_dp))
       else
         r2 = 0.0_dp
         do d = 1, ndim
@@ -128,21 +129,6 @@ contains
       inv_h2 = 1.0_dp/gas%h**2
     end if
   end subroutine kernel_constants
-
-  !> x^T M x for a symmetric M (written out: this is the inner loop of ASPH)
-  pure real(dp) function quad(ndim, m, x)
-    integer, intent(in) :: ndim
-    real(dp), intent(in) :: m(ndim, ndim), x(max_dim)
-    select case (ndim)
-    case (1)
-      quad = m(1, 1)*x(1)*x(1)
-    case (2)
-      quad = m(1, 1)*x(1)*x(1) + 2.0_dp*m(1, 2)*x(1)*x(2) + m(2, 2)*x(2)*x(2)
-    case default
-      quad = m(1, 1)*x(1)*x(1) + m(2, 2)*x(2)*x(2) + m(3, 3)*x(3)*x(3) + &
-             2.0_dp*(m(1, 2)*x(1)*x(2) + m(1, 3)*x(1)*x(3) + m(2, 3)*x(2)*x(3))
-    end select
-  end function quad
 
   !> M x for a small matrix, into the first ndim entries of y
   pure subroutine matvec(ndim, m, x, y)
@@ -184,7 +170,7 @@ contains
     real(dp), intent(inout), optional :: psi(:, :, :)
     integer :: k, i, j, a, b, ndim
     real(dp) :: dx(max_dim), dv(max_dim), gw(max_dim), eta_i(max_dim), eta_j(max_dim), binv(max_dim, max_dim)
-    real(dp) :: mx_i(max_dim), mx_j(max_dim)
+    real(dp) :: mx_i(max_dim), mx_j(max_dim), dvh(max_dim), vdotx_h, xg, vg
     real(dp) :: r2, wi, wj, g, vdotx, vdotg, q2i, q2j, mu_s, pi_ij, mu, fi, fj, common, vi, vj
     real(dp), allocatable :: norm_h(:), inv_h2(:), p_rho2(:), bmat(:, :, :), cmat(:, :, :), limiter(:)
     logical :: ok, pair_viscous
@@ -225,8 +211,8 @@ contains
       end do
       ! the pair kernel's gradient grad_i W_ij = gw (eq. 2.2 / 3.2)
       if (opt%aniso) then
-        q2i = quad(ndim, gas%metric(:, :, i), dx)
-        q2j = quad(ndim, gas%metric(:, :, j), dx)
+        q2i = sym_quadratic(ndim, gas%metric(:, :, i), dx)
+        q2j = sym_quadratic(ndim, gas%metric(:, :, j), dx)
         wi = kernel_w(q2i, norm_h(i), 1.0_dp)
         wj = kernel_w(q2j, norm_h(j), 1.0_dp)
         if (wi == 0.0_dp .and. wj == 0.0_dp) cycle
@@ -244,21 +230,25 @@ contains
       pi_ij = 0.0_dp
       pair_viscous = opt%viscous
       if (opt%switched) pair_viscous = gas%visc_on(i) > 0.0_dp .or. gas%visc_on(j) > 0.0_dp
-      if (pair_viscous .and. vdotx < 0.0_dp) then
+      ! the viscosity sees the total relative velocity p_ij + Hdot x_ij (eq. 2.5); the
+      ! heating below still uses p_ij, which keeps the energy bookkeeping exact
+      vdotx_h = vdotx + opt%hubble*r2
+      if (pair_viscous .and. vdotx_h < 0.0_dp) then
+        dvh = dv + opt%hubble*dx
         if (opt%aniso) then      ! mu in eta space, averaged over the two kernels (eq. 3.2)
           call matvec(ndim, gas%gmap(:, :, i), dx, eta_i)
           call matvec(ndim, gas%gmap(:, :, j), dx, eta_j)
-          mu_s = 0.5_dp*(dot_product(dv, eta_i)/(q2i + vp%eps2) + dot_product(dv, eta_j)/(q2j + vp%eps2))
+          mu_s = 0.5_dp*(dot_product(dvh, eta_i)/(q2i + vp%eps2) + dot_product(dvh, eta_j)/(q2j + vp%eps2))
         else
-          mu_s = 0.5_dp*(gas%h(i) + gas%h(j))*vdotx/(r2 + vp%eps2*(0.5_dp*(gas%h(i) + gas%h(j)))**2)
+          mu_s = 0.5_dp*(gas%h(i) + gas%h(j))*vdotx_h/(r2 + vp%eps2*(0.5_dp*(gas%h(i) + gas%h(j)))**2)
         end if
         call monaghan_pi(vp, mu_s, 0.5_dp*(gas%cs(i) + gas%cs(j)), 0.5_dp*(gas%rho(i) + gas%rho(j)), pi_ij, mu)
         if (opt%balsara) pi_ij = pi_ij*0.5_dp*(limiter(i) + limiter(j))
         gas%mu_max(i) = max(gas%mu_max(i), mu)
         gas%mu_max(j) = max(gas%mu_max(j), mu)
       end if
-      if (opt%dt_cross > 0.0_dp .and. vdotx < 0.0_dp) then
-        if (r2 < -vdotx*opt%dt_cross) then   ! would cross within a step (§4.1 safety net)
+      if (opt%dt_cross > 0.0_dp .and. vdotx_h < 0.0_dp) then
+        if (r2 < -vdotx_h*opt%dt_cross) then   ! would cross within a step (§4.1 safety net)
           gas%approach(i) = 1.0_dp
           gas%approach(j) = 1.0_dp
         end if
@@ -283,10 +273,12 @@ contains
         vj = gas%m(j)/gas%rho(j)
         do b = 1, ndim
           do a = 1, ndim
-            bmat(a, b, i) = bmat(a, b, i) - vj*dx(a)*gw(b)
-            bmat(a, b, j) = bmat(a, b, j) - vi*dx(a)*gw(b)
-            cmat(a, b, i) = cmat(a, b, i) - vj*dv(a)*gw(b)
-            cmat(a, b, j) = cmat(a, b, j) - vi*dv(a)*gw(b)
+            xg = dx(a)*gw(b)            ! the same outer products serve i and j
+            vg = dv(a)*gw(b)
+            bmat(a, b, i) = bmat(a, b, i) - vj*xg
+            bmat(a, b, j) = bmat(a, b, j) - vi*xg
+            cmat(a, b, i) = cmat(a, b, i) - vj*vg
+            cmat(a, b, j) = cmat(a, b, j) - vi*vg
           end do
         end do
       end if

@@ -367,6 +367,7 @@ contains
     opt%gradient = needs_gradient(s)
     opt%moments = allocated(s%gas%psi)
     if (opt%switched) opt%dt_cross = max(dt, s%dt)
+    if (expanding(s)) opt%hubble = s%hubble_tau
     if (opt%moments) s%gas%psi = 0.0_dp
     if (opt%moments) then
       call force_sum(s%cfg%box, s%gas, s%pairs, s%dom, vel, opt, s%cfg%visc, s%gas%psi)
@@ -423,11 +424,15 @@ contains
     end do
   end subroutine update_switch
 
-  !> t_ref of the switch's horizon in a static box: switch_time if given, else 10 t_end,
-  !> so that at the default switch_horizon = 0.1 a kernel fires when it would invert
-  !> within the run's duration.  (With expansion t_ref is the Hubble time.)
+  !> t_ref of the switch's horizon: with expansion the Hubble time 1/(d ln a / d tau);
+  !> in a static box switch_time if given, else 10 t_end, so that at the default
+  !> switch_horizon = 0.1 a kernel fires when it would invert within the run's duration.
   real(dp) function switch_reference_time(s) result(t_ref)
     type(state_t), intent(in) :: s
+    if (expanding(s)) then          ! the Hubble time in tau units (PHYSICS.md §4.1)
+      t_ref = 1.0_dp/s%hubble_tau
+      return
+    end if
     t_ref = s%cfg%visc%switch_time
     if (t_ref <= 0.0_dp) t_ref = 10.0_dp*s%cfg%time%t_end
   end function switch_reference_time

@@ -4,7 +4,7 @@ module asph_matrix
   use asph_kinds, only: dp
   implicit none
   private
-  public :: sym_eigen, sym_function, expm, inverse, determinant
+  public :: sym_eigen, sym_function, expm, inverse, determinant, sym_quadratic
 
 contains
 
@@ -199,4 +199,19 @@ contains
       ainv = ainv/det
     end select
   end subroutine inverse
+  !> x^T M x for a symmetric M, written out (the inner loop of the ASPH kernel and of
+  !> its neighbour search); x has at least ndim entries.
+  pure real(dp) function sym_quadratic(ndim, m, x) result(q)
+    integer, intent(in) :: ndim
+    real(dp), intent(in) :: m(ndim, ndim), x(*)
+    select case (ndim)
+    case (1)
+      q = m(1, 1)*x(1)*x(1)
+    case (2)
+      q = m(1, 1)*x(1)*x(1) + 2.0_dp*m(1, 2)*x(1)*x(2) + m(2, 2)*x(2)*x(2)
+    case default
+      q = m(1, 1)*x(1)*x(1) + m(2, 2)*x(2)*x(2) + m(3, 3)*x(3)*x(3) + &
+          2.0_dp*(m(1, 2)*x(1)*x(2) + m(1, 3)*x(1)*x(3) + m(2, 3)*x(2)*x(3))
+    end select
+  end function sym_quadratic
 end module asph_matrix

@@ -17,7 +17,7 @@ module asph_neighbours
   use asph_kinds, only: dp, max_dim, msg_len
   use asph_box, only: box_t, min_image
   use asph_errors, only: ERR_INPUT, ERR_STATE, raise_error
-  use asph_matrix, only: inverse
+  use asph_matrix, only: inverse, sym_quadratic
   implicit none
   private
   public :: pairs_t, neighbour_params_t, read_neighbours_nml, write_neighbours_nml, &
@@ -283,9 +283,9 @@ contains
                 r2 = r2 + dx(k)*dx(k)
               end do
               if (ellip) then
-                q2i = quad_form(ndim, metric(:, :, i), dx)
+                q2i = sym_quadratic(ndim, metric(:, :, i), dx)
                 if (q2i >= cut2) cycle
-                q2j = quad_form(ndim, metric(:, :, j), dx)
+                q2j = sym_quadratic(ndim, metric(:, :, j), dx)
                 if (q2j < cut2 .and. j < i) cycle               ! j lists it
               else
                 if (r2 >= ri2) cycle
@@ -359,17 +359,6 @@ contains
     lmax = lam(n)
   end function largest_eigenvalue
 
-  pure real(dp) function quad_form(ndim, m, x)
-    integer, intent(in) :: ndim
-    real(dp), intent(in) :: m(:, :), x(:)
-    integer :: a, b
-    quad_form = 0.0_dp
-    do b = 1, ndim
-      do a = 1, ndim
-        quad_form = quad_form + x(a)*m(a, b)*x(b)
-      end do
-    end do
-  end function quad_form
 
   integer pure function cell_index(ci, nc)
     integer, intent(in) :: ci(max_dim), nc(max_dim)

@@ -530,15 +530,8 @@ contains
     else if (int(size(m), i8)*2*(pm%ndim + 1) > int(huge(1), i8)) then
       local_err = ERR_INPUT
       why = 'too many particles on one rank for the MPI counts'
-    else if (.not. all(ieee_is_finite(x))) then
-      local_err = ERR_STATE
-      why = 'a particle position is not finite'
-    else if (.not. all(ieee_is_finite(m))) then
-      local_err = ERR_STATE
-      why = 'a particle mass is not finite'
-    else if (any(abs(x) > 1.0e12_dp*pm%box)) then
-      local_err = ERR_STATE
-      why = 'a particle position is absurdly far outside the box'
+    else
+      call scan_particles(x, m, 1.0e12_dp*pm%box, local_err, why)
     end if
     call MPI_Allreduce(local_err, global_err, 1, MPI_INTEGER, MPI_MAX, pm%comm, e)
     if (global_err /= 0) then
@@ -550,6 +543,35 @@ contains
     end if
   end subroutine check_input
 
+  !> Non-finite positions or masses, or positions beyond `far` (one pass, no temporaries).
+  subroutine scan_particles(x, m, far, local_err, why)
+    real(dp), intent(in) :: x(:, :), m(:), far
+    integer, intent(inout) :: local_err
+    character(len=*), intent(inout) :: why
+    integer :: p, d
+    logical :: bad_x, bad_m, bad_far
+    bad_x = .false.
+    bad_m = .false.
+    bad_far = .false.
+    do p = 1, size(m)
+      do d = 1, size(x, 1)
+        bad_x = bad_x .or. .not. ieee_is_finite(x(d, p))
+        bad_far = bad_far .or. abs(x(d, p)) > far
+      end do
+      bad_m = bad_m .or. .not. ieee_is_finite(m(p))
+    end do
+    if (bad_x) then
+      local_err = ERR_STATE
+      why = 'a particle position is not finite'
+    else if (bad_m) then
+      local_err = ERR_STATE
+      why = 'a particle mass is not finite'
+    else if (bad_far) then
+      local_err = ERR_STATE
+      why = 'a particle position is absurdly far outside the box'
+    end if
+  end subroutine scan_particles
+
   !> Cell of a coordinate: s = x/Delta (as x (1/Delta)), i0 = floor(s) mod N (0-based),
   !> f = s - floor(s).  The single definition used by the routing and by both CIC kernels
   !> (they must agree).  Small enough to be inlined; the rare periodic wrap is out of line.
@@ -560,12 +582,13 @@ contains
     real(dp), intent(out) :: f
     real(dp) :: s, fl
     s = xd*pm%inv_delta
-    fl = aint(s)
-    if (fl > s) fl = fl - 1.0_dp          ! floor in real arithmetic (no integer overflow)
-    f = s - fl
-    if (fl >= 0.0_dp .and. fl < pm%rn) then
-      i0 = int(fl)
+    if (s >= 0.0_dp .and. s < pm%rn) then  ! inside the box: floor = truncation
+      i0 = int(s)
+      f = s - real(i0, dp)
     else
+      fl = aint(s)
+      if (fl > s) fl = fl - 1.0_dp        ! floor in real arithmetic (no integer overflow)
+      f = s - fl
       call wrap_cell(pm, fl, i0)
     end if
   end subroutine cell_of
@@ -587,19 +610,18 @@ contains
     integer, intent(in) :: p0, nb
     integer, intent(out) :: ic(blk, 3)
     real(dp), intent(out) :: fc(blk, 3)
-    real(dp) :: s, fl, top
+    real(dp) :: s, top, rn
     integer :: d, q
     logical :: outside
-    top = pm%rn - 1.0_dp
+    rn = pm%rn
+    top = rn - 0.5_dp               ! clamp for the conversion only: in range, int(s) = floor(s)
     do d = 1, pm%ndim
       outside = .false.
       do q = 1, nb
         s = x(d, p0 + q - 1)*pm%inv_delta
-        fl = aint(s)
-        if (fl > s) fl = fl - 1.0_dp
-        fc(q, d) = s - fl
-        outside = outside .or. fl < 0.0_dp .or. fl > top
-        ic(q, d) = int(min(max(fl, 0.0_dp), top))
+        outside = outside .or. s < 0.0_dp .or. s >= rn
+        ic(q, d) = int(min(max(s, 0.0_dp), top))
+        fc(q, d) = s - real(ic(q, d), dp)
       end do
       if (outside) then
         do q = 1, nb

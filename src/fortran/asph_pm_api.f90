@@ -8,7 +8,8 @@ module asph_pm_api
   private
   public :: pm_api_create, pm_api_destroy, pm_api_accelerations, pm_api_accelerations_potential, &
             pm_api_density_mesh, pm_api_potential_mesh, pm_api_timers, pm_api_timers_reset, &
-            pm_api_phase_names, pm_api_layout, pm_api_error_message, pm_api_time_transforms
+            pm_api_phase_names, pm_api_layout, pm_api_error_message, pm_api_time_transforms, &
+            pm_api_accelerations_into
 
 contains
 
@@ -53,6 +54,20 @@ contains
     call pm_accelerations(pm_session, x, m, acc, e)
     ierr = e
   end subroutine pm_api_accelerations
+
+  !> As pm_api_accelerations, into the caller's array acc(ndim, n) (Fortran order, float64):
+  !> no new output array per call (the benchmark's and a time loop's way).
+  subroutine pm_api_accelerations_into(ndim, n, x, m, acc, ierr)
+    use asph_pm_session, only: pm_session
+    use asph_pm, only: pm_accelerations
+    integer(c_int), intent(in) :: ndim, n
+    real(c_double), intent(in) :: x(ndim, n), m(n)
+    real(c_double), intent(inout) :: acc(ndim, n)
+    integer(c_int), intent(out) :: ierr
+    integer :: e
+    call pm_accelerations(pm_session, x, m, acc, e)
+    ierr = e
+  end subroutine pm_api_accelerations_into
 
   !> As pm_api_accelerations, and pot(n) = Phi~ interpolated at the particles (CIC).
   subroutine pm_api_accelerations_potential(ndim, n, x, m, acc, pot, ierr)

@@ -383,6 +383,8 @@ contains
     do k = 1, n_phases
       call attr_real(g, 'Timer_'//trim(phase_names(k)), s%timers%seconds(k), err)
     end do
+    call attr_int64(g, 'NeighbourListBuilds', int(s%pairs%builds, int64), err)
+    call attr_int64(g, 'NeighbourListReuses', int(s%pairs%total_reuses, int64), err)
     call h5_close_group(g, err)
   end subroutine write_code
 

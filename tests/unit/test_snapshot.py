@@ -310,7 +310,9 @@ def test_asphpm_layout_equals_h5py_writer(fortran_run: dict[str, Any]) -> None:
     snapshot.write_snapshot(python, ndim=s.ndim, box_size=s.box_size, periodic=s.periodic, time=s.time,
                             gas=s.gas, dm=None, scene_text=s.scene_text, scene_attrs=None,
                             code={"Version": __version__, "GitRevision": revision,
-                                  "timers": {k: 0.0 for k in s.timers}})
+                                  "timers": {k: 0.0 for k in s.timers},
+                                  "NeighbourListBuilds": s.code["NeighbourListBuilds"],
+                                  "NeighbourListReuses": s.code["NeighbourListReuses"]})
     a, b = describe(fortran), describe(python)
     assert sorted(a) == sorted(b), (sorted(set(a) - set(b)), sorted(set(b) - set(a)))
     for key in sorted(a):
@@ -324,6 +326,84 @@ def test_asphpm_layout_equals_h5py_writer(fortran_run: dict[str, Any]) -> None:
             continue
         assert fa[1] == fb[1], f"{key}: type {fa[1].dtype} vs {fb[1].dtype}"
         assert np.array_equal(np.asarray(fa[3]), np.asarray(fb[3])), f"{key}: {fa[3]!r} vs {fb[3]!r}"
+
+
+EDS_SCENE = """\
+&scene
+  name = 'eds', ndim = 1, ic = 'zeldovich'
+/
+&box
+  size = 1.0
+/
+&physics
+  hydro = 'sph', viscosity = 'monaghan', gravity = 'pm', expansion = 'eds', dark_matter = .true.
+/
+&pm
+  n_mesh = 128
+/
+&cosmology
+  box_mpc = 8.0, hubble_h = 0.7, omega_b = 0.5, omega_dm = 0.5
+/
+&time
+  a_start = 0.05, t_end = 0.052, outputs = 0.052
+/
+&zeldovich
+  a_c = 0.2, n_side = 64
+/
+"""
+
+
+def test_asphpm_layout_equals_python_driver_in_an_eds_run(asphpm: Path, tmp_path: Path) -> None:
+    """A comoving run (gas + dark matter, PM gravity, EdS) through both drivers: the same
+    groups, datasets and attributes, values equal (one rank: bit for bit), and the
+    cosmological header: Time = a, Redshift = 1/a - 1, /Cosmology, /Units of PHYSICS.md §1.6."""
+    from conftest import asph_cli
+    scene = tmp_path / "eds.nml"
+    scene.write_text(EDS_SCENE)
+    py, pm = tmp_path / "py", tmp_path / "pm"
+    proc = asph_cli("run", str(scene), "--out", str(py), "--no-figure", "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    proc = asph_cli("ic", str(scene), "--out", str(pm))
+    assert proc.returncode == 0, proc.stderr
+    proc = run_asphpm(asphpm, pm / "scene.nml", "--out", pm, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    a, b = describe(pm / "snap_000.h5"), describe(py / "snap_000.h5")
+    assert sorted(a) == sorted(b), (sorted(set(a) - set(b)), sorted(set(b) - set(a)))
+    for key in sorted(a):
+        fa, fb = a[key], b[key]
+        assert fa[0] == fb[0], key
+        if fa[0] == "group":
+            continue
+        assert fa[2] == fb[2], f"{key}: shape {fa[2]} vs {fb[2]}"
+        if allowed(key) or key == "/Code:GitRevision":
+            assert fa[1].get_class() == fb[1].get_class(), key
+            continue
+        assert fa[1] == fb[1], f"{key}: type {fa[1].dtype} vs {fb[1].dtype}"
+        assert np.array_equal(np.asarray(fa[3]), np.asarray(fb[3])), f"{key}: {fa[3]!r} vs {fb[3]!r}"
+    s = snapshot.read_snapshot(pm / "snap_000.h5")
+    assert s.time == 0.052 and s.header["Redshift"] == 1.0 / 0.052 - 1.0
+    assert s.header["Omega0"] == 1.0 and s.header["HubbleParam"] == 0.7
+    assert s.parameters["ComovingIntegrationOn"] == 1 and s.parameters["OmegaBaryon"] == 0.5
+    assert s.cosmology["Scale-factor"] == 0.052 and s.cosmology["Omega_dm"] == 0.5
+    assert s.cosmology["Box size [Mpc]"] == 8.0 and s.cosmology["h"] == 0.7
+    mpc = 3.0856775814913673e24
+    assert s.units["UnitLength_in_cm"] == pytest.approx(8.0 * mpc, rel=1e-15)
+    assert s.units["UnitVelocity_in_cm_per_s"] == pytest.approx(8.0 * 70.0 * 1e5, rel=1e-15)
+    assert s.units["UnitTime_in_s"] == pytest.approx(mpc / 70e5, rel=1e-14)        # 1/H0
+    rho_crit = 3.0 * (70e5 / mpc) ** 2 / (8.0 * np.pi * 6.6743e-8)
+    assert s.units["UnitMass_in_g"] == pytest.approx(rho_crit * (8.0 * mpc) ** 3, rel=1e-13)
+    assert set(s.dm) == {"Coordinates", "Velocities", "Masses", "ParticleIDs"} and len(s.dm["Masses"]) == 64
+    assert len(s.gas["Masses"]) == 64 and s.gas["Masses"].sum() == pytest.approx(0.5)
+    with h5py.File(pm / "snap_000.h5", "r") as f:
+        for part in ("PartType0", "PartType1"):
+            g = f[part]
+            assert g["Coordinates"].attrs["a-scale exponent"] == 1.0
+            assert g["Velocities"].attrs["a-scale exponent"] == -1.0
+            assert g["Velocities"].attrs[snapshot.CGS_KEY] == pytest.approx(8.0 * 70.0 * 1e5, rel=1e-14)
+        assert f["PartType0/InternalEnergy"].attrs["a-scale exponent"] == -2.0
+        assert f["PartType0/Density"].attrs["a-scale exponent"] == -3.0
+    ic = snapshot.read_snapshot(pm / "ic.h5")
+    assert ic.time == 0.05 and ic.cosmology is not None and len(ic.dm["Masses"]) == 64
 
 
 def test_asphpm_evolved_the_ic(fortran_run: dict[str, Any]) -> None:

@@ -55,17 +55,17 @@ def measure(api: Any, comm: Any, ndim: int, n_mesh: int, n_side: int, order: str
     lo, hi = rank * n // size, (rank + 1) * n // size
     xf = np.asfortranarray(x[lo:hi].T)
     mf = np.ascontiguousarray(m[lo:hi])
+    acc = np.zeros_like(xf, order="F")            # reused: no new output array per call
     check(api.pm_api_create(comm.py2f(), ndim, n_mesh, 1.0, 4))
     try:
-        _, ierr = api.pm_api_accelerations(xf, mf)         # warm-up (first touch)
-        check(ierr)
+        check(api.pm_api_accelerations_into(xf, mf, acc))   # warm-up (first touch)
         best: dict[str, float] | None = None
         names = api.pm_api_phase_names().decode().split()
         for _ in range(max(1, repeat) * CALLS):
             api.pm_api_timers_reset()
             comm.Barrier()
             t0 = time.perf_counter()
-            _, ierr = api.pm_api_accelerations(xf, mf)
+            ierr = api.pm_api_accelerations_into(xf, mf, acc)
             wall = comm.allreduce(time.perf_counter() - t0, op=_max_op())
             check(ierr)
             seconds, _ = api.pm_api_timers()

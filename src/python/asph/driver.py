@@ -107,6 +107,8 @@ class Run:
         code: dict[str, Any] = {"Version": __version__, "GitRevision": git_revision(),
                                 "ActivePhysics": self.sim.active_physics()}
         code.update({f"Timer_{k}": v for k, v in self.sim.timers().items()})
+        pairs = self.sim.pairs()
+        code.update({"NeighbourListBuilds": np.int64(pairs["builds"]), "NeighbourListReuses": np.int64(pairs["reuses"])})
         return code
 
     def _write(self, path: Path, gas: dict[str, np.ndarray] | None, t: float, ic: bool = False,
