@@ -106,6 +106,13 @@ contains
     real(dp), intent(in) :: m(ndim, ndim)
     real(dp), intent(out) :: g(ndim, ndim), h_lo, h_hi, h_mean
     real(dp) :: lam(ndim), vec(ndim, ndim)
+    if (ndim == 1) then           ! 1D: M = 1/h^2
+      g(1, 1) = sqrt(m(1, 1))
+      h_lo = 1.0_dp/g(1, 1)
+      h_hi = h_lo
+      h_mean = h_lo
+      return
+    end if
     call sym_eigen(ndim, m, lam, vec)
     g = sym_function(ndim, vec, sqrt(lam))
     h_lo = 1.0_dp/sqrt(lam(ndim))
@@ -128,6 +135,10 @@ contains
     real(dp), intent(in) :: dt, sigma(ndim, ndim)
     real(dp), intent(inout) :: m(ndim, ndim)
     real(dp) :: e(ndim, ndim)
+    if (ndim == 1) then           ! 1D: h_x grows as exp(dt dv/dx)
+      m(1, 1) = m(1, 1)*exp(-2.0_dp*dt*sigma(1, 1))
+      return
+    end if
     e = expm(ndim, -dt*sigma)
     m = matmul(transpose(e), matmul(m, e))
     m = 0.5_dp*(m + transpose(m))
@@ -142,6 +153,15 @@ contains
     real(dp), intent(inout) :: m(ndim, ndim)
     real(dp), intent(out) :: g(ndim, ndim), h_lo, h_hi, h_mean
     real(dp) :: lam(ndim), vec(ndim, ndim), h(ndim), target_volume, volume, floor_h
+    if (ndim == 1) then           ! 1D: h_x = h_factor m / rho (Paper I's h_x ∝ 1/rho)
+      h(1) = min(max(h_factor*mass/rho, p%h_min), p%h_max)
+      m(1, 1) = 1.0_dp/(h(1)*h(1))
+      g(1, 1) = 1.0_dp/h(1)
+      h_lo = h(1)
+      h_hi = h(1)
+      h_mean = h(1)
+      return
+    end if
     call sym_eigen(ndim, m, lam, vec)
     h = 1.0_dp/sqrt(lam)
     target_volume = h_factor**ndim*mass/rho

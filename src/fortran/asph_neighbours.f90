@@ -105,9 +105,14 @@ contains
       nd = box%ndim
       ok = .true.
       do i = 1, size(cut)
-        call inverse(nd, gmap(:, :, i), hinv(1:nd, 1:nd), inv_ok, 0.0_dp)
-        a(1:nd, 1:nd) = matmul(hinv(1:nd, 1:nd), matmul(pairs%m_build(:, :, i), hinv(1:nd, 1:nd)))
-        c2 = largest_eigenvalue(nd, a(1:nd, 1:nd))
+        if (nd == 1) then            ! c^2 = M_b / M
+          inv_ok = .true.
+          c2 = pairs%m_build(1, 1, i)/(gmap(1, 1, i)*gmap(1, 1, i))
+        else
+          call inverse(nd, gmap(:, :, i), hinv(1:nd, 1:nd), inv_ok, 0.0_dp)
+          a(1:nd, 1:nd) = matmul(hinv(1:nd, 1:nd), matmul(pairs%m_build(:, :, i), hinv(1:nd, 1:nd)))
+          c2 = largest_eigenvalue(nd, a(1:nd, 1:nd))
+        end if
         if (.not. inv_ok .or. pairs%eta_build/sqrt(c2) - 2.0_dp*sqrt(d2max)/h_lo(i) < 3.0_dp) then
           ok = .false.
           exit
