@@ -42,15 +42,21 @@ Dark matter
 
 Time stepping (multi-rate KDK, "impulse" splitting)
     The outer step (Delta ln a <= ``dlna_max``, Delta tau <= ``c_dyn``/sqrt(1.5 a rho_max),
-    output times hit exactly) applies the DM gravity (on DM and on the gas interfaces) as two
-    half kicks; in between, the DM drifts and the gas is sub-cycled with its own KDK steps
-    (Courant: Delta tau = ``cfl`` min dx/(c~ + 2|dp|)), in which the pressure, viscosity and
-    the gas-only part ``-4 pi G a (j dm - X_j)`` of the gravity act. This keeps the exact
-    gravity while only the gas pays for the tiny Courant steps of the dense central core.
+    output times hit exactly) applies the gravity on the DM as two half kicks; in between,
+    the DM drifts and the gas is sub-cycled with its own KDK steps (Courant:
+    Delta tau = ``cfl`` min dx/(c~ + 2|dp|)) under pressure, viscosity and a "fast" gravity
+    ``-4 pi G a [j dm + M0_j + rho_d,j (X_j - X0_j) - X_j]`` in which the DM mass below the
+    interface is linearised about its value M0_j at the start of the outer step (rho_d,j =
+    local DM density from the 20 nearest sheets). The exact remainder (true DM mass at the
+    end of the step minus its linearisation) is applied to the gas as a "slow" half kick
+    at the end of the outer step (it is zero at the start by construction). The total force
+    is exact at every kick; only the gas pays for the tiny Courant steps of the dense core.
 
-Known limitation (PHYSICS.md 6.3): the central few per cent of the gas mass (|x| < ~1e-5)
-form a pressure-supported core whose density depends on resolution and on ``u0``; exclude
-|x| < 1e-3 lambda from quantitative comparisons or compare in Lagrangian coordinate q.
+Known limitation (PHYSICS.md 6.3): the central ~1.8 % of the gas mass (|x| < ~1.2e-6 lambda)
+is a never-shocked, pressure-supported core whose density (7.7e3 x mean for u0 = 1e-8,
+converged in n_gas) scales as u0^-0.6; and the gas shocked first (q < ~0.05) converges only
+at first order in 1/n_gas. Exclude |x| < 1e-3 lambda from quantitative comparisons with
+particle codes or compare in Lagrangian coordinate q. See docs/reference-pancake1d.md.
 
 Command line (regenerates the stored reference profiles)::
 
@@ -63,6 +69,7 @@ import dataclasses
 import json
 import math
 import os
+import shlex
 import sys
 import time
 from dataclasses import dataclass, field
@@ -173,7 +180,7 @@ class Profile:
                    for s in ("a", "shock_x", "shock_q", "dm_edge_x", "dm_edge_q")}
         meta = dict(self.meta)
         meta.setdefault("format_version", FORMAT_VERSION)
-        meta.setdefault("command", REGEN_COMMAND)
+        meta.setdefault("command", "")          # set by the command line (REGEN_COMMAND)
         np.savez_compressed(path, **arrays, **scalars,
                             command=np.str_(meta["command"]),
                             meta=np.str_(json.dumps(meta, sort_keys=True, default=float)))
@@ -330,8 +337,9 @@ class _Pancake:
         self.n_sub = 0
         self.n_outer = 0
         self._sort_dm()
+        self._dm_forces()
+        self._set_reference()
         self._gas_forces_init()
-        self._slow_forces()
         self.hist = []                                        # (a, K, U, W) per outer step
         self._record()
 
@@ -340,8 +348,9 @@ class _Pancake:
         order = np.argsort(self.xd, kind="stable")           # nearly sorted: cheap
         self.xd, self.pd, self.qd = self.xd[order], self.pd[order], self.qd[order]
 
-    def _slow_forces(self):
-        """DM gravity on everything (sorted DM arrays, current X)."""
+    def _dm_forces(self):
+        """Exact gravity on the DM sheets and DM counts below the gas interfaces
+        (sorted DM arrays, current X)."""
         X, xd = self.X, self.xd
         # gas mass below each DM sheet: zone index from the DM count below each interface
         nb = np.searchsorted(xd, X, side="left")              # DM sheets below X_j
@@ -352,8 +361,33 @@ class _Pancake:
         mdm_dm = (np.arange(self.nd) + 0.5) * self.md
         self.g_dm = -FOUR_PI_G * (self.mgas_dm + mdm_dm - xd)
         self.nb = nb
-        # DM part of the gravity at the interior gas interfaces
-        self.g_slow = -FOUR_PI_G * self.md * nb[1:-1]
+
+    def _set_reference(self):
+        """Linearise the DM mass below each gas interface about the current state,
+        M_dm(X) ~ M0 + rho_d (X - X0), and give that part of the DM gravity to the gas
+        sub-cycle ("fast" force). Then the fast force equals the full gravity at the start
+        of each outer step and the impulses of the slow remainder are tiny; otherwise the
+        large, nearly cancelling gas-only and DM terms near x = 1/2 (each ~0.375) make the
+        interfaces swing within an outer step against the fixed wall at x = 1/2."""
+        xs, md = self.xd, self.md
+        K = min(10, self.nd // 2)                    # 2K sheets around each interface
+        ext = np.concatenate((-xs[K - 1::-1], xs, LAMBDA - xs[:-K - 1:-1]))   # mirrored ends
+        r = self.nb[1:-1]
+        rho_d = 2 * K * md / np.maximum(ext[r + 2 * K] - ext[r], 1e-300)
+        rho_d = np.minimum(rho_d, 1e12)              # any value is exact; keep it finite
+        self.X0 = self.X[1:-1].copy()
+        self.M0 = md * r
+        self.rho_d = rho_d
+        self.C0 = self.jdm + self.M0 - rho_d * self.X0
+        self.rdm1 = rho_d - 1.0                      # (rho_d - rho~bar_tot), rho~bar_tot = 1
+
+    def _fast_gravity(self):
+        return -FOUR_PI_G * (self.C0 + self.rdm1 * self.X[1:-1])
+
+    def _slow_gravity(self):
+        """Remainder of the gas gravity: exact DM mass minus its linearisation."""
+        return -FOUR_PI_G * (self.md * self.nb[1:-1] - self.M0
+                             - self.rho_d * (self.X[1:-1] - self.X0))
 
     def _potential_energy_integral(self):
         """int_0^{1/2} g~^2 dx for the exact piecewise-linear field (gas zones uniform)."""
@@ -410,7 +444,7 @@ class _Pancake:
         self.Q = np.zeros(self.n)
         self.Pi = self.Pr + self.Q
         self.H = -np.diff(self.Pi) / self.dm
-        self.G = -FOUR_PI_G * (self.jdm - self.X[1:-1])
+        self.G = self._fast_gravity()
 
     def _gas_dt(self):
         dX = np.diff(self.X)
@@ -448,7 +482,7 @@ class _Pancake:
             self.Q = Qn
             self.Pi = self.Pr + Qn
             self.H = -(self.Pi[1:] - self.Pi[:-1]) / dm
-            self.G = -FOUR_PI_G * (self.jdm - Xi)
+            self.G = -FOUR_PI_G * (self.C0 + self.rdm1 * Xi)
             Pin += (0.5 * h) * self.H + _kick_grav(th, te) * self.G
             t = te
             self.n_sub += 1
@@ -477,8 +511,7 @@ class _Pancake:
                 t2 = t1 + dt
             tm = 0.5 * (t1 + t2)
             k1, k2 = _kick_grav(t1, tm), _kick_grav(tm, t2)
-            self.pd += k1 * self.g_dm
-            self.P[1:-1] += k1 * self.g_slow
+            self.pd += k1 * self.g_dm          # gas: slow remainder is 0 at the reference
             # drift DM (mirror at the symmetry planes)
             self.xd += (t2 - t1) * self.pd
             lo = self.xd < 0.0
@@ -492,9 +525,11 @@ class _Pancake:
             self._gas_advance(t1, t2)
             self.tau = t2
             self._sort_dm()
-            self._slow_forces()
+            self._dm_forces()
             self.pd += k2 * self.g_dm
-            self.P[1:-1] += k2 * self.g_slow
+            self.P[1:-1] += k2 * self._slow_gravity()
+            self._set_reference()
+            self.G = self._fast_gravity()            # = full gravity at the new reference
             self.n_outer += 1
             self._record()
 
@@ -554,7 +589,7 @@ def solve(a_out: Sequence[float], n_gas: int = 2000, n_dm_per_gas: int = 10,
                  dlna_max=dlna_max, c_dyn=c_dyn, c1=c1, c2=c2, limiter=bool(limiter),
                  gamma=GAMMA, four_pi_G=FOUR_PI_G, a_i=A_INIT, a_c=A_CROSS, omega_b=OMEGA_B,
                  scheme="staggered Lagrangian VNR + exact sheet gravity",
-                 command=REGEN_COMMAND, format_version=FORMAT_VERSION)
+                 format_version=FORMAT_VERSION)
     result = {}
     for b in outs:
         st.step_to(float(tau_of_a(b * A_CROSS)))
@@ -607,14 +642,14 @@ def main(argv: Optional[Iterable[str]] = None) -> int:
     args = ap.parse_args(argv)
     res = solve(args.a_out, n_gas=args.n_gas, n_dm_per_gas=args.n_dm_per_gas, u0=args.u0,
                 limiter=not args.no_limiter, verbose=not args.quiet)
-    cmd = "python -m asph.reference.pancake1d " + " ".join(
+    # the command that regenerates these files (== REGEN_COMMAND for the stored ones)
+    cmd = "python -m asph.reference.pancake1d " + shlex.join(
         sys.argv[1:] if argv is None else list(argv))
     for b, pr in res.items():
         print(json.dumps(summary(pr)))
         if args.out:
             os.makedirs(args.out, exist_ok=True)
-            pr.meta["command_used"] = cmd
-            pr.meta["command"] = REGEN_COMMAND
+            pr.meta["command"] = cmd
             out = pr if args.full else subsample(pr)
             out.save(os.path.join(args.out, FILE_PATTERN.format(b)))
     return 0
