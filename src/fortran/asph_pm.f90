@@ -89,6 +89,11 @@ module asph_pm
     integer, allocatable :: gs_plane(:)   !< local planes (1..nloc) to send, in buffer order
     integer, allocatable :: gr_slot(:)    !< ghost slots to fill from the receive buffer
     integer, allocatable :: gc_src(:), gc_dst(:)   !< ghost slots filled from this rank's planes
+    ! particle routing (2D/3D on several ranks): buffers kept between calls (no page faults)
+    integer :: rt_nsend = 0, rt_nrecv = 0
+    integer, allocatable :: rt_dest(:, :), rt_sidx(:)            !< owners of each particle; send slots
+    integer, allocatable :: rt_scnt(:), rt_rcnt(:), rt_sdsp(:), rt_rdsp(:)   !< in particles, (0:nranks-1)
+    real(dp), allocatable :: rt_sbuf(:, :), rt_rbuf(:, :), rt_vbuf(:, :)    !< (ndim+1, slots)
     logical :: density_valid = .false.    !< r holds the density (after pm_density)
     logical :: potential_valid = .false.  !< phi holds the potential of the last solve
     real(dp) :: seconds(pm_n_phases) = 0.0_dp
@@ -369,6 +374,14 @@ contains
     if (allocated(pm%gs_plane)) deallocate(pm%gs_plane)
     if (allocated(pm%gr_slot)) deallocate(pm%gr_slot)
     if (allocated(pm%gc_src)) deallocate(pm%gc_src, pm%gc_dst)
+    if (allocated(pm%rt_dest)) deallocate(pm%rt_dest)
+    if (allocated(pm%rt_sidx)) deallocate(pm%rt_sidx)
+    if (allocated(pm%rt_scnt)) deallocate(pm%rt_scnt, pm%rt_rcnt, pm%rt_sdsp, pm%rt_rdsp)
+    if (allocated(pm%rt_sbuf)) deallocate(pm%rt_sbuf)
+    if (allocated(pm%rt_rbuf)) deallocate(pm%rt_rbuf)
+    if (allocated(pm%rt_vbuf)) deallocate(pm%rt_vbuf)
+    pm%rt_nsend = 0
+    pm%rt_nrecv = 0
     pm%ready = .false.
     pm%density_valid = .false.
     pm%potential_valid = .false.
@@ -397,9 +410,7 @@ contains
     real(dp), intent(out) :: acc(:, :)
     integer, intent(out) :: ierr
     real(dp), intent(out), optional :: pot(:)
-    real(dp), allocatable :: xr(:, :), mr(:), vr(:, :)
-    integer, allocatable :: scnt(:), rcnt(:), sidx(:)
-    integer :: np, nv
+    integer :: np, nv, nd, nr
     logical :: bad_shape
 
     np = size(m)
@@ -411,12 +422,14 @@ contains
     pm%calls = pm%calls + 1
 
     if (pm%distributed .and. pm%nranks > 1) then
-      call route_out(pm, x, m, scnt, rcnt, sidx, xr, mr)
-      call deposit(pm, xr, mr)
+      nd = pm%ndim
+      call route_out(pm, x, m)
+      nr = pm%rt_nrecv
+      call deposit(pm, pm%rt_rbuf(1:nd, 1:nr), pm%rt_rbuf(nv, 1:nr))
       call solve(pm)
-      allocate(vr(nv, size(mr)))
-      call interpolate(pm, xr, vr(1:pm%ndim, :), vr(nv, :))
-      call route_back(pm, vr, scnt, rcnt, sidx, acc, pot)
+      call ensure_buffer(pm%rt_vbuf, nv, nr)
+      call interpolate(pm, pm%rt_rbuf(1:nd, 1:nr), pm%rt_vbuf(1:nd, 1:nr), pm%rt_vbuf(nv, 1:nr))
+      call route_back(pm, acc, pot)
     else
       call deposit(pm, x, m)
       if (pm%nranks > 1) call sum_density(pm)
@@ -430,13 +443,14 @@ contains
     type(pm_t), intent(inout) :: pm
     real(dp), intent(in) :: x(:, :), m(:)
     integer, intent(out) :: ierr
-    real(dp), allocatable :: xr(:, :), mr(:)
-    integer, allocatable :: scnt(:), rcnt(:), sidx(:)
+    integer :: nd, nr
     call check_input(pm, x, m, .false., 'pm_density', ierr)
     if (ierr /= 0) return
     if (pm%distributed .and. pm%nranks > 1) then
-      call route_out(pm, x, m, scnt, rcnt, sidx, xr, mr)
-      call deposit(pm, xr, mr)
+      nd = pm%ndim
+      call route_out(pm, x, m)
+      nr = pm%rt_nrecv
+      call deposit(pm, pm%rt_rbuf(1:nd, 1:nr), pm%rt_rbuf(nd + 1, 1:nr))
     else
       call deposit(pm, x, m)
       if (pm%nranks > 1) call sum_density(pm)
@@ -989,99 +1003,141 @@ contains
   end subroutine interpolate
 
   !> Send each particle (x, m) to the owner(s) of the slab planes its CIC cloud touches.
-  !> On return: scnt/rcnt particles per rank, sidx(slot) the local particle of send slot,
-  !> xr/mr the particles this rank deposits and interpolates.
-  subroutine route_out(pm, x, m, scnt, rcnt, sidx, xr, mr)
+  !> On return (pm%rt_*): particles per rank sent and received, the local particle of each
+  !> send slot, and the received particles rt_rbuf(1:ndim, :) (positions), rt_rbuf(ndim+1, :)
+  !> (masses) that this rank deposits and interpolates.
+  subroutine route_out(pm, x, m)
     type(pm_t), intent(inout) :: pm
     real(dp), intent(in) :: x(:, :), m(:)
-    integer, allocatable, intent(out) :: scnt(:), rcnt(:), sidx(:)
-    real(dp), allocatable, intent(out) :: xr(:, :), mr(:)
-    integer, allocatable :: dest(:, :), pos(:), sdsp(:), rdsp(:)
-    real(dp), allocatable :: sbuf(:, :), rbuf(:, :)
-    integer :: p, q, o, k0, k1, nv, nd, e, nsend, nrecv
+    integer, allocatable :: pos(:)
+    integer :: p, q, o, k0, k1, nv, nd, e, nsend, nrecv, np, me, slot, nself
     real(dp) :: f, t0
     t0 = MPI_Wtime()
     nd = pm%ndim
     nv = nd + 1
-    allocate(scnt(0:pm%nranks - 1), rcnt(0:pm%nranks - 1), sdsp(0:pm%nranks - 1), &
-             rdsp(0:pm%nranks - 1), pos(0:pm%nranks - 1))
-    allocate(dest(2, size(m)))
-    scnt = 0
-    do p = 1, size(m)
-      call cell_of(pm, x(nd, p), k0, f)
-      k1 = k0 + 1
-      if (k1 == pm%n) k1 = 0
-      dest(1, p) = pm%owner(k0)
-      dest(2, p) = pm%owner(k1)
-      if (dest(2, p) == dest(1, p)) dest(2, p) = -1
-      scnt(dest(1, p)) = scnt(dest(1, p)) + 1
-      if (dest(2, p) >= 0) scnt(dest(2, p)) = scnt(dest(2, p)) + 1
-    end do
-    sdsp(0) = 0
-    do o = 1, pm%nranks - 1
-      sdsp(o) = sdsp(o - 1) + scnt(o - 1)
-    end do
-    nsend = sum(scnt)
-    allocate(sidx(nsend), sbuf(nv, nsend))
-    pos = sdsp
-    do p = 1, size(m)
-      do q = 1, 2
-        o = dest(q, p)
-        if (o < 0) cycle
-        pos(o) = pos(o) + 1
-        sidx(pos(o)) = p
-        sbuf(1:nd, pos(o)) = x(:, p)
-        sbuf(nv, pos(o)) = m(p)
+    np = size(m)
+    if (.not. allocated(pm%rt_scnt)) allocate(pm%rt_scnt(0:pm%nranks - 1), pm%rt_rcnt(0:pm%nranks - 1), &
+                                              pm%rt_sdsp(0:pm%nranks - 1), pm%rt_rdsp(0:pm%nranks - 1))
+    if (allocated(pm%rt_dest)) then
+      if (size(pm%rt_dest, 2) < np) deallocate(pm%rt_dest)
+    end if
+    if (.not. allocated(pm%rt_dest)) allocate(pm%rt_dest(2, np))
+    allocate(pos(0:pm%nranks - 1))
+    associate (scnt => pm%rt_scnt, rcnt => pm%rt_rcnt, sdsp => pm%rt_sdsp, rdsp => pm%rt_rdsp, &
+               dest => pm%rt_dest)
+      scnt = 0
+      do p = 1, np
+        call cell_of(pm, x(nd, p), k0, f)
+        k1 = k0 + 1
+        if (k1 == pm%n) k1 = 0
+        dest(1, p) = pm%owner(k0)
+        dest(2, p) = pm%owner(k1)
+        if (dest(2, p) == dest(1, p)) dest(2, p) = -1
+        scnt(dest(1, p)) = scnt(dest(1, p)) + 1
+        if (dest(2, p) >= 0) scnt(dest(2, p)) = scnt(dest(2, p)) + 1
       end do
-    end do
-    call MPI_Alltoall(scnt, 1, MPI_INTEGER, rcnt, 1, MPI_INTEGER, pm%comm, e)
-    rdsp(0) = 0
-    do o = 1, pm%nranks - 1
-      rdsp(o) = rdsp(o - 1) + rcnt(o - 1)
-    end do
-    nrecv = sum(rcnt)
-    allocate(rbuf(nv, nrecv))
-    call MPI_Alltoallv(sbuf, nv*scnt, nv*sdsp, MPI_DOUBLE_PRECISION, &
-                       rbuf, nv*rcnt, nv*rdsp, MPI_DOUBLE_PRECISION, pm%comm, e)
-    allocate(xr(nd, nrecv), mr(nrecv))
-    xr = rbuf(1:nd, :)
-    mr = rbuf(nv, :)
+      sdsp(0) = 0
+      do o = 1, pm%nranks - 1
+        sdsp(o) = sdsp(o - 1) + scnt(o - 1)
+      end do
+      nsend = sum(scnt)
+      call MPI_Alltoall(scnt, 1, MPI_INTEGER, rcnt, 1, MPI_INTEGER, pm%comm, e)
+      rdsp(0) = 0
+      do o = 1, pm%nranks - 1
+        rdsp(o) = rdsp(o - 1) + rcnt(o - 1)
+      end do
+      nrecv = sum(rcnt)
+      if (allocated(pm%rt_sidx)) then
+        if (size(pm%rt_sidx) < nsend) deallocate(pm%rt_sidx)
+      end if
+      if (.not. allocated(pm%rt_sidx)) allocate(pm%rt_sidx(grown(nsend)))
+      call ensure_buffer(pm%rt_sbuf, nv, nsend)
+      call ensure_buffer(pm%rt_rbuf, nv, nrecv)
+      ! particles staying on this rank go straight to their receive slots (no MPI copy)
+      me = pm%rank
+      pos = sdsp
+      do p = 1, np
+        do q = 1, 2
+          o = dest(q, p)
+          if (o < 0) cycle
+          pos(o) = pos(o) + 1
+          pm%rt_sidx(pos(o)) = p
+          if (o == me) then
+            slot = rdsp(me) + pos(o) - sdsp(me)
+            pm%rt_rbuf(1:nd, slot) = x(:, p)
+            pm%rt_rbuf(nv, slot) = m(p)
+          else
+            pm%rt_sbuf(1:nd, pos(o)) = x(:, p)
+            pm%rt_sbuf(nv, pos(o)) = m(p)
+          end if
+        end do
+      end do
+      nself = scnt(me)
+      scnt(me) = 0
+      rcnt(me) = 0
+      call MPI_Alltoallv(pm%rt_sbuf, nv*scnt, nv*sdsp, MPI_DOUBLE_PRECISION, &
+                         pm%rt_rbuf, nv*rcnt, nv*rdsp, MPI_DOUBLE_PRECISION, pm%comm, e)
+      scnt(me) = nself
+      rcnt(me) = nself
+    end associate
+    pm%rt_nsend = nsend
+    pm%rt_nrecv = nrecv
     pm%seconds(PM_PH_COMM) = pm%seconds(PM_PH_COMM) + (MPI_Wtime() - t0)
   end subroutine route_out
 
-  !> Return the owners' partial (acc, pot) to the holders and add them up.
-  subroutine route_back(pm, vr, scnt, rcnt, sidx, acc, pot)
+  !> Return the owners' partial (acc, pot) in rt_vbuf to the holders (into rt_sbuf, free
+  !> by now) and add them up.
+  subroutine route_back(pm, acc, pot)
     type(pm_t), intent(inout) :: pm
-    real(dp), intent(in) :: vr(:, :)
-    integer, intent(in) :: scnt(0:), rcnt(0:), sidx(:)
     real(dp), intent(out) :: acc(:, :)
     real(dp), intent(out), optional :: pot(:)
-    real(dp), allocatable :: back(:, :)
-    integer, allocatable :: sdsp(:), rdsp(:)
-    integer :: o, q, p, nv, nd, e
+    integer :: q, p, nv, nd, e, me, nself, lo, hi, off
     real(dp) :: t0
     t0 = MPI_Wtime()
     nd = pm%ndim
     nv = nd + 1
-    allocate(sdsp(0:pm%nranks - 1), rdsp(0:pm%nranks - 1))
-    sdsp(0) = 0
-    rdsp(0) = 0
-    do o = 1, pm%nranks - 1
-      sdsp(o) = sdsp(o - 1) + scnt(o - 1)
-      rdsp(o) = rdsp(o - 1) + rcnt(o - 1)
-    end do
-    allocate(back(nv, size(sidx)))
-    call MPI_Alltoallv(vr, nv*rcnt, nv*rdsp, MPI_DOUBLE_PRECISION, &
-                       back, nv*scnt, nv*sdsp, MPI_DOUBLE_PRECISION, pm%comm, e)
+    me = pm%rank
+    nself = pm%rt_scnt(me)
+    pm%rt_scnt(me) = 0
+    pm%rt_rcnt(me) = 0
+    call MPI_Alltoallv(pm%rt_vbuf, nv*pm%rt_rcnt, nv*pm%rt_rdsp, MPI_DOUBLE_PRECISION, &
+                       pm%rt_sbuf, nv*pm%rt_scnt, nv*pm%rt_sdsp, MPI_DOUBLE_PRECISION, pm%comm, e)
+    pm%rt_scnt(me) = nself
+    pm%rt_rcnt(me) = nself
+    ! this rank's own slots are read where the interpolation left them
+    lo = pm%rt_sdsp(me) + 1
+    hi = pm%rt_sdsp(me) + nself
+    off = pm%rt_rdsp(me) - pm%rt_sdsp(me)
     acc = 0.0_dp
     if (present(pot)) pot = 0.0_dp
-    do q = 1, size(sidx)
-      p = sidx(q)
-      acc(:, p) = acc(:, p) + back(1:nd, q)
-      if (present(pot)) pot(p) = pot(p) + back(nv, q)
+    do q = 1, pm%rt_nsend
+      p = pm%rt_sidx(q)
+      if (q >= lo .and. q <= hi) then
+        acc(:, p) = acc(:, p) + pm%rt_vbuf(1:nd, q + off)
+        if (present(pot)) pot(p) = pot(p) + pm%rt_vbuf(nv, q + off)
+      else
+        acc(:, p) = acc(:, p) + pm%rt_sbuf(1:nd, q)
+        if (present(pot)) pot(p) = pot(p) + pm%rt_sbuf(nv, q)
+      end if
     end do
     pm%seconds(PM_PH_COMM) = pm%seconds(PM_PH_COMM) + (MPI_Wtime() - t0)
   end subroutine route_back
+
+  !> buf(nv, >= n): kept if large enough, else reallocated with a quarter to spare.
+  subroutine ensure_buffer(buf, nv, n)
+    real(dp), allocatable, intent(inout) :: buf(:, :)
+    integer, intent(in) :: nv, n
+    if (allocated(buf)) then
+      if (size(buf, 1) == nv .and. size(buf, 2) >= n) return
+      deallocate(buf)
+    end if
+    allocate(buf(nv, grown(n)))
+  end subroutine ensure_buffer
+
+  integer pure function grown(n)
+    integer, intent(in) :: n
+    grown = max(1, n + n/4)
+  end function grown
 
   !> Precompute which potential planes go where so that every rank with planes gets the ng
   !> planes below and above its slab (periodically), whoever owns them.

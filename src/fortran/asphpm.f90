@@ -44,6 +44,7 @@ contains
     character(len=3) :: nnn
     logical :: force, help, exists, reached
     integer :: ierr, nout, k, steps0
+    character(len=1) :: clock     ! 't', or 'a' (scale factor) with expansion
 
     call parse_arguments(scene_path, out_dir, force, help, ierr)
     call check(ierr)
@@ -54,6 +55,7 @@ contains
 
     call read_scene(trim(scene_path), s%cfg, ierr)
     call check(ierr)
+    clock = merge('a', 't', s%cfg%phys%expansion == 'eds')
     call domain_init(s%dom, MPI_COMM_WORLD%MPI_VAL, ierr)
     call check(ierr)
     if (len_trim(out_dir) == 0) out_dir = 'out/'//trim(s%cfg%name)
@@ -104,7 +106,7 @@ contains
       write(output_unit, '(a,i0,a,i0,a)') 'asphpm '//asph_version//' (git '//asph_git_revision//'): scene '''// &
         trim(s%cfg%name)//''' (', s%cfg%ndim, 'D) on ', nranks, ' rank(s); '//trim(describe_physics(s%cfg%phys))
       write(output_unit, '(a,i0,a,i0,a,es12.5)') 'asphpm: IC '''//trim(ic_path)//''': ', s%gas%n, ' gas, ', &
-        s%dm%n, ' dark-matter particles at t = ', s%t
+        s%dm%n, ' dark-matter particles at '//clock//' = ', s%t
       flush(output_unit)
     end if
 
@@ -120,7 +122,7 @@ contains
       if (rank == 0) call write_snapshot(trim(targets(k)), s, scene_text, asph_version, asph_git_revision, ierr)
       call check(ierr)
       if (rank == 0) then
-        write(output_unit, '(a,es14.7,a,i0,a,i0,a)') 'asphpm: t = ', s%t, '  steps ', s%step - steps0, &
+        write(output_unit, '(a,es14.7,a,i0,a,i0,a)') 'asphpm: '//clock//' = ', s%t, '  steps ', s%step - steps0, &
           ' (total ', s%step, ')  wall '//seconds(MPI_Wtime() - wall0)//' s  -> '//trim(targets(k))
         flush(output_unit)
       end if
@@ -203,7 +205,7 @@ contains
       '', &
       'Evolve the scene SCENE (a namelist file) from the IC file DIR/<ic_file> that', &
       '`asph ic SCENE` wrote, and write DIR/<snapshot_prefix>_NNN.h5 at each output time', &
-      '(&time outputs; t_end if there are none).', &
+      '(&time outputs; t_end if there are none; scale factors with expansion = ''eds'').', &
       '', &
       'options:', &
       '  -o, --out DIR   directory of the IC file and the snapshots (default: out/<scene name>)', &

@@ -69,7 +69,9 @@ def measure(api: Any, comm: Any, ndim: int, n_mesh: int, n_side: int, order: str
             wall = comm.allreduce(time.perf_counter() - t0, op=_max_op())
             check(ierr)
             seconds, _ = api.pm_api_timers()
-            phases = comm.allreduce(np.asarray(seconds[: len(names)]), op=_max_op())
+            mine = np.ascontiguousarray(seconds[: len(names)], dtype=np.float64)
+            phases = np.empty_like(mine)
+            comm.Allreduce(mine, phases, op=_max_op())
             row = {"wall": float(wall), **{k: float(v) for k, v in zip(names, phases)}}
             if best is None or row["wall"] < best["wall"]:   # the phases of the fastest call
                 best = row
