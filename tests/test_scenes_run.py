@@ -23,13 +23,19 @@ def test_scene_runs_a_few_steps(scene: Path, tmp_path: Path) -> None:
     proc = asph_cli("run", str(scene), "--out", str(out), "--no-progress",
                     "--set", f"time.outputs={t!r}", "--set", f"time.t_end={t!r}", "--set", "time.max_steps=50")
     assert proc.returncode == 0, proc.stderr
-    assert (out / "scene.nml").is_file() and (out / "ic.h5").is_file()
-    snaps = sorted(out.glob("snap_*.h5"))
-    assert len(snaps) == 1
-    with h5py.File(snaps[0]) as f:
-        assert f["Header"].attrs["Time"] == pytest.approx(t)
-        if "PartType0" in f:
-            assert f["PartType0/Density"].shape[0] == f["Header"].attrs["NumPart_ThisFile"][0]
-        else:  # dark matter only
-            assert f["PartType1/Masses"].shape[0] == f["Header"].attrs["NumPart_ThisFile"][1] > 0
+    # one run, or (a scene with &study) one run per method and size, each in its directory
+    runs = sorted(p.parent for p in out.rglob("scene.nml"))
+    assert runs, "no run wrote its resolved scene"
+    expected = max(1, len(Scene.read(scene)["study"]["methods"]) or 1) * max(1, len(Scene.read(scene)["study"]["sizes"]))
+    assert len(runs) == expected
+    for run in runs:
+        assert (run / "ic.h5").is_file()
+        snaps = sorted(run.glob("snap_*.h5"))
+        assert len(snaps) == 1
+        with h5py.File(snaps[0]) as f:
+            assert f["Header"].attrs["Time"] == pytest.approx(t)
+            if "PartType0" in f:
+                assert f["PartType0/Density"].shape[0] == f["Header"].attrs["NumPart_ThisFile"][0]
+            else:  # dark matter only
+                assert f["PartType1/Masses"].shape[0] == f["Header"].attrs["NumPart_ThisFile"][1] > 0
     assert list(out.glob("*.png")), "the scene's figure was not drawn"

@@ -154,7 +154,7 @@ contains
     real(dp) :: fd, kh1, kh2, kg1, kg2, a_new, tau_new
     logical :: gravity
     ierr = 0
-    gravity = s%cfg%phys%gravity == 'pm'
+    gravity = s%cfg%phys%gravity /= 'none'
     call timer_start(s%timers, PH_INTEGRATE)
     call step_factors(s, dt, fd, kh1, kh2, kg1, kg2, a_new, tau_new)
     if (has_gas(s)) then
@@ -233,7 +233,7 @@ contains
     real(dp), intent(in) :: vel(:, :), u(:), dt
     integer, intent(out) :: ierr
     ierr = 0
-    if (s%cfg%phys%gravity == 'pm') then
+    if (s%cfg%phys%gravity /= 'none') then
       call timer_start(s%timers, PH_GRAVITY)
       call gravity_accelerations(s%grav, s%dom, s%cfg%ndim, s%gas, s%dm, ierr)
       call timer_stop(s%timers, PH_GRAVITY)
@@ -281,9 +281,10 @@ contains
       s%tau = eds_tau(s%t)
       s%hubble_tau = eds_hubble_tau(s%t)
     end if
-    if (s%cfg%phys%gravity /= 'pm') return
+    if (s%cfg%phys%gravity == 'none') return
     call timer_start(s%timers, PH_GRAVITY)
-    call gravity_start(s%grav, s%cfg%pm, s%cfg%ndim, s%cfg%box%size(1), s%gas%n, s%dom, ierr)
+    call gravity_start(s%grav, s%cfg%pm, s%cfg%ndim, s%cfg%box%size(1), s%gas%n, s%dom, ierr, &
+                       s%cfg%phys%gravity == 'sheets', s%gas%n + s%dm%n)
     if (ierr == 0) call gravity_accelerations(s%grav, s%dom, s%cfg%ndim, s%gas, s%dm, ierr)
     call timer_stop(s%timers, PH_GRAVITY)
   end subroutine start_gravity_and_expansion
@@ -476,7 +477,7 @@ contains
     real(dp) :: signal, amag, alpha, beta, dt_i, h, rate, a
     logical :: gravity
     call timer_start(s%timers, PH_TIMESTEP)
-    gravity = s%cfg%phys%gravity == 'pm'
+    gravity = s%cfg%phys%gravity /= 'none'
     a = 1.0_dp
     if (expanding(s)) a = s%t
     alpha = 0.0_dp

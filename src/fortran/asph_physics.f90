@@ -13,7 +13,7 @@ module asph_physics
   type :: physics_t
     character(len=name_len) :: hydro = 'sph'           !< 'sph' | 'asph' | 'none'
     character(len=name_len) :: viscosity = 'monaghan'  !< 'monaghan' | 'shock_tracking' | 'none'
-    character(len=name_len) :: gravity = 'none'        !< 'pm' | 'none'
+    character(len=name_len) :: gravity = 'none'        !< 'pm' | 'sheets' (1D exact) | 'none'
     character(len=name_len) :: expansion = 'none'      !< 'eds' | 'none'
     logical :: dark_matter = .false.
   end type physics_t
@@ -52,7 +52,7 @@ contains
     call check_choice('viscosity', phys%viscosity, [character(len=name_len) :: 'monaghan', 'shock_tracking', &
                       'none'], [character(len=name_len) ::], ierr)
     if (ierr /= 0) return
-    call check_choice('gravity', phys%gravity, [character(len=name_len) :: 'pm', 'none'], &
+    call check_choice('gravity', phys%gravity, [character(len=name_len) :: 'pm', 'sheets', 'none'], &
                       [character(len=name_len) ::], ierr)
     if (ierr /= 0) return
     call check_choice('expansion', phys%expansion, [character(len=name_len) :: 'eds', 'none'], &
@@ -93,7 +93,7 @@ contains
 
   subroutine check_choice(key, value, valid, later, ierr)
     character(len=*), intent(in) :: key, value
-    character(len=name_len), intent(in) :: valid(:), later(:)
+    character(len=*), intent(in) :: valid(:), later(:)   ! assumed length: [character(len=name_len) ::] is empty
     integer, intent(out) :: ierr
     integer :: k
     character(len=msg_len) :: text

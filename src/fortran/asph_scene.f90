@@ -27,8 +27,8 @@ module asph_scene
   character(len=16), parameter :: engine_groups(12) = [character(len=16) :: 'scene', 'box', &
     'physics', 'hydro', 'smoothing', 'asph', 'viscosity', 'neighbours', 'time', 'output', &
     'pm', 'cosmology']
-  character(len=16), parameter :: driver_groups(3) = [character(len=16) :: 'shocktube', &
-    'zeldovich', 'linear_mode']
+  character(len=16), parameter :: driver_groups(4) = [character(len=16) :: 'shocktube', &
+    'zeldovich', 'linear_mode', 'study']
 
   type :: config_t
     character(len=name_len) :: name = 'unnamed'
@@ -91,6 +91,13 @@ contains
     character(len=msg_len) :: text
     integer :: d, k
     ierr = 0
+    if (cfg%phys%gravity == 'sheets') then
+      if (cfg%ndim /= 1 .or. .not. cfg%box%periodic) then
+        call raise_error(ERR_INPUT, 'scene: gravity = ''sheets'' (exact plane-parallel gravity) is for a '// &
+                         'periodic 1D box', ierr)
+        return
+      end if
+    end if
     if (cfg%phys%gravity == 'pm') then
       if (.not. cfg%box%periodic) then
         call raise_error(ERR_INPUT, 'scene: gravity = ''pm'' needs a periodic box (&box periodic = .true.)', ierr)

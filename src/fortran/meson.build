@@ -17,6 +17,7 @@ core_sources = files(
   'asph_domain.f90',
   'asph_cosmology.f90',
   'asph_pm.f90',
+  'asph_sheets.f90',
   'asph_gravity.f90',
   'asph_hydro.f90',
   'asph_clock.f90',

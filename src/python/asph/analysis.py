@@ -146,3 +146,100 @@ def mode_amplitude(scene: Scene, x: np.ndarray, p: np.ndarray, ids: np.ndarray) 
     b = -2.0 * float(np.mean((disp @ ref.normal) * s)) * ref.kmag
     p_amp = -2.0 * float(np.mean((np.asarray(p).reshape(q.shape) @ ref.normal) * s))
     return b, p_amp
+
+
+# -- the 1D pancake ----------------------------------------------------------------------
+
+@dataclass
+class PancakeError:
+    """Errors of a 1D pancake's gas against the reference solution (PHYSICS.md §6).
+
+    L1 norms are means over gas particles of |log10 f - log10 f_ref|, f_ref the reference
+    interpolated to the particle's Lagrangian coordinate |q - q_c| (so shocks that are a
+    little misplaced are not double-counted as position errors), in three regions:
+    `shocked` (reference q < shock_q), `preshock` (q > shock_q, where preheating shows),
+    the shocked region excluding the unconverged centre |x - x_c| < 1e-3 lambda.  The shock
+    position is found in the particles as the reference finds its own: the midpoint of the
+    velocity jump (the infall speed crossing the mean of the reference's pre- and
+    post-shock speeds), over both shocks together; `shock_error` = x_s - x_s,ref, and
+    `shock_error_h` the same in units of the smoothing length of the particle just inside.
+    """
+
+    l1_logT_shocked: float
+    l1_logrho_shocked: float
+    l1_logT_preshock: float
+    l1_logrho_preshock: float
+    shock_x: float
+    shock_x_ref: float
+    shock_error: float
+    shock_error_h: float
+    preheated: int           # pre-shock particles beyond beyond_h h of the shock > 1.1x their adiabat
+    particles: int
+
+    def as_dict(self) -> dict[str, float]:
+        return dict(self.__dict__)
+
+
+def pancake_lagrangian(scene: Scene, ids: np.ndarray) -> np.ndarray:
+    """Each gas particle's Lagrangian distance |q - q_c| from the central plane (its
+    lattice site, from the particle id: the zeldovich generator numbers sites in order)."""
+    z = scene["zeldovich"]
+    n = int(z["n_side"])
+    q = (np.asarray(ids, dtype=np.int64) - 1 + 0.5) / n
+    d = np.abs(q - float(z["centre"][0]))
+    return np.minimum(d, 1.0 - d)
+
+
+def pancake_errors(scene: Scene, x: np.ndarray, v: np.ndarray, ids: np.ndarray, rho: np.ndarray, u: np.ndarray,
+                   h: np.ndarray, reference, beyond_h: float = 2.0) -> PancakeError:
+    """The error metric of the class docstring for 1D pancake gas arrays (code units:
+    lambda = box = 1; rho in units of the mean total density, as the engine holds it)."""
+    from .reference.pancake1d import interpolate_at_q
+    gamma = scene["hydro"]["gamma"]
+    omega_b = float(scene["cosmology"]["omega_b"])
+    xc = float(scene["zeldovich"]["centre"][0])
+    dx = np.abs(np.asarray(x).reshape(-1) - xc)
+    dx = np.minimum(dx, 1.0 - dx)
+    q = pancake_lagrangian(scene, ids)
+    temp = (gamma - 1.0) * np.asarray(u)
+    rho_gas = np.asarray(rho) / omega_b                    # in units of the mean gas density
+    t_ref = interpolate_at_q(reference, q, "T")
+    r_ref = interpolate_at_q(reference, q, "rho")
+    outside_core = dx > 1e-3
+    shocked = (q < reference.shock_q) & outside_core
+    pre = q > reference.shock_q
+
+    def l1(a: np.ndarray, b: np.ndarray, sel: np.ndarray) -> float:
+        return float(np.mean(np.abs(np.log10(a[sel]) - np.log10(b[sel])))) if sel.any() else float("nan")
+
+    # shock position, defined as the reference defines its own: the midpoint of the
+    # velocity jump, i.e. where the infall speed crosses the mean of the reference's
+    # pre- and post-shock speeds (linear interpolation between neighbouring particles)
+    d = np.asarray(x).reshape(-1) - xc
+    d -= np.round(d)                                     # nearest image of the centre
+    v_in = -np.asarray(v).reshape(-1) * np.sign(d)       # speed toward the centre
+    dq = 0.01
+    v_pre = -float(np.interp(reference.shock_q + dq, reference.q, reference.p))
+    v_post = -float(np.interp(reference.shock_q - dq, reference.q, reference.p))
+    v_mid = 0.5 * (v_pre + v_post)
+    order = np.argsort(dx)
+    xs_sorted, v_sorted, h_sorted = dx[order], v_in[order], np.asarray(h)[order]
+    fast = np.nonzero(v_sorted > v_mid)[0]
+    if fast.size and fast[0] > 0:
+        k = fast[0] - 1                       # the particle just inside the innermost fast one
+        f = (v_mid - v_sorted[k]) / (v_sorted[k + 1] - v_sorted[k])
+        shock_x = float(xs_sorted[k] + f * (xs_sorted[k + 1] - xs_sorted[k]))
+        h_shock = float(h_sorted[k])
+    else:
+        shock_x, h_shock = float("nan"), float("nan")
+    shock_ref = float(reference.shock_x)
+    # preheating: unshocked gas beyond `beyond_h` smoothing lengths of the shock above
+    # 1.1x its adiabatic temperature (the reference's, which is adiabatic there)
+    adiabat = interpolate_at_q(reference, q, "T")
+    beyond = pre & (dx > shock_x + beyond_h * np.asarray(h))
+    preheated = int(np.sum(temp[beyond] > 1.1 * adiabat[beyond]))
+    return PancakeError(l1_logT_shocked=l1(temp, t_ref, shocked), l1_logrho_shocked=l1(rho_gas, r_ref, shocked),
+                        l1_logT_preshock=l1(temp, t_ref, pre), l1_logrho_preshock=l1(rho_gas, r_ref, pre),
+                        shock_x=shock_x, shock_x_ref=shock_ref, shock_error=shock_x - shock_ref,
+                        shock_error_h=(shock_x - shock_ref) / h_shock, preheated=preheated,
+                        particles=int(dx.size))

@@ -4,6 +4,7 @@
     asph ic SCENE [--out DIR] [--set ...] [--force]
     asph check SCENE [--set ...]
     asph info SNAPSHOT
+    asph compare SNAPSHOT --reference [FILE]
     asph plot --ellipses SNAPSHOT [--region X0 X1 Y0 Y1] [--scale 0.15]
     asph bench [--quick] [--pm]
 
@@ -79,6 +80,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--colour", default="Density", help="gas dataset for the colour (default Density)")
     p.add_argument("--out", type=Path, default=None, help="PNG file (default: <snapshot>_ellipses.png)")
 
+    p = sub.add_parser("compare", help="error metric of a 1D pancake snapshot against the reference solution",
+                       description="L1 of log10 T and log10 rho over gas particles against the reference "
+                                   "solution (asph.reference.pancake1d, independent of the engine) interpolated "
+                                   "to each particle's Lagrangian coordinate: in the shocked region (excluding "
+                                   "the unconverged centre |x| < 1e-3 lambda) and in the pre-shock region (where "
+                                   "preheating shows); the shock position (midpoint of the velocity jump) and its "
+                                   "error in smoothing lengths; the number of pre-shock particles beyond 2 h of the "
+                                   "shock hotter than 1.1x their adiabat. See docs/pancake1d.md.")
+    p.add_argument("snapshot", type=Path, help="a snapshot of runs/pancake1d.nml (Paper I's 1D pancake)")
+    p.add_argument("--reference", nargs="?", const="compute", default="compute", metavar="FILE",
+                   help="a stored reference profile (.npz, e.g. tests/data/pancake1d_reference_a1.5.npz); "
+                        "without FILE it is computed at the snapshot's a/a_c with --reference-zones zones")
+    p.add_argument("--reference-zones", type=int, default=1000, help="zones of the computed reference (1000)")
+    p.add_argument("--json", action="store_true", help="print the metric as JSON")
+
     p = sub.add_parser("info", help="summarise a snapshot or IC file")
     p.add_argument("snapshot", type=Path, help="an HDF5 snapshot written by asph or asphpm")
 
@@ -97,9 +113,13 @@ def build_parser() -> argparse.ArgumentParser:
 def _run(args: argparse.Namespace, write_only_inputs: bool) -> int:
     from .driver import Run, check_out_dir, default_out
     from .scene import Scene
+    from .study import members
     scene = Scene.read(args.scene, args.overrides)
     out = args.out or default_out(scene)
     check_out_dir(out, args.force)
+    runs = members(scene, out)
+    if len(runs) > 1 or runs[0].method != "scene":
+        return _run_study(args, scene, out, runs, write_only_inputs)
     run = Run(scene)
     run.write_inputs(out)
     if write_only_inputs:
@@ -118,6 +138,72 @@ def _run(args: argparse.Namespace, write_only_inputs: bool) -> int:
         if result.figure is not None:
             print(f"asph: figure: {result.figure}")
     run.close()
+    return 0
+
+
+def _run_study(args: argparse.Namespace, scene, out: Path, runs, write_only_inputs: bool) -> int:
+    """A scene with `&study`: every (method, size) into out/<method>_<size>/, one figure."""
+    from .driver import Run
+    from .figures import study_figure
+    # every member's scene and particles are checked before anything is written
+    for member in runs:
+        Run(member.scene).close()
+    done = []
+    for member in runs:
+        run = Run(member.scene)
+        run.write_inputs(member.out)
+        if write_only_inputs:
+            run.close()
+            continue
+        result = run.evolve(member.out, progress=not args.no_progress, figure=False)
+        if run.rank == 0:
+            print(f"asph: {member.label}: {result.steps} steps in {result.wall:.2f} s -> {member.out}")
+        done.append((member, result))
+        run.close()
+    if write_only_inputs:
+        print(f"asph: wrote the inputs of {len(runs)} runs under {out}")
+        return 0
+    from mpi4py import MPI
+    if MPI.COMM_WORLD.Get_rank() == 0 and not args.no_figure and scene["output"]["figure"]:
+        path = study_figure(scene, done, out)
+        if path is not None:
+            print(f"asph: figure: {path}")
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    import json
+
+    import numpy as np
+
+    from .analysis import pancake_errors
+    from .figures import is_paper_pancake, pancake_reference, print_pancake_errors
+    from .reference.pancake1d import Profile
+    from .scene import Scene
+    from .snapshot import read_snapshot
+    if not args.snapshot.is_file():
+        raise AsphError(f"snapshot '{args.snapshot}' does not exist")
+    snap = read_snapshot(args.snapshot)
+    scene = Scene.from_text(snap.scene_text)
+    if not is_paper_pancake(scene):
+        raise AsphError(f"{args.snapshot}: not Paper I's 1D pancake (runs/pancake1d.nml): no reference for it")
+    a_over_ac = snap.time / float(scene["zeldovich"]["a_c"])
+    if args.reference == "compute":
+        ref = pancake_reference(round(a_over_ac, 6), Path(args.snapshot).resolve().parent, args.reference_zones)
+    else:
+        ref = Profile.load(args.reference)
+        if abs(ref.a_over_ac - a_over_ac) > 1e-6 * a_over_ac:
+            raise AsphError(f"the reference is at a/a_c = {ref.a_over_ac:g}, the snapshot at {a_over_ac:g}")
+    g = snap.gas
+    err = pancake_errors(scene, np.asarray(g["Coordinates"])[:, 0], np.asarray(g["Velocities"])[:, 0],
+                         np.asarray(g["ParticleIDs"]), np.asarray(g["Density"]), np.asarray(g["InternalEnergy"]),
+                         np.asarray(g["SmoothingLength"]), ref)
+    row = err.as_dict() | {"wall_s": float(sum(v for k, v in snap.code.items() if k.startswith("Timer_")))}
+    if args.json:
+        print(json.dumps(row, indent=2))
+    else:
+        print(f"{args.snapshot}: a/a_c = {a_over_ac:.4g}, {scene.active_physics()}")
+        print_pancake_errors({scene.name: row})
     return 0
 
 
@@ -146,6 +232,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise AsphError(str(exc)) from None
             print(f"asph: figure: {path}")
             return 0
+        if args.command == "compare":
+            return _compare(args)
         if args.command == "info":
             from . import snapshot
             if not args.snapshot.is_file():

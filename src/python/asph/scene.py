@@ -56,7 +56,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                          "'shock_tracking' (Paper I: on only where a kernel is about to invert), 'none'",
                          choices=("monaghan", "shock_tracking", "none")),
         "gravity": Key("str", "none", "self-gravity of gas and dark matter: 'pm' (periodic particle-mesh, "
-                       "&pm; needs a periodic cubic box), 'none'", choices=("pm", "none")),
+                       "&pm; needs a periodic cubic box), 'sheets' (1D only: exact periodic sheet gravity, "
+                       "PHYSICS.md §6.2), 'none'", choices=("pm", "sheets", "none")),
         "expansion": Key("str", "none", "background: 'eds' (Einstein-de Sitter, comoving code units of "
                          "PHYSICS.md §1.6: box size 1, H0 = 1; &time t_end, outputs, a_start are scale "
                          "factors; &cosmology), 'none' (static box)", choices=("eds", "none")),
@@ -120,6 +121,14 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "output": {
         "snapshot_prefix": Key("str", "snap", "snapshots are <out>/<prefix>_NNN.h5"),
         "figure": Key("bool", True, "draw the scene's figure (PNG) at the end of `asph run`"),
+    },
+    "study": {
+        "methods": Key("strs", [], "run the scene once per method: 'asph' (hydro = 'asph', shock tracking, "
+                       "h_rule = 'density') and/or 'sph' (hydro = 'sph', Monaghan viscosity always on, "
+                       "h_rule = 'pseudo3d' in 1D as in Paper I); empty: the scene as written",
+                       choices=("asph", "sph"), engine=False),
+        "sizes": Key("ints", [], "and once per particle number: the IC's resolution key (zeldovich: n_side, "
+                     "shocktube: n_left); empty: the scene's own", engine=False),
     },
     "shocktube": {
         "x0": Key("float", 0.5, "position of the interface along x", engine=False),
@@ -206,6 +215,19 @@ def _convert(group: str, name: str, key: Key, value: Any) -> Any:
         values = [float(v) for v in values]
         if key.length:  # a fixed-length array: unspecified trailing entries keep the default
             values = values + list(key.default)[len(values):]
+        return values
+    if key.kind in ("strs", "ints"):
+        values = value if isinstance(value, list) else [value]
+        values = [v for v in values if v is not None]
+        want = str if key.kind == "strs" else int
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, want):
+                raise SceneError(f"{where} = {value!r}: expected {'quoted strings' if want is str else 'integers'}")
+        if key.kind == "strs":
+            values = [v.strip().lower() for v in values]
+            for v in values:
+                if key.choices and v not in key.choices:
+                    raise SceneError(f"{where}: '{v}' is not a valid choice{_nearest(v, list(key.choices))}")
         return values
     raise AssertionError(f"unknown key kind {key.kind}")
 
@@ -379,7 +401,7 @@ class Scene:
                 key = SCHEMA[group][name]
                 if engine_only and not key.engine:
                     continue
-                if key.kind == "floats" and not val:
+                if key.kind in ("floats", "strs", "ints") and not val:
                     continue
                 body[name] = val
             if body:
@@ -406,8 +428,10 @@ def reference_markdown() -> str:
                 shown = ".true." if default else ".false."
             elif key.kind == "str":
                 shown = f"'{default}'"
-            elif key.kind == "floats":
+            elif key.kind in ("floats", "ints"):
                 shown = ", ".join(f"{x:g}" for x in default) or "(none)"
+            elif key.kind == "strs":
+                shown = ", ".join(f"'{x}'" for x in default) or "(none)"
             elif key.kind == "float":
                 shown = f"{default:.10g}"
             else:

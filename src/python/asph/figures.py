@@ -1,0 +1,117 @@
+"""Figures over several runs: the `&study` scenes (Paper I's Fig. 1 for the 1D pancake).
+
+The 1D pancake's figure needs the reference solution at the runs' final a/a_c: it is
+computed with asph.reference.pancake1d (independent of the engine) and cached next to the
+runs as reference_a<a/a_c>.npz, or read from there on the next run.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .analysis import pancake_errors  # noqa: E402
+from .scene import Scene  # noqa: E402
+
+#: Paper I's 1D pancake (PHYSICS.md §5.1), which the reference solver integrates.
+PAPER_PANCAKE = {"omega_b": 0.5, "omega_dm": 0.5, "a_c": 1.0 / 7.0, "a_start": 1.0 / 28.0, "u_start": 1e-8}
+
+
+def is_paper_pancake(scene: Scene) -> bool:
+    """Does the scene set up the pancake the reference solver computes?"""
+    if scene.ndim != 1 or scene["scene"]["ic"] != "zeldovich" or scene["physics"]["hydro"] == "none":
+        return False
+    z, c = scene["zeldovich"], scene["cosmology"]
+    got = {"omega_b": c["omega_b"], "omega_dm": c["omega_dm"], "a_c": z["a_c"],
+           "a_start": scene["time"]["a_start"], "u_start": z["u_start"]}
+    return all(abs(got[k] - v) <= 1e-9 * abs(v) for k, v in PAPER_PANCAKE.items()) and \
+        list(z["wavevector"][:1]) == [1.0] and scene["box"]["size"][0] == 1.0
+
+
+def pancake_reference(a_over_ac: float, cache_dir: Path, n_gas: int = 1000):
+    """The reference profile at a/a_c, from the cache or computed (~20 s at 1000 zones)."""
+    from .reference.pancake1d import Profile, solve
+    path = cache_dir / f"reference_a{a_over_ac:.4g}_n{n_gas}.npz"
+    if path.is_file():
+        return Profile.load(path)
+    profile = solve([a_over_ac], n_gas=n_gas)[a_over_ac]
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    profile.save(path)
+    return profile
+
+
+def pancake1d_figure(scene: Scene, runs: list[tuple[Any, Any]], out: Path) -> Path:
+    """Paper I's Fig. 1: gas temperature and density against distance from the central
+    plane at the final output, every run of the study against the reference; the error
+    metric of each run is written to <out>/errors.json and printed."""
+    from .snapshot import read_snapshot
+    final = [(m, read_snapshot(res.snapshots[-1])) for m, res in runs if res.snapshots]
+    a = final[0][1].time
+    a_c = float(scene["zeldovich"]["a_c"])
+    ref = pancake_reference(round(a / a_c, 6), out) if is_paper_pancake(scene) else None
+    fig, (ax_t, ax_r) = plt.subplots(2, 1, figsize=(7.5, 9), sharex=True)
+    xc = float(scene["zeldovich"]["centre"][0])
+    errors = {}
+    colours = {"asph": "C0", "sph": "C3", "scene": "C2"}
+    sizes = sorted({m.size or 0 for m, _ in final})
+    for m, snap in final:
+        gas = snap.gas
+        x = np.asarray(gas["Coordinates"])[:, 0]
+        d = np.abs(x - xc)
+        d = np.minimum(d, 1.0 - d)
+        temp = (scene["hydro"]["gamma"] - 1.0) * np.asarray(gas["InternalEnergy"])
+        rho = np.asarray(gas["Density"]) / float(scene["cosmology"]["omega_b"])
+        order = np.argsort(d)
+        shade = 0.35 + 0.65 * (sizes.index(m.size or 0) + 1) / len(sizes)
+        style = dict(color=colours.get(m.method, "k"), alpha=shade, ms=3, lw=0.8)
+        label = f"{m.method.upper()}, N = {m.size}" if m.size else m.label
+        ax_t.loglog(d[order], temp[order], ".-", label=label, **style)
+        ax_r.loglog(d[order], rho[order], ".-", **style)
+        if ref is not None:
+            err = pancake_errors(m.scene, x, np.asarray(gas["Velocities"])[:, 0], np.asarray(gas["ParticleIDs"]),
+                                 np.asarray(gas["Density"]), np.asarray(gas["InternalEnergy"]),
+                                 np.asarray(gas["SmoothingLength"]), ref)
+            errors[m.label] = err.as_dict() | {"wall_s": float(sum(v for k, v in snap.code.items()
+                                                                  if k.startswith("Timer_")))}
+    if ref is not None:
+        ax_t.loglog(ref.x, ref.T, "k-", lw=1.5, label="reference (Lagrangian, 1000 zones)")
+        ax_r.loglog(ref.x, ref.rho, "k-", lw=1.5)
+        for ax in (ax_t, ax_r):
+            ax.axvline(ref.shock_x, color="0.6", ls=":", lw=1)
+    ax_t.set_ylabel("T_code = P~/rho~  [(H0 lambda)^2]")
+    ax_r.set_ylabel("rho_gas / mean")
+    ax_r.set_xlabel("distance from the central plane  |x - x_c| / lambda")
+    ax_t.set_xlim(1e-4, 0.5)
+    ax_t.set_ylim(1e-9, 1e-2)
+    ax_t.legend(fontsize=8, loc="lower left")
+    ax_t.set_title(f"{scene.name}: gas at a/a_c = {a / a_c:.3g} (Paper I, Fig. 1)", fontsize=10)
+    fig.tight_layout()
+    path = out / f"{scene.name}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    if errors:
+        (out / "errors.json").write_text(json.dumps(errors, indent=2))
+        print_pancake_errors(errors)
+    return path
+
+
+def print_pancake_errors(errors: dict[str, dict[str, float]]) -> None:
+    print(f"{'run':12} {'L1 logT':>8} {'L1 logrho':>9} {'L1 logT':>8} {'x_s':>8} {'x_s err':>8} "
+          f"{'preheated':>9} {'engine s':>8}")
+    print(f"{'':12} {'shocked':>8} {'shocked':>9} {'preshock':>8} {'':>8} {'[h]':>8}")
+    for label, e in errors.items():
+        print(f"{label:12} {e['l1_logT_shocked']:8.3f} {e['l1_logrho_shocked']:9.3f} {e['l1_logT_preshock']:8.3f} "
+              f"{e['shock_x']:8.4f} {e['shock_error_h']:+8.2f} {e['preheated']:9d} {e['wall_s']:8.2f}")
+
+
+def study_figure(scene: Scene, runs: list[tuple[Any, Any]], out: Path) -> Path | None:
+    """The figure of a `&study` scene, by its initial conditions."""
+    if scene["scene"]["ic"] == "zeldovich" and scene.ndim == 1 and scene["physics"]["hydro"] != "none":
+        return pancake1d_figure(scene, runs, out)
+    return None
