@@ -193,3 +193,33 @@ def test_ideal_h_relaxation_finds_a_compressed_lattice() -> None:
     ratio = lam[:, 0] / lam[:, 1]
     sim.close()
     assert np.allclose(ratio, 0.25, rtol=0.01)
+
+
+@pytest.mark.parametrize("hydro", ["sph", "asph"])
+def test_balsara_limiter_switches_viscosity_off_in_shear(hydro: str) -> None:
+    # a periodic shear layer v_x = V sin(2 pi y): no compression anywhere, but neighbours
+    # approach and recede, so Monaghan's viscosity heats it; the Balsara factor
+    # |div v| / (|div v| + |curl v|) is ~0 there and must remove nearly all of that heating
+    heating = {}
+    for balsara in (".false.", ".true."):
+        scene = scene_from(f"&scene name='shear', ndim=2 / &box size=1.0, 1.0 / &physics hydro='{hydro}', "
+                           f"viscosity='monaghan' / &viscosity balsara={balsara} / "
+                           "&time t_end=0.01, outputs=0.01 / &shocktube x0=0.5 /")
+        k = 32
+        axis = (np.arange(k) + 0.5) / k
+        x = np.stack(np.meshgrid(axis, axis, indexing="ij"), axis=-1).reshape(-1, 2)
+        n = x.shape[0]
+        v = np.zeros_like(x)
+        v[:, 0] = 0.5 * np.sin(2 * np.pi * x[:, 1])
+        gas = GasParticles(x=x, v=v, m=np.full(n, 1.0 / n), u=np.full(n, 1.0), h=np.full(n, 1.2 / k),
+                           ids=np.arange(1, n + 1))
+        sim = Simulation(scene)
+        sim.load_gas(gas)
+        sim.start()
+        sim.evolve_to(0.01)            # one gradient estimate in (the limiter uses the last one)
+        heating[balsara] = float(np.sum(sim.gas().dudt * gas.m))
+        sim.close()
+    # (the total du/dt also holds the p dV work, which sums to ~0 here: measured ratios
+    # 7 % with SPH and below 5 % with ASPH)
+    assert heating[".false."] > 0
+    assert heating[".true."] < 0.1 * heating[".false."]
