@@ -58,6 +58,18 @@ contains
           call fail(i, 'density', s%gas%rho(i), 'is not positive and finite')
           return
         end if
+        if (allocated(s%gas%h_lo)) then      ! ASPH: H positive definite, aspect within its limit
+          if (.not. ieee_is_finite(s%gas%h_lo(i)) .or. .not. (s%gas%h_lo(i) > 0.0_dp) .or. &
+              .not. ieee_is_finite(s%gas%h_hi(i))) then
+            call fail(i, 'shortest smoothing axis', s%gas%h_lo(i), 'is not positive and finite (H not '// &
+                      'positive definite)')
+            return
+          end if
+          if (s%gas%h_hi(i) > s%cfg%asph%aspect_max*s%gas%h_lo(i)*(1.0_dp + 1e-9_dp)) then
+            call fail(i, 'smoothing tensor aspect ratio', s%gas%h_hi(i)/s%gas%h_lo(i), 'exceeds aspect_max')
+            return
+          end if
+        end if
       end if
     end do
 
