@@ -34,36 +34,7 @@ class GasParticles:
 
     def check(self, box_size: list[float], periodic: bool) -> None:
         """Refuse arrays the engine must not start from, naming the first offender."""
-        n, ndim = self.x.shape
-        for name in ("v", "m", "u", "h", "ids"):
-            arr = getattr(self, name)
-            if arr.shape[0] != n:
-                raise InitialConditionError(f"initial conditions: {name} has {arr.shape[0]} rows, x has {n}")
-        if self.v.shape != self.x.shape:
-            raise InitialConditionError("initial conditions: velocities and positions differ in shape")
-        for name in ("x", "v", "m", "u", "h"):
-            arr = getattr(self, name)
-            bad = ~np.isfinite(arr)
-            if bad.any():
-                i = int(np.argwhere(bad)[0][0])
-                raise InitialConditionError(
-                    f"initial conditions: gas particle {i} (id {int(self.ids[i])}): {name} is not finite")
-        for name in ("m", "u", "h"):
-            arr = getattr(self, name)
-            if (arr <= 0).any():
-                i = int(np.argmax(arr <= 0))
-                raise InitialConditionError(
-                    f"initial conditions: gas particle {i} (id {int(self.ids[i])}): {name} = {arr[i]:g} "
-                    "is not positive")
-        size = np.asarray(box_size[:ndim])
-        outside = (self.x < 0) | (self.x > size)
-        if outside.any():
-            i, d = (int(k) for k in np.argwhere(outside)[0])
-            raise InitialConditionError(
-                f"initial conditions: gas particle {i} (id {int(self.ids[i])}) lies outside the box: "
-                f"x[{d}] = {self.x[i, d]:g} not in [0, {size[d]:g}]")
-        if len(np.unique(self.ids)) != n:
-            raise InitialConditionError("initial conditions: particle ids are not unique")
+        check_particles("gas", self, ("m", "u", "h"), box_size)
 
 
 @dataclass
@@ -85,28 +56,7 @@ class DMParticles:
 
     def check(self, box_size: list[float], periodic: bool) -> None:
         """Refuse arrays the engine must not start from, naming the first offender."""
-        n, ndim = self.x.shape
-        if self.v.shape != self.x.shape or self.m.shape != (n,) or self.ids.shape != (n,):
-            raise InitialConditionError("initial conditions: dark-matter arrays differ in length or shape")
-        for name in ("x", "v", "m"):
-            bad = ~np.isfinite(getattr(self, name))
-            if bad.any():
-                i = int(np.argwhere(bad)[0][0])
-                raise InitialConditionError(
-                    f"initial conditions: dark-matter particle {i} (id {int(self.ids[i])}): {name} is not finite")
-        if (self.m <= 0).any():
-            i = int(np.argmax(self.m <= 0))
-            raise InitialConditionError(
-                f"initial conditions: dark-matter particle {i} (id {int(self.ids[i])}): m is not positive")
-        size = np.asarray(box_size[:ndim])
-        outside = (self.x < 0) | (self.x > size)
-        if outside.any():
-            i, d = (int(k) for k in np.argwhere(outside)[0])
-            raise InitialConditionError(
-                f"initial conditions: dark-matter particle {i} (id {int(self.ids[i])}) lies outside the box: "
-                f"x[{d}] = {self.x[i, d]:g} not in [0, {size[d]:g}]")
-        if len(np.unique(self.ids)) != n:
-            raise InitialConditionError("initial conditions: dark-matter particle ids are not unique")
+        check_particles("dark-matter", self, ("m",), box_size)
 
 
 @dataclass
@@ -115,3 +65,35 @@ class InitialParticles:
 
     gas: GasParticles | None = None
     dm: DMParticles | None = None
+
+
+def check_particles(kind: str, p: GasParticles | DMParticles, positive: tuple[str, ...],
+                    box_size: list[float]) -> None:
+    """Shapes, finiteness, positivity of `positive`, inside the box, unique ids: the first
+    offender is named (index and id) in an InitialConditionError."""
+    n, ndim = p.x.shape
+    where = f"initial conditions: {kind} particle"
+    if p.v.shape != p.x.shape:
+        raise InitialConditionError(f"initial conditions: {kind} velocities and positions differ in shape")
+    for name in ("m", "ids") + positive:
+        arr = getattr(p, name)
+        if arr.shape[0] != n:
+            raise InitialConditionError(f"initial conditions: {kind} {name} has {arr.shape[0]} rows, x has {n}")
+    for name in ("x", "v") + positive:
+        bad = ~np.isfinite(getattr(p, name))
+        if bad.any():
+            i = int(np.argwhere(bad)[0][0])
+            raise InitialConditionError(f"{where} {i} (id {int(p.ids[i])}): {name} is not finite")
+    for name in positive:
+        arr = getattr(p, name)
+        if (arr <= 0).any():
+            i = int(np.argmax(arr <= 0))
+            raise InitialConditionError(f"{where} {i} (id {int(p.ids[i])}): {name} = {arr[i]:g} is not positive")
+    size = np.asarray(box_size[:ndim])
+    outside = (p.x < 0) | (p.x > size)
+    if outside.any():
+        i, d = (int(k) for k in np.argwhere(outside)[0])
+        raise InitialConditionError(f"{where} {i} (id {int(p.ids[i])}) lies outside the box: "
+                                    f"x[{d}] = {p.x[i, d]:g} not in [0, {size[d]:g}]")
+    if len(np.unique(p.ids)) != n:
+        raise InitialConditionError(f"initial conditions: {kind} particle ids are not unique")
