@@ -48,17 +48,15 @@ contains
     hi = ((dom%rank + 1)*n)/dom%nranks
   end subroutine block_range
 
+  !> Element-wise sum over ranks of an array of any rank (the whole array, whatever its
+  !> shape: an earlier select-rank version silently skipped rank-3 arrays, the ASPH
+  !> velocity-gradient matrices, and gave wrong answers on more than one rank).
   subroutine sum_across(dom, a)
     type(domain_t), intent(in) :: dom
-    real(dp), intent(inout) :: a(..)
+    real(dp), intent(inout), contiguous :: a(..)
     integer :: e
     if (dom%nranks == 1) return
-    select rank (a)
-    rank (1)
-      call MPI_Allreduce(MPI_IN_PLACE, a, size(a), MPI_DOUBLE_PRECISION, MPI_SUM, dom%comm, e)
-    rank (2)
-      call MPI_Allreduce(MPI_IN_PLACE, a, size(a), MPI_DOUBLE_PRECISION, MPI_SUM, dom%comm, e)
-    end select
+    call MPI_Allreduce(MPI_IN_PLACE, a, size(a), MPI_DOUBLE_PRECISION, MPI_SUM, dom%comm, e)
   end subroutine sum_across
 
   !> Element-wise maximum over ranks.

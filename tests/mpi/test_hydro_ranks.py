@@ -30,6 +30,8 @@ def final_state(comm: MPI.Comm, name: str, *overrides: str):
 @pytest.mark.parametrize("name,overrides", [
     ("sod1d", ("time.outputs=0.05", "time.t_end=0.05")),
     ("sod2d", ("time.outputs=0.02", "time.t_end=0.02")),
+    ("sod1d_asph", ("time.outputs=0.05", "time.t_end=0.05")),
+    ("sod2d_diagonal_asph", ("time.outputs=0.01", "time.t_end=0.01", "shocktube.n_lattice=32")),
 ])
 def test_ranks_agree_with_one_rank(name: str, overrides: tuple[str, ...]) -> None:
     world = MPI.COMM_WORLD

@@ -6,7 +6,7 @@
     asph info SNAPSHOT
     asph compare SNAPSHOT --reference [FILE]
     asph plot --ellipses SNAPSHOT [--region X0 X1 Y0 Y1] [--scale 0.15]
-    asph bench [--quick] [--pm]
+    asph bench [--quick] [--pm] [--pancake2d]
 
 Exit codes: 0 success; 2 bad input (scene, initial conditions, output directory), with
 one line `asph: error: ...` on stderr and nothing written; 3 the run failed (the state
@@ -107,6 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pm", action="store_true",
                    help="the PM gravity step instead: one force computation (2D 1024^2 mesh, 512^2 particles; 3D "
                         "128^3, 128^3) by phase, against the bare FFTW transforms (runs under mpirun too)")
+    p.add_argument("--pancake2d", action="store_true",
+                   help="the 2D tilted pancake (runs/pancake2d_tilted.nml) to a/a_c = 1.5 with SPH and ASPH: steps, "
+                        "wall time, shares of hydro, neighbour search and PM, errors (docs/pancake2d.md)")
     return parser
 
 
@@ -243,6 +246,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "bench" and args.pm:
             from .bench_pm import main as bench_pm_main
             return bench_pm_main(quick=args.quick, repeat=args.repeat)
+        if args.command == "bench" and args.pancake2d:
+            from .bench import pancake2d as bench_pancake2d
+            return bench_pancake2d(quick=args.quick, repeat=args.repeat)
         if args.command == "bench":
             from .bench import main as bench_main
             return bench_main(quick=args.quick, repeat=args.repeat)

@@ -98,8 +98,8 @@ def zeldovich_figure(scene: Scene, snapshots: list[Path], path: str | Path) -> P
     ax2.set_xlabel("q . k^ - q_c  (Lagrangian)")
     ax2.set_ylabel("(x - x_exact) . k^ / (b/|k|)")
     ax2.set_title("position error relative to the displacement amplitude")
-    fig.suptitle(f"{scene.name}: {scene.ndim}D dark-matter Zel'dovich pancake, k = 2 pi "
-                 f"{tuple(int(c) for c in scene['zeldovich']['wavevector'][: scene.ndim])}", fontsize=10)
+    n = ", ".join(str(int(c)) for c in scene["zeldovich"]["wavevector"][: scene.ndim])
+    fig.suptitle(f"{scene.name}: {scene.ndim}D dark-matter Zel'dovich pancake, k = 2 pi ({n})", fontsize=10)
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=110)
@@ -138,7 +138,8 @@ def growth_figure(scene: Scene, snapshots: list[Path], path: str | Path) -> Path
     ax2.set_ylabel("relative deviation from linear theory")
     ax2.legend(fontsize=8)
     g = scene["linear_mode"]
-    fig.suptitle(f"{scene.name}: linear growth of k = 2 pi {tuple(int(c) for c in g['wavevector'][: scene.ndim])}, "
+    n = ", ".join(str(int(c)) for c in g["wavevector"][: scene.ndim])
+    fig.suptitle(f"{scene.name}: linear growth of k = 2 pi ({n}), "
                  f"{g['n_side']}^{scene.ndim} particles, {scene['pm']['n_mesh']}^{scene.ndim} mesh", fontsize=10)
     fig.tight_layout()
     path = Path(path)

@@ -14,7 +14,9 @@ periodic in the box), in an Einstein-de Sitter background at a = a_start (H0 = 1
 Dark matter (``dark_matter``) and gas (``hydro`` not 'none') sit on the same lattice with
 equal particle masses per species, m = omega_species / N^D (so the masses add up to the
 mean total density 1); the gas is cold and isentropic, u~ = u_start (rho/rho_bar)^(2/3)
-(§5.3), with h from the gas density.  Ids: gas 1..N^D, dark matter N^D + 1...
+(§5.3), with h from the gas density; with hydro = 'asph' the gas also gets the initial
+length tensors H = h0 F of §3.3 (F = dx/dq = I - b cos(phase) k^ k^T, h0 = h_factor L/N).
+Ids: gas 1..N^D, dark matter N^D + 1...
 """
 from __future__ import annotations
 
@@ -65,8 +67,15 @@ def plane_wave(scene: Scene) -> InitialParticles:
         rho = float(cosmo["omega_b"]) * contrast
         u = float(g["u_start"]) * contrast ** (2.0 / 3.0)
         h = scene["smoothing"]["h_factor"] * (m / rho) ** (1.0 / ndim)
+        H = None
+        if scene["physics"]["hydro"] == "asph":
+            # PHYSICS.md §3.3: H = h0 F, F = dx/dq = I - b cos(phase) k^ k^T, h0 = h_factor x
+            # lattice spacing: the lattice's own deformation (volume h_factor^D m / rho, as h)
+            h0 = scene["smoothing"]["h_factor"] / int(g["n_side"])
+            H = h0 * (np.eye(ndim)[None, :, :]
+                      - (b * np.cos(phase))[:, None, None] * np.outer(khat, khat)[None, :, :])
         out.gas = GasParticles(x=x.copy(), v=p.copy(), m=m, u=u, h=h,
-                               ids=np.arange(1, npart + 1, dtype=np.int64))
+                               ids=np.arange(1, npart + 1, dtype=np.int64), H=H)
     if scene["physics"]["dark_matter"]:
         out.dm = DMParticles(x=x.copy(), v=p.copy(), m=np.full(npart, float(cosmo["omega_dm"]) / npart),
                              ids=np.arange(npart + 1, 2 * npart + 1, dtype=np.int64))
