@@ -28,10 +28,10 @@ from asph.driver import Run
 from asph.scene import Scene
 from asph.snapshot import read_snapshot
 
-from conftest import RUNS, asph_cli, asphpm_path, clean_mpi_env
+from conftest import ROOT, RUNS, asph_cli, asphpm_path, clean_mpi_env
 
 A_C = 1.0 / 7.0
-REF = pk.reference_profile(1.5)
+REF = pk.reference_profile(1.5, ROOT / "tests" / "data")
 
 
 @dataclass

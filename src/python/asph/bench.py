@@ -110,7 +110,13 @@ def pancake2d(quick: bool = False, repeat: int = 1) -> int:
     from pathlib import Path
 
     from . import pancake2d as pk
-    scene_path = Path(__file__).resolve().parents[3] / "runs" / "pancake2d_tilted.nml"
+    # the scene of the source checkout (or of the current directory, for an installed package)
+    candidates = [Path("runs") / "pancake2d_tilted.nml",
+                  Path(__file__).resolve().parents[3] / "runs" / "pancake2d_tilted.nml"]
+    scene_path = next((p for p in candidates if p.is_file()), None)
+    if scene_path is None:
+        from . import AsphError
+        raise AsphError("asph bench --pancake2d needs runs/pancake2d_tilted.nml: run it from the repository")
     size = ["zeldovich.n_side=32", "pm.n_mesh=64"] if quick else []
     ref = pk.reference_profile(1.5)
     print(f"asph bench --pancake2d ({'quick: 32^2, mesh 64' if quick else '64^2 gas + 64^2 DM, mesh 128'}; one rank)")

@@ -35,17 +35,30 @@ import numpy as np
 
 from .scene import Scene
 
-#: The reference solution's files (tests/data, n_gas = 4000; docs/reference-pancake1d.md).
+#: The reference solution's stored files (tests/data of a source checkout, n_gas = 4000;
+#: docs/reference-pancake1d.md); ASPH_REFERENCE_DIR overrides where they are looked for.
 DATA = Path(__file__).resolve().parents[3] / "tests" / "data"
 GAMMA = 5.0 / 3.0
 CORE = 1e-3            # |s|/lambda_p excluded from the L1 norms (PHYSICS.md §6.3)
 
 
-def reference_profile(a_over_ac: float) -> Any:
-    """The stored 1D reference Profile at a/a_c (0.5, 1.0, 1.5 or 3.0), or None."""
+def reference_profile(a_over_ac: float, directory: str | Path | None = None,
+                      compute_zones: int = 1000) -> Any:
+    """The 1D reference Profile at a/a_c: the stored file (a/a_c = 0.5, 1, 1.5, 3) from
+    `directory`, $ASPH_REFERENCE_DIR or a source checkout's tests/data; where there is
+    none (an installed package), computed with asph.reference.pancake1d at `compute_zones`
+    zones and cached in the current directory's out/reference/."""
+    import os
+
     from .reference.pancake1d import FILE_PATTERN, Profile
-    path = DATA / FILE_PATTERN.format(a_over_ac)
-    return Profile.load(path) if path.is_file() else None
+    for base in (directory, os.environ.get("ASPH_REFERENCE_DIR"), DATA):
+        if base is None:
+            continue
+        path = Path(base) / FILE_PATTERN.format(a_over_ac)
+        if path.is_file():
+            return Profile.load(path)
+    from .figures import pancake_reference
+    return pancake_reference(a_over_ac, Path("out") / "reference", compute_zones)
 
 
 # ----------------------------------------------------------------------------- geometry
