@@ -393,7 +393,6 @@ contains
     type(state_t), intent(in) :: s
     integer, intent(inout) :: err
     integer(hid_t) :: g, d
-    real(dp), allocatable :: pad(:, :)
     real(dp) :: gamma
     logical :: comoving
     integer :: ndim
@@ -403,18 +402,7 @@ contains
     comoving = s%cfg%phys%expansion /= 'none'
     units = run_units(s)
     call h5_group(file, 'PartType0', g, err)
-    allocate(pad(3, s%gas%n))
-    pad = 0.0_dp
-    pad(1:ndim, :) = s%gas%x(1:ndim, :)
-    call dset_reals2(g, 'Coordinates', pad, d, err)
-    call dataset_attributes(d, 'Coordinates', comoving, gamma, units, err)
-    pad(1:ndim, :) = s%gas%v(1:ndim, :)
-    call dset_reals2(g, 'Velocities', pad, d, err)
-    call dataset_attributes(d, 'Velocities', comoving, gamma, units, err)
-    call dset_reals(g, 'Masses', s%gas%m, d, err)
-    call dataset_attributes(d, 'Masses', comoving, gamma, units, err)
-    call dset_ids(g, 'ParticleIDs', s%gas%id, d, err)
-    call dataset_attributes(d, 'ParticleIDs', comoving, gamma, units, err)
+    call write_motion(g, ndim, s%gas%x, s%gas%v, s%gas%m, s%gas%id, comoving, gamma, units, err)
     call dset_reals(g, 'InternalEnergy', s%gas%u, d, err)
     call dataset_attributes(d, 'InternalEnergy', comoving, gamma, units, err)
     call dset_reals(g, 'Density', s%gas%rho, d, err)
@@ -475,8 +463,7 @@ contains
     integer(hid_t), intent(in) :: file
     type(state_t), intent(in) :: s
     integer, intent(inout) :: err
-    integer(hid_t) :: g, d
-    real(dp), allocatable :: pad(:, :)
+    integer(hid_t) :: g
     real(dp) :: gamma
     logical :: comoving
     integer :: ndim
@@ -486,20 +473,35 @@ contains
     comoving = s%cfg%phys%expansion /= 'none'
     units = run_units(s)
     call h5_group(file, 'PartType1', g, err)
-    allocate(pad(3, s%dm%n))
-    pad = 0.0_dp
-    pad(1:ndim, :) = s%dm%x(1:ndim, :)
-    call dset_reals2(g, 'Coordinates', pad, d, err)
-    call dataset_attributes(d, 'Coordinates', comoving, gamma, units, err)
-    pad(1:ndim, :) = s%dm%v(1:ndim, :)
-    call dset_reals2(g, 'Velocities', pad, d, err)
-    call dataset_attributes(d, 'Velocities', comoving, gamma, units, err)
-    call dset_reals(g, 'Masses', s%dm%m, d, err)
-    call dataset_attributes(d, 'Masses', comoving, gamma, units, err)
-    call dset_ids(g, 'ParticleIDs', s%dm%id, d, err)
-    call dataset_attributes(d, 'ParticleIDs', comoving, gamma, units, err)
+    call write_motion(g, ndim, s%dm%x, s%dm%v, s%dm%m, s%dm%id, comoving, gamma, units, err)
     call h5_close_group(g, err)
   end subroutine write_dm
+
+  !> The datasets every particle type has: Coordinates and Velocities (3 columns, zeros
+  !> beyond ndim, as readers expect), Masses, ParticleIDs, each with its unit attributes.
+  subroutine write_motion(g, ndim, x, v, m, id, comoving, gamma, units, err)
+    integer(hid_t), intent(in) :: g
+    integer, intent(in) :: ndim
+    real(dp), intent(in) :: x(:, :), v(:, :), m(:), gamma
+    integer(i8), intent(in) :: id(:)
+    logical, intent(in) :: comoving
+    type(code_units_t), intent(in) :: units
+    integer, intent(inout) :: err
+    integer(hid_t) :: d
+    real(dp), allocatable :: pad(:, :)
+    allocate(pad(3, size(m)))
+    pad = 0.0_dp
+    pad(1:ndim, :) = x(1:ndim, :)
+    call dset_reals2(g, 'Coordinates', pad, d, err)
+    call dataset_attributes(d, 'Coordinates', comoving, gamma, units, err)
+    pad(1:ndim, :) = v(1:ndim, :)
+    call dset_reals2(g, 'Velocities', pad, d, err)
+    call dataset_attributes(d, 'Velocities', comoving, gamma, units, err)
+    call dset_reals(g, 'Masses', m, d, err)
+    call dataset_attributes(d, 'Masses', comoving, gamma, units, err)
+    call dset_ids(g, 'ParticleIDs', id, d, err)
+    call dataset_attributes(d, 'ParticleIDs', comoving, gamma, units, err)
+  end subroutine write_motion
 
   ! ---------------------------------------------------------------------------- reading
   !> Read an IC file (asph.snapshot.write_ic) into the state: the gas, the dark matter when
