@@ -7,7 +7,8 @@ module asph_api
   public :: api_init, api_load_gas, api_evolve, api_counts, api_get_gas, api_clock, &
             api_timers, api_phase_names, api_error_message, api_write_resolved, api_pairs, &
             api_physics, api_release, api_kernel, api_find_pairs, &
-            api_load_tensors, api_get_tensors, api_kernel_aniso, api_evolve_metric, api_inverts_within
+            api_load_tensors, api_get_tensors, api_kernel_aniso, api_evolve_metric, api_inverts_within, &
+            api_decomposition
 
 contains
 
@@ -32,7 +33,7 @@ contains
 
   !> Hand the gas particles to the engine (copied).
   subroutine api_load_gas(ndim, n, x, v, m, u, h, ids, ierr)
-    use asph_session, only: sim
+    use asph_session, only: sim, session_unshare
     use asph_particles, only: allocate_gas
     use asph_errors, only: raise_error, ERR_INPUT
     integer(c_int), intent(in) :: ndim, n
@@ -56,6 +57,7 @@ contains
       ierr = e
       return
     end if
+    call session_unshare()        ! a started run: everything back on every rank first
     call allocate_gas(sim%gas, ndim, n)
     sim%gas%x = x
     sim%gas%v = v
@@ -81,32 +83,68 @@ contains
     reached = merge(1, 0, done)
   end subroutine api_evolve
 
+  !> Particles on all ranks, and the scene's dimension.
   subroutine api_counts(ngas, ndm, ndim)
-    use asph_session, only: sim
+    use asph_session, only: sim, session_counts
     integer(c_int), intent(out) :: ngas, ndm, ndim
-    ngas = sim%gas%n
-    ndm = sim%dm%n
+    integer :: ng, nd
+    call session_counts(ng, nd)
+    ngas = ng
+    ndm = nd
     ndim = sim%cfg%ndim
   end subroutine api_counts
 
-  !> Copy the gas state out (n and ndim from api_counts).
+  !> Copy the gas state out (n and ndim from api_counts), every particle in the loaded
+  !> order.  Collective once the run has started (every rank must call it).
   subroutine api_get_gas(ndim, n, x, v, m, u, h, rho, pres, dudt, visc_on, ids)
-    use asph_session, only: sim
+    use asph_session, only: session_gas
+    use asph_particles, only: gas_t
     integer(c_int), intent(in) :: ndim, n
     real(c_double), intent(out) :: x(ndim, n), v(ndim, n), m(n), u(n), h(n), rho(n), pres(n), &
                                    dudt(n), visc_on(n)
     integer(8), intent(out) :: ids(n)
-    x = sim%gas%x
-    v = sim%gas%v
-    m = sim%gas%m
-    u = sim%gas%u
-    h = sim%gas%h
-    rho = sim%gas%rho
-    pres = sim%gas%pres
-    dudt = sim%gas%dudt
-    visc_on = sim%gas%visc_on
-    ids = sim%gas%id
+    type(gas_t) :: g
+    call session_gas(g)
+    x = g%x(:, 1:n)
+    v = g%v(:, 1:n)
+    m = g%m(1:n)
+    u = g%u(1:n)
+    h = g%h(1:n)
+    rho = g%rho(1:n)
+    pres = g%pres(1:n)
+    dudt = g%dudt(1:n)
+    visc_on = g%visc_on(1:n)
+    ids = g%id(1:n)
   end subroutine api_get_gas
+
+  !> This rank's share of the slab decomposition: its own gas, its halo copies, its own
+  !> dark matter, its slab [slab_lo, slab_hi) along the slab axis (1-based axis), and how
+  !> far its own particles lie outside that slab (0 when all are inside; through the
+  !> periodic boundary if shorter).  Local.
+  subroutine api_decomposition(ngas, nghost, ndm, axis, slab_lo, slab_hi, outside)
+    use asph_session, only: sim
+    use asph_domain, only: slab_distance
+    integer(c_int), intent(out) :: ngas, nghost, ndm, axis
+    real(c_double), intent(out) :: slab_lo, slab_hi, outside
+    integer :: a, i
+    ngas = sim%gas%n
+    nghost = sim%gas%n_ghost
+    ndm = sim%dm%n
+    a = sim%dom%axis
+    axis = a
+    slab_lo = 0.0_c_double
+    slab_hi = 0.0_c_double
+    outside = 0.0_c_double
+    if (.not. allocated(sim%dom%edges)) return
+    slab_lo = sim%dom%edges(sim%dom%rank)
+    slab_hi = sim%dom%edges(sim%dom%rank + 1)
+    do i = 1, sim%gas%n
+      outside = max(outside, slab_distance(sim%dom, sim%dom%rank, sim%gas%x(a, i)))
+    end do
+    do i = 1, sim%dm%n
+      outside = max(outside, slab_distance(sim%dom, sim%dom%rank, sim%dm%x(a, i)))
+    end do
+  end subroutine api_decomposition
 
   subroutine api_clock(t, dt, step)
     use asph_session, only: sim
@@ -181,24 +219,10 @@ contains
   subroutine api_release()
     use asph_session, only: sim
     use asph_state, only: state_t
-    use asph_particles, only: release_gas, release_dm
     use asph_gravity, only: gravity_release
-    call release_gas(sim%gas)
-    call release_dm(sim%dm)
-    call gravity_release(sim%grav)
-    sim%tau = 0.0_c_double
-    sim%hubble_tau = 0.0_c_double
-    if (allocated(sim%pairs%i)) deallocate(sim%pairs%i, sim%pairs%j)
-    if (allocated(sim%pairs%x_build)) deallocate(sim%pairs%x_build, sim%pairs%r_build)
-    sim%pairs%n = 0
-    sim%pairs%builds = 0
-    sim%pairs%reuses = 0
-    sim%pairs%total_reuses = 0
-    sim%t = 0.0_c_double
-    sim%dt = 0.0_c_double
-    sim%step = 0
-    sim%forces_ready = .false.
-    sim%timers%seconds = 0.0_c_double
+    type(state_t) :: fresh
+    call gravity_release(sim%grav)     ! FFTW plans and buffers first; then every array
+    sim = fresh
   end subroutine api_release
   !> The engine's kernel W(r, h) and gradient factor g (grad W = g x) at r^2 = r2(k),
   !> for tests against independent quadrature.
@@ -272,24 +296,27 @@ contains
   !> ASPH and the switch: length tensors H, velocity gradients and switch states (zeros
   !> where the physics does not have them).
   subroutine api_get_tensors(ndim, n, h, sigma, visc_on, h_lo, h_hi)
-    use asph_session, only: sim
+    use asph_session, only: session_gas
+    use asph_particles, only: gas_t
     use asph_htensor, only: length_tensor
     integer(c_int), intent(in) :: ndim, n
     real(c_double), intent(out) :: h(ndim, ndim, n), sigma(ndim, ndim, n), visc_on(n), h_lo(n), h_hi(n)
+    type(gas_t) :: g
     integer :: i
+    call session_gas(g)          ! collective once the run has started
     h = 0.0_c_double
     sigma = 0.0_c_double
-    h_lo = sim%gas%h
-    h_hi = sim%gas%h
-    visc_on = sim%gas%visc_on
-    if (allocated(sim%gas%metric)) then
+    h_lo = g%h(1:n)
+    h_hi = g%h(1:n)
+    visc_on = g%visc_on(1:n)
+    if (allocated(g%metric)) then
       do i = 1, n
-        h(:, :, i) = length_tensor(int(ndim), sim%gas%metric(:, :, i))
+        h(:, :, i) = length_tensor(int(ndim), g%metric(:, :, i))
       end do
-      h_lo = sim%gas%h_lo
-      h_hi = sim%gas%h_hi
+      h_lo = g%h_lo(1:n)
+      h_hi = g%h_hi(1:n)
     end if
-    if (allocated(sim%gas%sigma)) sigma = sim%gas%sigma
+    if (allocated(g%sigma)) sigma = g%sigma(:, :, 1:n)
   end subroutine api_get_tensors
 
   !> The anisotropic kernel W_i(x) = C_D sqrt(det M) exp(-x^T M x) and its gradient for

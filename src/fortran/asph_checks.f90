@@ -1,5 +1,7 @@
 !> The always-on checks of the state after each step: cheap O(N) scans that fail loudly,
-!> naming the step, the particle (by index and id) and the quantity.
+!> naming the step, the particle (by index and id) and the quantity.  Each rank checks its
+!> own particles; the integrator makes every rank agree on the first failure
+!> (agree_on_error, which names the rank).
 module asph_checks
   use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
   use asph_kinds, only: dp, i8, msg_len
@@ -23,7 +25,8 @@ contains
     integer :: i
     ierr = 0
     if (.not. allocated(s%gas%m)) return     ! no gas in this run
-    call check_motion(s, 'gas', s%gas%x, s%gas%v, s%gas%m, s%gas%id, initial, i, ierr)
+    call check_motion(s, 'gas', s%gas%x(:, 1:s%gas%n), s%gas%v(:, 1:s%gas%n), s%gas%m(1:s%gas%n), &
+                      s%gas%id(1:s%gas%n), initial, i, ierr)
     if (ierr /= 0) return
     do i = 1, s%gas%n
       if (.not. ieee_is_finite(s%gas%u(i))) then
@@ -116,13 +119,17 @@ contains
     logical, intent(in) :: initial
     integer, intent(out) :: ierr
     character(len=msg_len) :: text
+    integer(i8) :: place
+    place = i                      ! the particle's place in the loaded set (1-based)
+    if (kind == 'gas' .and. allocated(s%gas%seq)) place = s%gas%seq(i)
+    if (kind /= 'gas' .and. allocated(s%dm%seq)) place = s%dm%seq(i)
     if (initial) then
-      write(text, '(a,i0,a,i0,a,es12.4,1x,a)') 'initial conditions: '//kind//' particle ', i, ' (id ', id, &
+      write(text, '(a,i0,a,i0,a,es12.4,1x,a)') 'initial conditions: '//kind//' particle ', place, ' (id ', id, &
         '): '//quantity//' = ', value, what
       call raise_error(ERR_INPUT, trim(text), ierr)
     else
       write(text, '(a,i0,a,es12.5,a,i0,a,i0,a,es12.4,1x,a)') 'step ', s%step, ' (t = ', s%t, '): '//kind// &
-        ' particle ', i, ' (id ', id, '): '//quantity//' = ', value, what
+        ' particle ', place, ' (id ', id, '): '//quantity//' = ', value, what
       call raise_error(ERR_STATE, trim(text), ierr)
     end if
   end subroutine report

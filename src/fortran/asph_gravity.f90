@@ -1,16 +1,15 @@
 !> Self-gravity of gas and dark matter through the PM solver (PHYSICS.md §9.4).
 !>
-!> The particles are replicated on every rank (asph_domain).  At each force evaluation
-!> rank r hands its block [lo, hi] of the concatenated gas + dark-matter arrays to
-!> asph_pm, which routes the particles to the owners of the FFTW-MPI slabs
-!> (MPI_Alltoallv) and back; the blocks of accelerations are zero-filled elsewhere and
-!> summed over the ranks, so every rank holds all accelerations g~ = -grad Phi~.
+!> Each rank hands its own gas and dark matter (slab decomposition, asph_domain) to asph_pm,
+!> whose slabs are the same: a particle deposits into its own rank's planes except at the
+!> upper slab edge, where asph_pm routes it to the neighbour as well.  The accelerations
+!> g~ = -grad Phi~ land in gas%gacc and dm%acc of the own particles.
 !> Exists (a mesh, FFTW plans) only when the scene has gravity = 'pm'.  In 1D,
 !> gravity = 'sheets' is the exact periodic sheet gravity of asph_sheets instead (no mesh).
 module asph_gravity
   use asph_kinds, only: dp, i8
   use asph_errors, only: ERR_INTERNAL, raise_error
-  use asph_domain, only: domain_t, block_range, sum_across
+  use asph_domain, only: domain_t, allgather_reals
   use asph_particles, only: gas_t, dm_t
   use asph_pm, only: pm_t, pm_params_t, pm_create, pm_destroy, pm_accelerations
   use asph_sheets, only: sheet_accelerations
@@ -20,7 +19,6 @@ module asph_gravity
 
   type :: gravity_t
     type(pm_t) :: pm
-    real(dp), allocatable :: gas_acc(:, :)  !< g~ at the gas particles (ndim, ngas)
     real(dp), allocatable :: x(:, :), m(:), acc(:, :)   !< gas + dark matter, reused each evaluation
     real(dp) :: cell = 0.0_dp               !< PM cell size (the DM force criterion, §1.5)
     integer(i8) :: evaluations = 0          !< force evaluations since gravity_start
@@ -53,19 +51,18 @@ contains
       if (ierr /= 0) return
       grav%cell = box_side/real(params%n_mesh, dp)
     end if
-    allocate(grav%gas_acc(ndim, ngas))
-    grav%gas_acc = 0.0_dp
   end subroutine gravity_start
 
-  !> g~ at every gas particle (grav%gas_acc) and dark-matter particle (dm%acc).  Collective.
+  !> g~ at this rank's gas (gas%gacc) and dark-matter particles (dm%acc).  Collective.
   subroutine gravity_accelerations(grav, dom, ndim, gas, dm, ierr)
     type(gravity_t), intent(inout) :: grav
     type(domain_t), intent(in) :: dom
     integer, intent(in) :: ndim
-    type(gas_t), intent(in) :: gas
+    type(gas_t), intent(inout) :: gas
     type(dm_t), intent(inout) :: dm
     integer, intent(out) :: ierr
-    integer :: ng, ntot, lo, hi
+    integer :: ng, ntot, offset
+    real(dp), allocatable :: x_all(:), m_all(:), acc_all(:)
     ierr = 0
     if (.not. (grav%pm%ready .or. grav%sheets)) then
       call raise_error(ERR_INTERNAL, 'gravity_accelerations: gravity was not started', ierr)
@@ -79,23 +76,24 @@ contains
     if (.not. allocated(grav%m)) allocate(grav%x(ndim, ntot), grav%m(ntot), grav%acc(ndim, ntot))
     associate (x => grav%x, m => grav%m, acc => grav%acc)
       if (ng > 0) then
-        x(:, 1:ng) = gas%x(1:ndim, :)
-        m(1:ng) = gas%m
+        x(:, 1:ng) = gas%x(1:ndim, 1:ng)
+        m(1:ng) = gas%m(1:ng)
       end if
       if (dm%n > 0) then
         x(:, ng + 1:ntot) = dm%x(1:ndim, :)
         m(ng + 1:ntot) = dm%m
       end if
-      if (grav%sheets) then      ! O(N log N) on every rank: the same answer everywhere
-        call sheet_accelerations(x(1, :), m, grav%box, acc(1, :))
+      if (grav%sheets) then      ! O(N log N) over all sheets on every rank, then our own
+        call allgather_reals(dom, x(1, :), x_all, offset)
+        call allgather_reals(dom, m, m_all, offset)
+        allocate(acc_all(size(x_all)))
+        call sheet_accelerations(x_all, m_all, grav%box, acc_all)
+        acc(1, :) = acc_all(offset + 1:offset + ntot)
       else
-        call block_range(dom, ntot, lo, hi)
-        acc = 0.0_dp
-        call pm_accelerations(grav%pm, x(:, lo:hi), m(lo:hi), acc(:, lo:hi), ierr)
+        call pm_accelerations(grav%pm, x, m, acc, ierr)
         if (ierr /= 0) return
-        call sum_across(dom, acc)
       end if
-      if (ng > 0) grav%gas_acc = acc(:, 1:ng)
+      if (ng > 0) gas%gacc(:, 1:ng) = acc(:, 1:ng)
       if (dm%n > 0) dm%acc = acc(:, ng + 1:ntot)
     end associate
     grav%evaluations = grav%evaluations + 1
@@ -104,7 +102,6 @@ contains
   subroutine gravity_release(grav)
     type(gravity_t), intent(inout) :: grav
     if (grav%pm%ready) call pm_destroy(grav%pm)
-    if (allocated(grav%gas_acc)) deallocate(grav%gas_acc)
     if (allocated(grav%m)) deallocate(grav%x, grav%m, grav%acc)
     grav%cell = 0.0_dp
     grav%evaluations = 0

@@ -12,7 +12,7 @@ contains
 
   !> Hand the dark-matter particles (PartType1) to the engine (copied).
   subroutine api_load_dm(ndim, n, x, v, m, ids, ierr)
-    use asph_session, only: sim
+    use asph_session, only: sim, session_unshare
     use asph_particles, only: allocate_dm
     use asph_errors, only: raise_error, ERR_INPUT
     integer(c_int), intent(in) :: ndim, n
@@ -36,6 +36,7 @@ contains
       ierr = e
       return
     end if
+    call session_unshare()        ! a started run: everything back on every rank first
     call allocate_dm(sim%dm, ndim, n)
     sim%dm%x = x
     sim%dm%v = v
@@ -46,27 +47,34 @@ contains
 
   !> Copy the dark-matter state out (n, ndim from api_counts); acc is g~ of the last force
   !> evaluation (zero without gravity).
+  !> Collective once the run has started (every rank must call it).
   subroutine api_get_dm(ndim, n, x, v, m, acc, ids)
-    use asph_session, only: sim
+    use asph_session, only: session_dm
+    use asph_particles, only: dm_t
     integer(c_int), intent(in) :: ndim, n
     real(c_double), intent(out) :: x(ndim, n), v(ndim, n), m(n), acc(ndim, n)
     integer(8), intent(out) :: ids(n)
-    x = sim%dm%x
-    v = sim%dm%v
-    m = sim%dm%m
-    acc = sim%dm%acc
-    ids = sim%dm%id
+    type(dm_t) :: d
+    call session_dm(d)
+    x = d%x(:, 1:n)
+    v = d%v(:, 1:n)
+    m = d%m(1:n)
+    acc = d%acc(:, 1:n)
+    ids = d%id(1:n)
   end subroutine api_get_dm
 
-  !> g~ at the gas particles of the last force evaluation (zero without gravity).
+  !> g~ at the gas particles of the last force evaluation (zero without gravity), in the
+  !> loaded order.  Collective once the run has started.
   subroutine api_get_gravity(ndim, n, acc)
-    use asph_session, only: sim
+    use asph_session, only: session_gas
+    use asph_particles, only: gas_t
     integer(c_int), intent(in) :: ndim, n
     real(c_double), intent(out) :: acc(ndim, n)
+    type(gas_t) :: g
     acc = 0.0_c_double
-    if (allocated(sim%grav%gas_acc)) then
-      if (size(sim%grav%gas_acc, 2) == n) acc = sim%grav%gas_acc
-    end if
+    if (n == 0) return
+    call session_gas(g)
+    if (allocated(g%gacc)) acc = g%gacc(:, 1:n)
   end subroutine api_get_gravity
 
   !> What exists in the engine (1 yes, 0 no): gas arrays, dark-matter arrays, the PM mesh
@@ -76,7 +84,7 @@ contains
     integer(c_int), intent(out) :: gas, dm, pm, pair_builds
     gas = merge(1, 0, allocated(sim%gas%x))
     dm = merge(1, 0, allocated(sim%dm%x))
-    pm = merge(1, 0, sim%grav%pm%ready .or. allocated(sim%grav%pm%phi) .or. allocated(sim%grav%gas_acc))
+    pm = merge(1, 0, sim%grav%pm%ready .or. allocated(sim%grav%pm%phi) .or. allocated(sim%gas%gacc))
     pair_builds = int(sim%pairs%builds, c_int)
   end subroutine api_allocations
 

@@ -6,6 +6,11 @@
 !> (W_i = C_D h_i^-D exp(-r^2/h_i^2), grad = -2 W_i x/h_i^2), ASPH with the metric M_i
 !> (W_i = C_D sqrt(det M_i) exp(-x^T M_i x), grad = -2 W_i M_i x, §3.1).  Both gradients
 !> are antisymmetric in i <-> j, so every pair force conserves momentum exactly.
+!>
+!> Slab decomposition: the pair list holds every pair with at least one of this rank's
+!> particles (1..gas%n), the others being halo copies; the sums are complete for the own
+!> particles, and whatever accumulates on a halo copy is discarded (its owner has the
+!> complete sum).  No reduction over ranks is needed.
 module asph_hydro
   use asph_kinds, only: dp, max_dim, msg_len
   use asph_errors, only: ERR_INPUT, raise_error
@@ -14,7 +19,6 @@ module asph_hydro
   use asph_neighbours, only: pairs_t
   use asph_kernel, only: kernel_norm, kernel_w, kernel_w_grad_factor
   use asph_viscosity, only: viscosity_params_t, monaghan_pi, balsara_factor
-  use asph_domain, only: domain_t, sum_across, max_elementwise
   use asph_matrix, only: inverse, sym_quadratic
   implicit none
   private
@@ -73,11 +77,10 @@ contains
   end subroutine write_hydro_nml
 
   !> rho_i = sum_j m_j W_ij, self term included (eq. 2.3).
-  subroutine density_sum(box, gas, pairs, dom, aniso)
+  subroutine density_sum(box, gas, pairs, aniso)
     type(box_t), intent(in) :: box
     type(gas_t), intent(inout) :: gas
     type(pairs_t), intent(in) :: pairs
-    type(domain_t), intent(in) :: dom
     logical, intent(in) :: aniso
     integer :: k, i, j, d, ndim
     real(dp) :: dx(max_dim), r2, w
@@ -104,7 +107,6 @@ contains
       gas%rho(i) = gas%rho(i) + gas%m(j)*w
       gas%rho(j) = gas%rho(j) + gas%m(i)*w
     end do
-    call sum_across(dom, gas%rho)
     gas%rho = gas%rho + gas%m*norm_h      ! self term W_i(0)
   end subroutine density_sum
 
@@ -118,9 +120,9 @@ contains
     integer :: i
     real(dp) :: cnorm
     cnorm = kernel_norm(ndim)
-    allocate(norm_h(gas%n), inv_h2(gas%n))
+    allocate(norm_h(size(gas%m)), inv_h2(size(gas%m)))
     if (aniso) then
-      do i = 1, gas%n
+      do i = 1, size(gas%m)
         norm_h(i) = cnorm*sqrt(determinant(ndim, gas%metric(:, :, i)))
       end do
       inv_h2 = 1.0_dp
@@ -156,19 +158,17 @@ contains
   !> Accelerations, du/dt, div v and the largest viscous mu of each particle (eq. 2.3,
   !> 2.5, 3.2); on request the velocity gradient sigma (eq. 3.2, linearly exact:
   !> sigma = C B^-1, falling back to C where B is ill-conditioned), the ideal-H moments
-  !> psi, and the shock-tracking approach flags.  `vel` is the velocity the forces see
-  !> (the predicted full-step velocity in KDK); gas%pres and gas%cs must hold the
-  !> equation of state at the force time.
-  subroutine force_sum(box, gas, pairs, dom, vel, opt, vp, psi)
+  !> psi, and the shock-tracking approach flags.  The forces see the velocity gas%vf (in KDK
+  !> the one predicted to the step's end); gas%pres and gas%cs must hold the equation of
+  !> state at the force time.
+  subroutine force_sum(box, gas, pairs, opt, vp, psi)
     type(box_t), intent(in) :: box
     type(gas_t), intent(inout) :: gas
     type(pairs_t), intent(in) :: pairs
-    type(domain_t), intent(in) :: dom
-    real(dp), intent(in) :: vel(:, :)
     type(force_options_t), intent(in) :: opt
     type(viscosity_params_t), intent(in) :: vp
     real(dp), intent(inout), optional :: psi(:, :, :)
-    integer :: k, i, j, a, b, ndim
+    integer :: k, i, j, a, b, ndim, nall
     real(dp) :: dx(max_dim), dv(max_dim), gw(max_dim), eta_i(max_dim), eta_j(max_dim), binv(max_dim, max_dim)
     real(dp) :: mx_i(max_dim), mx_j(max_dim), dvh(max_dim), vdotx_h, xg, vg
     real(dp) :: r2, wi, wj, g, vdotx, vdotg, q2i, q2j, mu_s, pi_ij, mu, fi, fj, common, vi, vj
@@ -177,16 +177,17 @@ contains
 
     ndim = box%ndim
     call kernel_constants(ndim, gas, opt%aniso, norm_h, inv_h2)
-    allocate(p_rho2(gas%n))
+    nall = size(gas%m)                      ! own particles and halo copies
+    allocate(p_rho2(nall))
     p_rho2 = gas%pres/gas%rho**2
     if (opt%balsara) then
-      allocate(limiter(gas%n))
-      do i = 1, gas%n
+      allocate(limiter(nall))
+      do i = 1, nall
         limiter(i) = balsara_factor(ndim, gas%sigma(:, :, i), gas%cs(i), gas%h(i))
       end do
     end if
     if (opt%gradient) then
-      allocate(bmat(ndim, ndim, gas%n), cmat(ndim, ndim, gas%n))
+      allocate(bmat(ndim, ndim, nall), cmat(ndim, ndim, nall))
       bmat = 0.0_dp
       cmat = 0.0_dp
     end if
@@ -205,7 +206,7 @@ contains
       r2 = 0.0_dp
       vdotx = 0.0_dp
       do a = 1, ndim
-        dv(a) = vel(a, i) - vel(a, j)
+        dv(a) = gas%vf(a, i) - gas%vf(a, j)
         r2 = r2 + dx(a)*dx(a)
         vdotx = vdotx + dv(a)*dx(a)
       end do
@@ -293,15 +294,8 @@ contains
         end if
       end if
     end do
-    call sum_across(dom, gas%acc)
-    call sum_across(dom, gas%dudt)
-    call sum_across(dom, gas%divv)
-    call max_elementwise(dom, gas%mu_max)
-    if (opt%dt_cross > 0.0_dp) call max_elementwise(dom, gas%approach)
     gas%divv = gas%divv/gas%rho
     if (opt%gradient) then
-      call sum_across(dom, bmat)
-      call sum_across(dom, cmat)
       do i = 1, gas%n
         call inverse(ndim, bmat(:, :, i), binv(1:ndim, 1:ndim), ok, 1e-3_dp)
         if (ok) then
@@ -311,7 +305,6 @@ contains
         end if
       end do
     end if
-    if (opt%moments .and. present(psi)) call sum_across(dom, psi)
   end subroutine force_sum
 
   pure subroutine add_direction(psi, eta, w)

@@ -20,14 +20,17 @@ module asph_integrator
   use asph_state, only: state_t
   use asph_box, only: wrap_or_reflect, box_volume
   use asph_kernel, only: eta_max
-  use asph_neighbours, only: build_pairs, pairs_still_complete
+  use asph_neighbours, only: build_pairs, pairs_still_complete, max_displacement2, count_reuse
   use asph_smoothing, only: h_from_density, predict_h
   use asph_hydro, only: density_sum, force_sum, equation_of_state, force_options_t
   use asph_htensor, only: resolve_asph_limits, metric_from_h, derive_shape, evolve_metric, &
                           impose_volume_and_limits, ideal_h_blend, max_strain_rate
   use asph_viscosity, only: inverts_within
   use asph_particles, only: allocate_gas_extras
-  use asph_domain, only: block_range, min_across
+  use asph_domain, only: min_across, max_across, all_across, agree_on_error, set_slabs
+  use asph_exchange, only: migrate_gas, migrate_dm, build_halo, refresh_halo, keep_owned_gas, keep_owned_dm, &
+                           dm_outside_slab
+  use mpi_f08, only: MPI_Allreduce, MPI_IN_PLACE, MPI_DOUBLE_PRECISION, MPI_MIN, MPI_MAX
   use asph_checks, only: check_gas, check_dm
   use asph_timers, only: timer_start, timer_stop, PH_NEIGHBOURS, PH_DENSITY, PH_FORCES, &
                          PH_INTEGRATE, PH_CHECKS, PH_TIMESTEP, PH_SMOOTHING, PH_GRAVITY
@@ -42,7 +45,8 @@ module asph_integrator
 
 contains
 
-  !> Check the loaded particles and compute the forces of the initial state.
+  !> Check the loaded particles, share them out over the slabs and compute the forces of
+  !> the initial state.  Every rank must have loaded the same particles.
   subroutine start_run(s, ierr)
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
@@ -50,44 +54,101 @@ contains
     logical :: fresh_tensors
     ierr = 0
     call check_gas(s, .true., ierr)
+    if (ierr == 0) call check_same_particles_everywhere(s, ierr)
     if (ierr /= 0) return
+    s%n_gas_total = s%gas%n
+    s%n_dm_total = s%dm%n
     call start_gravity_and_expansion(s, ierr)
     if (ierr /= 0) return
+    if (has_gas(s)) then
+      s%rho_bar_gas = sum(s%gas%m)/box_volume(s%cfg%box)
+      fresh_tensors = aniso(s) .and. .not. allocated(s%gas%metric)
+      call allocate_gas_extras(s%gas, s%cfg%ndim, aniso(s), needs_gradient(s), switched(s), &
+                               aniso(s) .and. s%cfg%asph%ideal_h_weight > 0.0_dp, &
+                               s%cfg%phys%gravity /= 'none')
+      if (aniso(s)) then
+        call resolve_asph_limits(s%cfg%asph, s%cfg%box%size(1:s%cfg%ndim))
+        if (fresh_tensors) then      ! no tensors given with the particles: start isotropic
+          do it = 1, s%gas%n
+            s%gas%metric(:, :, it) = metric_from_h(s%cfg%ndim, s%gas%h(it))
+          end do
+        end if
+        call update_shapes(s)
+      end if
+      s%gas%vf = s%gas%v
+      s%gas%uf = s%gas%u
+    end if
+    call share_out(s)
+    if (s%cfg%phys%gravity /= 'none') then
+      call timer_start(s%timers, PH_GRAVITY)
+      call gravity_accelerations(s%grav, s%dom, s%cfg%ndim, s%gas, s%dm, ierr)
+      call timer_stop(s%timers, PH_GRAVITY)
+      call agree_on_error(s%dom, ierr)
+      if (ierr /= 0) return
+    end if
     if (.not. has_gas(s)) then     ! dark matter only: no neighbour search, no hydro
       s%forces_ready = .true.
       return
     end if
-    s%rho_bar_gas = sum(s%gas%m)/box_volume(s%cfg%box)
-    fresh_tensors = aniso(s) .and. .not. allocated(s%gas%metric)
-    call allocate_gas_extras(s%gas, s%cfg%ndim, aniso(s), needs_gradient(s), switched(s), &
-                             aniso(s) .and. s%cfg%asph%ideal_h_weight > 0.0_dp)
-    if (aniso(s)) then
-      call resolve_asph_limits(s%cfg%asph, s%cfg%box%size(1:s%cfg%ndim))
-      if (fresh_tensors) then      ! no tensors given with the particles: start isotropic
-        do it = 1, s%gas%n
-          s%gas%metric(:, :, it) = metric_from_h(s%cfg%ndim, s%gas%h(it))
-        end do
-      end if
-      call update_shapes(s)
-    end if
     do it = 1, n_initial_h_iterations
-      call ensure_pairs(s, ierr)
+      call density_pass(s, ierr)
       if (ierr /= 0) return
-      call timer_start(s%timers, PH_DENSITY)
-      call density_sum(s%cfg%box, s%gas, s%pairs, s%dom, aniso(s))
-      call smoothing_from_density(s)
-      call timer_stop(s%timers, PH_DENSITY)
     end do
     if (switched(s)) s%gas%visc_on = 0.0_dp
-    call hydro_forces(s, s%gas%v, s%gas%u, 0.0_dp, ierr)
+    call hydro_forces(s, 0.0_dp, ierr)
     if (ierr /= 0) return
     if (switched(s)) then          ! the switch needs a velocity gradient: evaluate again
       call update_switch(s)
-      call hydro_forces(s, s%gas%v, s%gas%u, 0.0_dp, ierr)
+      call hydro_forces(s, 0.0_dp, ierr)
       if (ierr /= 0) return
     end if
     s%forces_ready = .true.
   end subroutine start_run
+
+  !> The slabs (the PM's planes with gravity = 'pm', else equal cuts of the slab axis), and
+  !> each rank keeps its own particles, in cell order (asph_exchange).
+  subroutine share_out(s)
+    type(state_t), intent(inout) :: s
+    integer :: nd
+    nd = s%cfg%ndim
+    if (s%grav%pm%ready .and. s%grav%pm%distributed) then
+      call set_slabs(s%dom, nd, s%cfg%box%size(nd), s%cfg%box%periodic, s%grav%pm%start_all, s%grav%pm%n)
+      s%order_cells = s%grav%pm%n
+    else
+      call set_slabs(s%dom, nd, s%cfg%box%size(nd), s%cfg%box%periodic)
+      s%order_cells = max(1, nint(real(max(1, s%n_gas_total + s%n_dm_total), dp)**(1.0_dp/nd)))
+      if (s%grav%pm%ready) s%order_cells = s%grav%pm%n
+    end if
+    if (allocated(s%gas%m)) then
+      call keep_owned_gas(s%dom, nd, s%gas)
+      call migrate_gas(s%dom, nd, s%cfg%box%size, s%order_cells, s%gas)   ! the cell order
+    end if
+    if (allocated(s%dm%m)) then
+      call keep_owned_dm(s%dom, nd, s%dm)
+      call migrate_dm(s%dom, nd, s%cfg%box%size, s%order_cells, s%dm)
+    end if
+    s%shared_out = .true.
+  end subroutine share_out
+
+  !> The engine shares out what every rank loaded: the ranks must agree on it (a cheap
+  !> fingerprint: the counts and the sums of masses and positions).
+  subroutine check_same_particles_everywhere(s, ierr)
+    type(state_t), intent(in) :: s
+    integer, intent(out) :: ierr
+    real(dp) :: f(4), lo(4), hi(4)
+    integer :: e
+    ierr = 0
+    if (s%dom%nranks == 1) return
+    f = 0.0_dp
+    f(1) = s%gas%n
+    f(2) = s%dm%n
+    if (s%gas%n > 0) f(3) = sum(s%gas%m) + sum(s%gas%x)
+    if (s%dm%n > 0) f(4) = sum(s%dm%m) + sum(s%dm%x)
+    call MPI_Allreduce(f, lo, 4, MPI_DOUBLE_PRECISION, MPI_MIN, s%dom%comm, e)
+    call MPI_Allreduce(f, hi, 4, MPI_DOUBLE_PRECISION, MPI_MAX, s%dom%comm, e)
+    if (any(lo /= hi)) call raise_error(ERR_INPUT, 'the MPI ranks loaded different particles: every rank '// &
+                                        'must load the same initial conditions (the engine shares them out)', ierr)
+  end subroutine check_same_particles_everywhere
 
   !> Advance toward t_target by at most max_new_steps steps; `reached` tells whether the
   !> state is now at t_target.  Steps are never shortened except to land on t_target, so
@@ -150,43 +211,47 @@ contains
     type(state_t), intent(inout) :: s
     real(dp), intent(in) :: dt
     integer, intent(out) :: ierr
-    real(dp), allocatable :: v_pred(:, :), u_pred(:)
     real(dp) :: fd, kh1, kh2, kg1, kg2, a_new, tau_new
     logical :: gravity
+    integer :: n
     ierr = 0
     gravity = s%cfg%phys%gravity /= 'none'
     call timer_start(s%timers, PH_INTEGRATE)
     call step_factors(s, dt, fd, kh1, kh2, kg1, kg2, a_new, tau_new)
-    if (has_gas(s)) then
-      s%gas%v = s%gas%v + kh1*s%gas%acc
-      if (gravity) s%gas%v = s%gas%v + kg1*s%grav%gas_acc
-      s%gas%u = s%gas%u + kh1*s%gas%dudt
-      s%gas%x = s%gas%x + fd*s%gas%v
-      call wrap_or_reflect(s%cfg%box, s%gas%x, s%gas%v)
-      v_pred = s%gas%v + kh2*s%gas%acc
-      if (gravity) v_pred = v_pred + kg2*s%grav%gas_acc
-      u_pred = s%gas%u + kh2*s%gas%dudt
-    else
-      allocate(v_pred(s%cfg%ndim, 0), u_pred(0))
+    if (has_gas(s)) then          ! the own particles; the halo copies are refreshed later
+      n = s%gas%n
+      associate (x => s%gas%x(:, 1:n), v => s%gas%v(:, 1:n), u => s%gas%u(1:n), acc => s%gas%acc(:, 1:n), &
+                 dudt => s%gas%dudt(1:n))
+        v = v + kh1*acc
+        if (gravity) v = v + kg1*s%gas%gacc(:, 1:n)
+        u = u + kh1*dudt
+        x = x + fd*v
+        call wrap_or_reflect(s%cfg%box, x, v)
+        s%gas%vf(:, 1:n) = v + kh2*acc
+        if (gravity) s%gas%vf(:, 1:n) = s%gas%vf(:, 1:n) + kg2*s%gas%gacc(:, 1:n)
+        s%gas%uf(1:n) = u + kh2*dudt
+      end associate
     end if
-    if (s%dm%n > 0) then
+    if (allocated(s%dm%m)) then
       s%dm%v = s%dm%v + kg1*s%dm%acc
       s%dm%x = s%dm%x + fd*s%dm%v
       call wrap_or_reflect(s%cfg%box, s%dm%x, s%dm%v)
+      if (dm_outside_slab(s%dom, s%dm)) call migrate_dm(s%dom, s%cfg%ndim, s%cfg%box%size, s%order_cells, s%dm)
     end if
     if (expanding(s)) s%hubble_tau = eds_hubble_tau(a_new)   ! the forces are those at a_n+1
     call timer_stop(s%timers, PH_INTEGRATE)
 
-    call forces(s, v_pred, u_pred, dt, ierr)
+    call forces(s, dt, ierr)
     if (ierr /= 0) return
 
     call timer_start(s%timers, PH_INTEGRATE)
     if (has_gas(s)) then
-      s%gas%v = s%gas%v + kh2*s%gas%acc
-      if (gravity) s%gas%v = s%gas%v + kg2*s%grav%gas_acc
-      s%gas%u = s%gas%u + kh2*s%gas%dudt
+      n = s%gas%n
+      s%gas%v(:, 1:n) = s%gas%v(:, 1:n) + kh2*s%gas%acc(:, 1:n)
+      if (gravity) s%gas%v(:, 1:n) = s%gas%v(:, 1:n) + kg2*s%gas%gacc(:, 1:n)
+      s%gas%u(1:n) = s%gas%u(1:n) + kh2*s%gas%dudt(1:n)
     end if
-    if (s%dm%n > 0) s%dm%v = s%dm%v + kg2*s%dm%acc
+    if (allocated(s%dm%m)) s%dm%v = s%dm%v + kg2*s%dm%acc
     if (expanding(s)) then
       s%t = a_new
       s%tau = tau_new
@@ -200,6 +265,7 @@ contains
     call timer_start(s%timers, PH_CHECKS)
     call check_gas(s, .false., ierr)
     if (ierr == 0) call check_dm(s, .false., ierr)
+    call agree_on_error(s%dom, ierr)
     call timer_stop(s%timers, PH_CHECKS)
   end subroutine kdk_step
 
@@ -228,22 +294,24 @@ contains
   end subroutine step_factors
 
   !> Gravity (PM: gas and dark matter together) and the hydro forces of the current state.
-  subroutine forces(s, vel, u, dt, ierr)
+  subroutine forces(s, dt, ierr)
     type(state_t), intent(inout) :: s
-    real(dp), intent(in) :: vel(:, :), u(:), dt
+    real(dp), intent(in) :: dt
     integer, intent(out) :: ierr
     ierr = 0
     if (s%cfg%phys%gravity /= 'none') then
       call timer_start(s%timers, PH_GRAVITY)
       call gravity_accelerations(s%grav, s%dom, s%cfg%ndim, s%gas, s%dm, ierr)
       call timer_stop(s%timers, PH_GRAVITY)
+      call agree_on_error(s%dom, ierr)
       if (ierr /= 0) return
     end if
-    if (has_gas(s)) call hydro_forces(s, vel, u, dt, ierr)
+    if (has_gas(s)) call hydro_forces(s, dt, ierr)
   end subroutine forces
 
   !> The dark matter's initial check, the EdS clock (tau, d ln a/d tau) and its checks, and
-  !> with gravity the PM mesh and the initial accelerations.
+  !> with gravity the PM mesh (the initial accelerations follow once the particles are
+  !> shared out over its slabs).
   subroutine start_gravity_and_expansion(s, ierr)
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
@@ -285,7 +353,6 @@ contains
     call timer_start(s%timers, PH_GRAVITY)
     call gravity_start(s%grav, s%cfg%pm, s%cfg%ndim, s%cfg%box%size(1), s%gas%n, s%dom, ierr, &
                        s%cfg%phys%gravity == 'sheets', s%gas%n + s%dm%n)
-    if (ierr == 0) call gravity_accelerations(s%grav, s%dom, s%cfg%ndim, s%gas, s%dm, ierr)
     call timer_stop(s%timers, PH_GRAVITY)
   end subroutine start_gravity_and_expansion
 
@@ -299,68 +366,115 @@ contains
     has_gas = s%cfg%phys%hydro /= 'none'
   end function has_gas
 
-  !> A pair list complete for kernel radii 3h: reused while it still is, else rebuilt
-  !> with radii 3h (1 + skin).
+  !> A pair list complete for kernel radii 3h: reused while it still is (on every rank:
+  !> the test uses the largest displacement of any particle), else rebuilt with radii
+  !> 3h (1 + skin): the particles migrate to their slabs, the halo is rebuilt for these
+  !> radii, and the pairs are listed.  Collective.
   subroutine ensure_pairs(s, ierr)
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
-    integer :: lo, hi
+    real(dp) :: d2max, eta_cut
+    real(dp), allocatable :: radius(:)
+    logical :: ok
     ierr = 0
     call timer_start(s%timers, PH_NEIGHBOURS)
+    d2max = max_across(s%dom, max_displacement2(s%cfg%box, s%gas%x, s%pairs))
     if (aniso(s)) then            ! pairs inside either ellipsoid |G x| < 3 (1 + skin)
-      if (.not. pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h_hi, s%pairs, &
-                                     s%gas%gmap, s%gas%h_lo)) then
-        call block_range(s%dom, s%gas%n, lo, hi)
-        call build_pairs(s%cfg%box, s%gas%x, eta_max*(1.0_dp + s%cfg%neighbours%skin)*s%gas%h_hi, lo, hi, &
-                         s%pairs, ierr, s%gas%metric, eta_max*(1.0_dp + s%cfg%neighbours%skin))
-      end if
-    else if (.not. pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h, s%pairs)) then
-      call block_range(s%dom, s%gas%n, lo, hi)
-      call build_pairs(s%cfg%box, s%gas%x, eta_max*(1.0_dp + s%cfg%neighbours%skin)*s%gas%h, lo, hi, &
-                       s%pairs, ierr)
+      ok = pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h_hi, s%pairs, d2max, &
+                                s%gas%gmap, s%gas%h_lo)
+    else
+      ok = pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h, s%pairs, d2max)
     end if
+    if (all_across(s%dom, ok)) then
+      call count_reuse(s%pairs)
+      call timer_stop(s%timers, PH_NEIGHBOURS)
+      return
+    end if
+    eta_cut = eta_max*(1.0_dp + s%cfg%neighbours%skin)
+    call migrate_gas(s%dom, s%cfg%ndim, s%cfg%box%size, s%order_cells, s%gas)
+    if (aniso(s)) then
+      radius = eta_cut*s%gas%h_hi(1:s%gas%n)
+    else
+      radius = eta_cut*s%gas%h(1:s%gas%n)
+    end if
+    call build_halo(s%dom, s%cfg%ndim, radius, s%gas, s%halo)
+    if (aniso(s)) then
+      call build_pairs(s%cfg%box, s%gas%x, eta_cut*s%gas%h_hi, 1, size(s%gas%m), s%pairs, ierr, s%gas%metric, &
+                       eta_cut, s%gas%n)
+    else
+      call build_pairs(s%cfg%box, s%gas%x, eta_cut*s%gas%h, 1, size(s%gas%m), s%pairs, ierr, n_owned=s%gas%n)
+    end if
+    call agree_on_error(s%dom, ierr)
     call timer_stop(s%timers, PH_NEIGHBOURS)
   end subroutine ensure_pairs
 
   !> Density with h (or the ASPH tensor) carried over dt by the flow, then h (or the
-  !> tensor's volume) from that density, the shock-tracking switch, and the forces.  The
-  !> pair list is checked (and if need be rebuilt) for both smoothing states.
-  subroutine hydro_forces(s, vel, u, dt, ierr)
+  !> tensor's volume) from that density, the shock-tracking switch, and the forces, all
+  !> with the velocity and energy in gas%vf, gas%uf.  dt = 0: the forces only.
+  subroutine hydro_forces(s, dt, ierr)
     type(state_t), intent(inout) :: s
-    real(dp), intent(in) :: vel(:, :), u(:), dt
+    real(dp), intent(in) :: dt
     integer, intent(out) :: ierr
-    integer :: i
-    type(force_options_t) :: opt
+    integer :: i, n
     ierr = 0
+    n = s%gas%n
     if (dt > 0.0_dp) then
       call timer_start(s%timers, PH_SMOOTHING)
       if (aniso(s)) then          ! M <- E^T M E with the last velocity gradient (eq. 3.3)
-        do i = 1, s%gas%n
+        do i = 1, n
           call evolve_metric(s%cfg%ndim, dt, s%gas%sigma(:, :, i), s%gas%metric(:, :, i))
           call derive_shape(s%cfg%ndim, s%gas%metric(:, :, i), s%gas%gmap(:, :, i), s%gas%h_lo(i), &
                             s%gas%h_hi(i), s%gas%h(i))
         end do
       else
-        call predict_h(s%cfg%smoothing, s%cfg%ndim, dt, s%gas%divv, s%gas%h)
+        call predict_h(s%cfg%smoothing, s%cfg%ndim, dt, s%gas%divv(1:n), s%gas%h(1:n))
       end if
       call timer_stop(s%timers, PH_SMOOTHING)
-      call ensure_pairs(s, ierr)
+      call density_pass(s, ierr)
       if (ierr /= 0) return
-      call timer_start(s%timers, PH_DENSITY)
-      call density_sum(s%cfg%box, s%gas, s%pairs, s%dom, aniso(s))
-      call smoothing_from_density(s)
-      call timer_stop(s%timers, PH_DENSITY)
       if (switched(s)) call update_switch(s)
     end if
+    call force_pass(s, dt, ierr)
+  end subroutine hydro_forces
+
+  !> The halo takes its owners' values, the pair list is checked, and the density of the
+  !> own particles is summed; then their h (or tensor volume) follows from it.
+  subroutine density_pass(s, ierr)
+    type(state_t), intent(inout) :: s
+    integer, intent(out) :: ierr
+    call timer_start(s%timers, PH_NEIGHBOURS)
+    call refresh_halo(s%dom, s%cfg%ndim, s%gas, s%halo)
+    call timer_stop(s%timers, PH_NEIGHBOURS)
+    call ensure_pairs(s, ierr)
+    if (ierr /= 0) return
+    call timer_start(s%timers, PH_DENSITY)
+    call density_sum(s%cfg%box, s%gas, s%pairs, aniso(s))
+    call smoothing_from_density(s)
+    call timer_stop(s%timers, PH_DENSITY)
+  end subroutine density_pass
+
+  !> The halo takes its owners' values (densities, tensors, switches), the pair list is
+  !> checked, and the forces of the own particles are summed.
+  subroutine force_pass(s, dt, ierr)
+    type(state_t), intent(inout) :: s
+    real(dp), intent(in) :: dt
+    integer, intent(out) :: ierr
+    type(force_options_t) :: opt
+    integer :: n
+    call timer_start(s%timers, PH_NEIGHBOURS)
+    call refresh_halo(s%dom, s%cfg%ndim, s%gas, s%halo)
+    call timer_stop(s%timers, PH_NEIGHBOURS)
     call ensure_pairs(s, ierr)
     if (ierr /= 0) return
     call timer_start(s%timers, PH_FORCES)
-    if (any(.not. (u > 0.0_dp))) then
+    n = s%gas%n
+    if (any(.not. (s%gas%uf(1:n) > 0.0_dp))) call report_bad_energy(s, ierr)
+    call agree_on_error(s%dom, ierr)
+    if (ierr /= 0) then
       call timer_stop(s%timers, PH_FORCES)
-      call report_bad_energy(s, u, ierr)
       return
     end if
-    call equation_of_state(s%cfg%hydro, s%gas%rho, u, s%gas%pres, s%gas%cs)
+    call equation_of_state(s%cfg%hydro, s%gas%rho, s%gas%uf, s%gas%pres, s%gas%cs)
     opt%aniso = aniso(s)
     opt%viscous = s%cfg%phys%viscosity /= 'none'
     opt%switched = switched(s)
@@ -371,20 +485,21 @@ contains
     if (expanding(s)) opt%hubble = s%hubble_tau
     if (opt%moments) s%gas%psi = 0.0_dp
     if (opt%moments) then
-      call force_sum(s%cfg%box, s%gas, s%pairs, s%dom, vel, opt, s%cfg%visc, s%gas%psi)
+      call force_sum(s%cfg%box, s%gas, s%pairs, opt, s%cfg%visc, s%gas%psi)
     else
-      call force_sum(s%cfg%box, s%gas, s%pairs, s%dom, vel, opt, s%cfg%visc)
+      call force_sum(s%cfg%box, s%gas, s%pairs, opt, s%cfg%visc)
     end if
     call timer_stop(s%timers, PH_FORCES)
-  end subroutine hydro_forces
+  end subroutine force_pass
 
   !> After a density sum: SPH h from the density rule; ASPH the tensor's volume from the
   !> density (and the optional ideal-H nudge), the limits, and the derived shapes.
   subroutine smoothing_from_density(s)
     type(state_t), intent(inout) :: s
-    integer :: i
+    integer :: i, n
     if (.not. aniso(s)) then
-      call h_from_density(s%cfg%smoothing, s%cfg%ndim, s%gas%m, s%gas%rho, s%rho_bar_gas, s%gas%h)
+      n = s%gas%n
+      call h_from_density(s%cfg%smoothing, s%cfg%ndim, s%gas%m(1:n), s%gas%rho(1:n), s%rho_bar_gas, s%gas%h(1:n))
       return
     end if
     do i = 1, s%gas%n
@@ -453,17 +568,16 @@ contains
     needs_gradient = aniso(s) .or. switched(s) .or. (s%cfg%visc%balsara .and. s%cfg%phys%viscosity /= 'none')
   end function needs_gradient
 
-  subroutine report_bad_energy(s, u, ierr)
+  subroutine report_bad_energy(s, ierr)
     type(state_t), intent(in) :: s
-    real(dp), intent(in) :: u(:)
     integer, intent(out) :: ierr
     integer :: i
     character(len=msg_len) :: text
     do i = 1, s%gas%n
-      if (.not. (u(i) > 0.0_dp)) exit
+      if (.not. (s%gas%uf(i) > 0.0_dp)) exit
     end do
-    write(text, '(a,i0,a,i0,a,i0,a,es12.4,a)') 'step ', s%step + 1, ': gas particle ', i, ' (id ', &
-      s%gas%id(i), '): predicted internal energy u = ', u(i), ' is not positive (timestep too long?)'
+    write(text, '(a,i0,a,i0,a,es12.4,a)') 'step ', s%step + 1, ': gas particle id ', &
+      s%gas%id(i), ': predicted internal energy u = ', s%gas%uf(i), ' is not positive (timestep too long?)'
     call raise_error(ERR_STATE, trim(text), ierr)
   end subroutine report_bad_energy
 
@@ -493,7 +607,7 @@ contains
       signal = s%gas%cs(i) + 1.2_dp*(alpha*s%gas%cs(i) + beta*s%gas%mu_max(i))
       dt_i = s%cfg%time%cfl*h/signal
       if (gravity) then
-        amag = sqrt(sum((s%gas%acc(:, i) + a*s%grav%gas_acc(:, i))**2))
+        amag = sqrt(sum((s%gas%acc(:, i) + a*s%gas%gacc(:, i))**2))
       else
         amag = sqrt(sum(s%gas%acc(:, i)**2))
       end if

@@ -21,7 +21,7 @@ module asph_neighbours
   implicit none
   private
   public :: pairs_t, neighbour_params_t, read_neighbours_nml, write_neighbours_nml, &
-            build_pairs, pairs_still_complete
+            build_pairs, pairs_still_complete, max_displacement2, count_reuse
 
   type :: neighbour_params_t
     real(dp) :: skin = 0.2_dp      !< search radius 3h (1 + skin)
@@ -78,29 +78,44 @@ contains
     write(unit, nml=neighbours)
   end subroutine write_neighbours_nml
 
-  !> May the list be used for kernel radii `cut` at positions x?  Counts the reuse.
+  !> The largest squared displacement of the particles x since the list was built (the
+  !> caller takes the maximum over ranks: a pair can close by the displacements of both).
+  real(dp) function max_displacement2(box, x, pairs) result(d2max)
+    type(box_t), intent(in) :: box
+    real(dp), intent(in) :: x(:, :)
+    type(pairs_t), intent(in) :: pairs
+    integer :: i
+    real(dp) :: dx(max_dim)
+    d2max = 0.0_dp
+    if (.not. allocated(pairs%x_build)) return
+    if (size(pairs%x_build, 2) /= size(x, 2)) return
+    do i = 1, size(x, 2)
+      call min_image(box, x(:, i), pairs%x_build(:, i), dx)
+      d2max = max(d2max, sum(dx(1:box%ndim)**2))
+    end do
+  end function max_displacement2
+
+  !> May the list be used for kernel radii `cut` at positions x, given the largest squared
+  !> displacement d2max of any particle (on any rank) since the build?  No side effects:
+  !> the caller counts the reuse (count_reuse) once every rank agrees.
   !> ASPH (`gmap`, `h_lo` given, list built with metrics): a pair left out had
   !> |G_k,b x_b| >= eta_b for both particles k at the build; now |G_k x| >= eta_b / c_k
   !> - 2 d_max / h_lo,k with c_k = |G_k,b G_k^-1| (the shape change), which must stay
   !> >= eta_max = 3 for every particle.
-  logical function pairs_still_complete(box, p, x, cut, pairs, gmap, h_lo) result(ok)
+  logical function pairs_still_complete(box, p, x, cut, pairs, d2max, gmap, h_lo) result(ok)
     type(box_t), intent(in) :: box
     type(neighbour_params_t), intent(in) :: p
-    real(dp), intent(in) :: x(:, :), cut(:)
-    type(pairs_t), intent(inout) :: pairs
+    real(dp), intent(in) :: x(:, :), cut(:), d2max
+    type(pairs_t), intent(in) :: pairs
     real(dp), intent(in), optional :: gmap(:, :, :), h_lo(:)
     integer :: i, nd
-    real(dp) :: dx(max_dim), d2max, hinv(max_dim, max_dim), a(max_dim, max_dim), c2
+    real(dp) :: hinv(max_dim, max_dim), a(max_dim, max_dim), c2
     logical :: inv_ok
     ok = .false.
     if (.not. allocated(pairs%r_build)) return
     if (size(pairs%r_build) /= size(cut) .or. pairs%reuses >= p%max_reuse) return
     if (present(gmap) .neqv. allocated(pairs%m_build)) return
-    d2max = 0.0_dp
-    do i = 1, size(cut)
-      call min_image(box, x(:, i), pairs%x_build(:, i), dx)
-      d2max = max(d2max, sum(dx(1:box%ndim)**2))
-    end do
+    if (size(pairs%x_build, 2) /= size(x, 2)) return
     if (present(gmap) .and. present(h_lo)) then
       nd = box%ndim
       ok = .true.
@@ -121,16 +136,21 @@ contains
     else
       ok = all(cut + 2.0_dp*sqrt(d2max) <= pairs%r_build)
     end if
-    if (ok) then
-      pairs%reuses = pairs%reuses + 1
-      pairs%total_reuses = pairs%total_reuses + 1
-    end if
   end function pairs_still_complete
+
+  !> The list is used once more without a rebuild.
+  subroutine count_reuse(pairs)
+    type(pairs_t), intent(inout) :: pairs
+    pairs%reuses = pairs%reuses + 1
+    pairs%total_reuses = pairs%total_reuses + 1
+  end subroutine count_reuse
 
   !> With `metric` (ASPH) a pair is listed when |G_i x_ij| < eta_cut or |G_j x_ij| < eta_cut
   !> (either ellipsoid, |G x|^2 = x^T M x) and `radius` only sizes the cells; particle i
   !> scans the box of half-widths eta_cut sqrt((M_i^-1)_dd) around it (§3.1).
-  subroutine build_pairs(box, x, radius, i_lo, i_hi, pairs, ierr, metric, eta_cut)
+  !> With `n_owned` (slab decomposition) particles n_owned+1.. are another rank's halo: their
+  !> pairs with this rank's particles are listed, pairs between two of them are not.
+  subroutine build_pairs(box, x, radius, i_lo, i_hi, pairs, ierr, metric, eta_cut, n_owned)
     type(box_t), intent(in) :: box
     real(dp), intent(in) :: x(:, :)        !< positions (ndim, n)
     real(dp), intent(in) :: radius(:)      !< search radius of each particle
@@ -139,8 +159,9 @@ contains
     integer, intent(out) :: ierr
     real(dp), intent(in), optional :: metric(:, :, :)  !< ASPH metrics (ndim, ndim, n)
     real(dp), intent(in), optional :: eta_cut          !< the ellipsoids' size in eta space
+    integer, intent(in), optional :: n_owned           !< particles beyond it are halo copies
 
-    integer :: n, ndim, d, i, j, k, c, ncell, a1, a2, a3, jj, reach
+    integer :: n, ndim, d, i, j, k, c, ncell, a1, a2, a3, jj, reach, nown
     integer :: nc(max_dim), ci(max_dim), lo(max_dim), hi(max_dim), cc(max_dim)
     real(dp) :: rmax, rmin, side, cell(max_dim), dx(max_dim), r2, ri2, frac(max_dim), gap2(3)
     logical :: whole(max_dim), ellip
@@ -153,7 +174,16 @@ contains
     ierr = 0
     n = size(x, 2)
     ndim = box%ndim
+    nown = n
+    if (present(n_owned)) nown = n_owned
     ellip = present(metric) .and. present(eta_cut)
+    if (.not. allocated(pairs%i)) allocate(pairs%i(max(16, 8*n)), pairs%j(max(16, 8*n)))
+    if (n == 0) then                ! a rank whose slab holds no particles
+      pairs%n = 0
+      pairs%candidates = 0
+      call record_build(pairs, x, radius, ellip, metric, eta_cut)
+      return
+    end if
     allocate(ext(ndim, n))
     if (ellip) then                 ! half-widths of each ellipsoid's bounding box
       cut2 = eta_cut*eta_cut
@@ -221,7 +251,6 @@ contains
     ! Particle i scans the cells within its own radius and lists j when r < r_i and
     ! either j cannot see i (r >= r_j) or both see each other and i < j: every pair with
     ! r < max(r_i, r_j) is listed exactly once, by the owner of the larger radius.
-    if (.not. allocated(pairs%i)) allocate(pairs%i(max(16, 8*n)), pairs%j(max(16, 8*n)))
     pairs%n = 0
     pairs%candidates = 0
     do i = i_lo, i_hi
@@ -281,6 +310,7 @@ contains
             do jj = start(c), start(c + 1) - 1
               j = order(jj)
               if (j == i) cycle
+              if (i > nown .and. j > nown) cycle             ! two halo copies: not ours
               pairs%candidates = pairs%candidates + 1
               call min_image(box, x(:, i), x(:, j), dx)
               r2 = 0.0_dp
@@ -302,6 +332,15 @@ contains
         end do
       end do
     end do
+    call record_build(pairs, x, radius, ellip, metric, eta_cut)
+  end subroutine build_pairs
+
+  !> What the reuse test needs to know about the build.
+  subroutine record_build(pairs, x, radius, ellip, metric, eta_cut)
+    type(pairs_t), intent(inout) :: pairs
+    real(dp), intent(in) :: x(:, :), radius(:)
+    logical, intent(in) :: ellip
+    real(dp), intent(in), optional :: metric(:, :, :), eta_cut
     pairs%builds = pairs%builds + 1
     pairs%reuses = 0
     pairs%x_build = x
@@ -312,7 +351,7 @@ contains
     else if (allocated(pairs%m_build)) then
       deallocate(pairs%m_build)
     end if
-  end subroutine build_pairs
+  end subroutine record_build
 
   !> Squared distance along one axis from a point (at `frac` inside its cell) to the cell
   !> `o` cells away; 0 when the axis is scanned whole (offsets are then not distances).

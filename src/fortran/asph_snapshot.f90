@@ -15,7 +15,7 @@ module asph_snapshot
   use asph_errors, only: ERR_INPUT, ERR_IO, raise_error
   use asph_state, only: state_t
   use asph_scene, only: config_t, write_resolved_scene
-  use asph_particles, only: allocate_gas, allocate_dm
+  use asph_particles, only: gas_t, dm_t, allocate_gas, allocate_dm
   use asph_physics, only: describe_physics
   use asph_cosmology, only: code_units_t, code_units
   use asph_timers, only: n_phases, phase_names
@@ -120,11 +120,14 @@ contains
   end subroutine dataset_attributes
 
   ! ---------------------------------------------------------------------------- writing
-  !> Write the state as a snapshot at `path` (on one rank: the caller is rank 0).
+  !> Write the state as a snapshot at `path` (on one rank: the caller is rank 0), with the
+  !> particles `gas` and `dm` (all of them, gathered from the slabs in the loaded order).
   !> `scene_text` is the resolved scene; its /Scene attributes are derived from it.
-  subroutine write_snapshot(path, s, scene_text, version, git_revision, ierr)
+  subroutine write_snapshot(path, s, gas, dm, scene_text, version, git_revision, ierr)
     character(len=*), intent(in) :: path, scene_text, version, git_revision
     type(state_t), intent(in) :: s
+    type(gas_t), intent(in) :: gas
+    type(dm_t), intent(in) :: dm
     integer, intent(out) :: ierr
     type(nml_entry_t), allocatable :: entries(:)
     integer :: n_entries, err, e, status
@@ -148,13 +151,13 @@ contains
       call raise_error(ERR_IO, 'cannot create snapshot '''//tmp//''' (does the directory exist?)', ierr)
       return
     end if
-    call write_header(file, s, err)
+    call write_header(file, s, gas%n, dm%n, err)
     call write_units_parameters(file, s, err)
     if (s%cfg%phys%expansion == 'eds') call write_cosmology(file, s, err)
     call write_scene(file, scene_text, entries(1:n_entries), err)
     call write_code(file, s, version, git_revision, err)
-    if (s%gas%n > 0) call write_gas(file, s, err)
-    if (s%dm%n > 0) call write_dm(file, s, err)
+    if (gas%n > 0) call write_gas(file, s, gas, err)
+    if (dm%n > 0) call write_dm(file, s, dm, err)
     call h5fclose_f(file, e)
     if (err == 0 .and. e /= 0) then
       err = e
@@ -174,9 +177,10 @@ contains
     end if
   end subroutine write_snapshot
 
-  subroutine write_header(file, s, err)
+  subroutine write_header(file, s, ngas, ndm, err)
     integer(hid_t), intent(in) :: file
     type(state_t), intent(in) :: s
+    integer, intent(in) :: ngas, ndm
     integer, intent(inout) :: err
     integer(hid_t) :: g
     real(dp) :: box(3)
@@ -195,8 +199,8 @@ contains
     box = 1.0_dp                       ! unused dimensions: unit extent
     box(1:ndim) = s%cfg%box%size(1:ndim)
     counts = 0
-    counts(1) = s%gas%n
-    counts(2) = s%dm%n
+    counts(1) = ngas
+    counts(2) = ndm
     call h5_group(file, 'Header', g, err)
     call attr_reals(g, 'BoxSize', box, err)
     call attr_real(g, 'Time', s%t, err)
@@ -388,9 +392,10 @@ contains
     call h5_close_group(g, err)
   end subroutine write_code
 
-  subroutine write_gas(file, s, err)
+  subroutine write_gas(file, s, gas, err)
     integer(hid_t), intent(in) :: file
     type(state_t), intent(in) :: s
+    type(gas_t), intent(in) :: gas
     integer, intent(inout) :: err
     integer(hid_t) :: g, d
     real(dp) :: gamma
@@ -402,21 +407,21 @@ contains
     comoving = s%cfg%phys%expansion /= 'none'
     units = run_units(s)
     call h5_group(file, 'PartType0', g, err)
-    call write_motion(g, ndim, s%gas%x, s%gas%v, s%gas%m, s%gas%id, comoving, gamma, units, err)
-    call dset_reals(g, 'InternalEnergy', s%gas%u, d, err)
+    call write_motion(g, ndim, gas%x, gas%v, gas%m, gas%id, comoving, gamma, units, err)
+    call dset_reals(g, 'InternalEnergy', gas%u, d, err)
     call dataset_attributes(d, 'InternalEnergy', comoving, gamma, units, err)
-    call dset_reals(g, 'Density', s%gas%rho, d, err)
+    call dset_reals(g, 'Density', gas%rho, d, err)
     call dataset_attributes(d, 'Density', comoving, gamma, units, err)
-    call dset_reals(g, 'SmoothingLength', s%gas%h, d, err)
+    call dset_reals(g, 'SmoothingLength', gas%h, d, err)
     call dataset_attributes(d, 'SmoothingLength', comoving, gamma, units, err)
-    call dset_reals(g, 'Pressure', s%gas%pres, d, err)
+    call dset_reals(g, 'Pressure', gas%pres, d, err)
     call dataset_attributes(d, 'Pressure', comoving, gamma, units, err)
     if (s%cfg%phys%viscosity == 'shock_tracking') then
-      call dset_reals(g, 'ViscosityOn', s%gas%visc_on, d, err)
+      call dset_reals(g, 'ViscosityOn', gas%visc_on, d, err)
       call dataset_attributes(d, 'ViscosityOn', comoving, gamma, units, err)
     end if
-    if (s%cfg%phys%hydro == 'asph' .and. allocated(s%gas%metric)) then
-      call dset_reals3(g, 'SmoothingTensor', length_tensors(ndim, s%gas%metric), d, err)
+    if (s%cfg%phys%hydro == 'asph' .and. allocated(gas%metric)) then
+      call dset_reals3(g, 'SmoothingTensor', length_tensors(ndim, gas%metric), d, err)
       call dataset_attributes(d, 'SmoothingTensor', comoving, gamma, units, err)
     end if
     call h5_close_group(g, err)
@@ -459,9 +464,10 @@ contains
     end do
   end function length_tensors
 
-  subroutine write_dm(file, s, err)
+  subroutine write_dm(file, s, dm, err)
     integer(hid_t), intent(in) :: file
     type(state_t), intent(in) :: s
+    type(dm_t), intent(in) :: dm
     integer, intent(inout) :: err
     integer(hid_t) :: g
     real(dp) :: gamma
@@ -473,7 +479,7 @@ contains
     comoving = s%cfg%phys%expansion /= 'none'
     units = run_units(s)
     call h5_group(file, 'PartType1', g, err)
-    call write_motion(g, ndim, s%dm%x, s%dm%v, s%dm%m, s%dm%id, comoving, gamma, units, err)
+    call write_motion(g, ndim, dm%x, dm%v, dm%m, dm%id, comoving, gamma, units, err)
     call h5_close_group(g, err)
   end subroutine write_dm
 

@@ -8,6 +8,7 @@ module asph_state
   use asph_neighbours, only: pairs_t
   use asph_timers, only: timers_t
   use asph_gravity, only: gravity_t
+  use asph_exchange, only: halo_t
   implicit none
   private
   public :: state_t
@@ -18,6 +19,7 @@ module asph_state
     type(gas_t) :: gas
     type(dm_t) :: dm
     type(pairs_t) :: pairs
+    type(halo_t) :: halo              !< the gas halo from the other ranks' slabs (asph_exchange)
     type(timers_t) :: timers
     type(gravity_t) :: grav           !< PM mesh and plans (gravity = 'pm' only)
     real(dp) :: t = 0.0_dp            !< the scene's time: t, or the scale factor a with expansion
@@ -29,5 +31,9 @@ module asph_state
     integer(i8) :: step = 0           !< steps taken since the start of the run
     real(dp) :: rho_bar_gas = 0.0_dp  !< mean gas density (total gas mass / box volume)
     logical :: forces_ready = .false. !< accelerations are those of the current state
+    logical :: shared_out = .false.   !< the particles live on the ranks of their slabs
+    integer :: order_cells = 1        !< cells per axis of the particles' order (asph_exchange)
+    integer :: n_gas_total = 0        !< gas particles on all ranks
+    integer :: n_dm_total = 0         !< dark-matter particles on all ranks
   end type state_t
 end module asph_state

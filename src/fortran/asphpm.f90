@@ -20,6 +20,8 @@ program asphpm
   use asph_physics, only: describe_physics
   use asph_timers, only: n_phases, phase_names
   use asph_snapshot, only: read_ic, write_snapshot, read_text_file
+  use asph_exchange, only: gather_gas, gather_dm
+  use asph_particles, only: gas_t, dm_t
   use asph_build_info, only: asph_version, asph_git_revision
   implicit none
 
@@ -45,6 +47,8 @@ contains
     logical :: force, help, exists, reached
     integer :: ierr, nout, k, steps0
     character(len=1) :: clock     ! 't', or 'a' (scale factor) with expansion
+    type(gas_t) :: all_gas
+    type(dm_t) :: all_dm
 
     call parse_arguments(scene_path, out_dir, force, help, ierr)
     call check(ierr)
@@ -119,7 +123,10 @@ contains
         if (ierr /= 0 .or. reached) exit
       end do
       call check(ierr)
-      if (rank == 0) call write_snapshot(trim(targets(k)), s, scene_text, asph_version, asph_git_revision, ierr)
+      call gather_gas(s%dom, s%cfg%ndim, s%gas, all_gas)     ! every particle, in the IC's order
+      call gather_dm(s%dom, s%cfg%ndim, s%dm, all_dm)
+      if (rank == 0) call write_snapshot(trim(targets(k)), s, all_gas, all_dm, scene_text, asph_version, &
+                                         asph_git_revision, ierr)
       call check(ierr)
       if (rank == 0) then
         write(output_unit, '(a,es14.7,a,i0,a,i0,a)') 'asphpm: '//clock//' = ', s%t, '  steps ', s%step - steps0, &

@@ -15,6 +15,7 @@ core_sources = files(
   'asph_viscosity.f90',
   'asph_smoothing.f90',
   'asph_domain.f90',
+  'asph_exchange.f90',
   'asph_cosmology.f90',
   'asph_pm.f90',
   'asph_sheets.f90',

@@ -112,7 +112,7 @@ class Run:
         return code
 
     def _write(self, path: Path, gas: dict[str, np.ndarray] | None, t: float, ic: bool = False,
-               dm: dict[str, np.ndarray] | None = None) -> None:
+               dm: dict[str, np.ndarray] | None = None, code: dict[str, Any] | None = None) -> None:
         from . import snapshot
         from .units import snapshot_units
         writer = snapshot.write_ic if ic else snapshot.write_snapshot
@@ -120,7 +120,7 @@ class Run:
         units, cosmology = snapshot_units(self.scene)  # None, None in a static box
         writer(str(path), ndim=self.scene.ndim, box_size=box["size"][: self.scene.ndim],
                periodic=box["periodic"], time=t, gas=gas, dm=dm, scene_text=self.scene.to_text(),
-               scene_attrs=None, code=self._code(), units=units,
+               scene_attrs=None, code=code if code is not None else self._code(), units=units,
                cosmology=cosmology)  # attributes from the text, as asphpm does
 
     def _datasets(self, gas: GasState | GasParticles | None,
@@ -157,9 +157,12 @@ class Run:
                 if bar is not None:
                     bar.update(t - t_last)
                 t_last = t
-            if out is not None and self.rank == 0:
+            if out is not None:     # the engine gathers the particles on every rank (collective)
+                data = self._datasets(self.sim.gas(), self.sim.dm())
+                code = self._code()
                 path = out / f"{prefix}_{k:03d}.h5"
-                self._write(path, t=self.sim.time, **self._datasets(self.sim.gas(), self.sim.dm()))
+                if self.rank == 0:
+                    self._write(path, t=self.sim.time, code=code, **data)
                 result.snapshots.append(path)
         if bar is not None:
             bar.close()
@@ -169,16 +172,18 @@ class Run:
         result.pairs = self.sim.pairs()
         result.final_gas = self.sim.gas()
         result.final_dm = self.sim.dm()
+        h_tensor = self._h_tensor()          # collective: every rank asks
         if figure and out is not None and self.rank == 0 and self.scene["output"]["figure"]:
-            result.figure = self.figure(out, result.final_gas, result.snapshots)
+            result.figure = self.figure(out, result.final_gas, result.snapshots, h_tensor)
         return result
 
-    def figure(self, out: Path, gas: GasState, snapshots: list[Path] | None = None) -> Path | None:
+    def figure(self, out: Path, gas: GasState, snapshots: list[Path] | None = None,
+               h_tensor: np.ndarray | None = None) -> Path | None:
         from . import plots
         ic = self.scene["scene"]["ic"]
         path = out / f"{self.scene.name}.png"
         if ic == "shocktube":
-            data = gas_datasets(gas, self.scene, self._h_tensor())
+            data = gas_datasets(gas, self.scene, h_tensor)
             figure = plots.shocktube_figure(self.scene, data, self.sim.time, path)
             if self.scene.ndim == 2 and self.scene["physics"]["hydro"] == "asph" and snapshots:
                 # and the smoothing ellipses around the interface (where the kernels deform)

@@ -157,6 +157,15 @@ class Simulation:
             return np.zeros((0, ndim))
         return np.array(self.ext.asph_gravity_api.api_get_gravity(ndim, ngas).T)
 
+    def decomposition(self) -> dict[str, float]:
+        """This rank's share of the slab decomposition (local, not collective): its own gas,
+        its halo copies of other ranks' gas, its own dark matter, its slab [slab_lo, slab_hi)
+        along `axis` (0-based), and how far its own particles lie outside it ("outside", 0 when
+        all are inside: gas migrates when the pair list is rebuilt)."""
+        ngas, nghost, ndm, axis, lo, hi, outside = self.ext.asph_api.api_decomposition()
+        return {"gas": int(ngas), "halo": int(nghost), "dm": int(ndm), "axis": int(axis) - 1,
+                "slab_lo": float(lo), "slab_hi": float(hi), "outside": float(outside)}
+
     def allocations(self) -> dict[str, int]:
         """What the engine holds: gas and dark-matter arrays, the PM mesh/plans (1 or 0),
         and the number of pair-list builds."""
