@@ -13,8 +13,8 @@ module asph_domain
   use asph_errors, only: ERR_INTERNAL, raise_error, last_error_message, last_error_code
   implicit none
   private
-  public :: domain_t, domain_init, block_range, sum_across, max_elementwise, min_across, max_across, &
-            set_slabs, owner_of, slab_distance, agree_on_error, sum_int_across, all_across, &
+  public :: domain_t, domain_init, min_across, max_across, &
+            set_slabs, owner_of, slab_distance, agree_on_error, all_across, &
             allgather_reals
 
   type :: domain_t
@@ -159,15 +159,6 @@ contains
     call MPI_Allgatherv(a, size(a), MPI_DOUBLE_PRECISION, all, cnt, dsp, MPI_DOUBLE_PRECISION, dom%comm, e)
   end subroutine allgather_reals
 
-  !> Sum of an integer over ranks.
-  integer function sum_int_across(dom, k) result(total)
-    type(domain_t), intent(in) :: dom
-    integer, intent(in) :: k
-    integer :: e
-    total = k
-    if (dom%nranks > 1) call MPI_Allreduce(k, total, 1, MPI_INTEGER, MPI_SUM, dom%comm, e)
-  end function sum_int_across
-
   !> .true. on every rank when `flag` is .true. on every rank.
   logical function all_across(dom, flag) result(all_true)
     type(domain_t), intent(in) :: dom
@@ -176,35 +167,6 @@ contains
     all_true = flag
     if (dom%nranks > 1) call MPI_Allreduce(flag, all_true, 1, MPI_LOGICAL, MPI_LAND, dom%comm, e)
   end function all_across
-
-  !> This rank's contiguous block of n items.
-  pure subroutine block_range(dom, n, lo, hi)
-    type(domain_t), intent(in) :: dom
-    integer, intent(in) :: n
-    integer, intent(out) :: lo, hi
-    lo = (dom%rank*n)/dom%nranks + 1
-    hi = ((dom%rank + 1)*n)/dom%nranks
-  end subroutine block_range
-
-  !> Element-wise sum over ranks of an array of any rank (the whole array, whatever its
-  !> shape: an earlier select-rank version silently skipped rank-3 arrays, the ASPH
-  !> velocity-gradient matrices, and gave wrong answers on more than one rank).
-  subroutine sum_across(dom, a)
-    type(domain_t), intent(in) :: dom
-    real(dp), intent(inout), contiguous :: a(..)
-    integer :: e
-    if (dom%nranks == 1) return
-    call MPI_Allreduce(MPI_IN_PLACE, a, size(a), MPI_DOUBLE_PRECISION, MPI_SUM, dom%comm, e)
-  end subroutine sum_across
-
-  !> Element-wise maximum over ranks.
-  subroutine max_elementwise(dom, a)
-    type(domain_t), intent(in) :: dom
-    real(dp), intent(inout) :: a(:)
-    integer :: e
-    if (dom%nranks == 1) return
-    call MPI_Allreduce(MPI_IN_PLACE, a, size(a), MPI_DOUBLE_PRECISION, MPI_MAX, dom%comm, e)
-  end subroutine max_elementwise
 
   real(dp) function min_across(dom, x)
     type(domain_t), intent(in) :: dom

@@ -30,7 +30,7 @@ module asph_integrator
   use asph_domain, only: min_across, max_across, all_across, agree_on_error, set_slabs
   use asph_exchange, only: migrate_gas, migrate_dm, build_halo, refresh_halo, keep_owned_gas, keep_owned_dm, &
                            dm_outside_slab
-  use mpi_f08, only: MPI_Allreduce, MPI_IN_PLACE, MPI_DOUBLE_PRECISION, MPI_MIN, MPI_MAX
+  use mpi_f08, only: MPI_Allreduce, MPI_DOUBLE_PRECISION, MPI_MIN, MPI_MAX
   use asph_checks, only: check_gas, check_dm
   use asph_timers, only: timer_start, timer_stop, PH_NEIGHBOURS, PH_DENSITY, PH_FORCES, &
                          PH_INTEGRATE, PH_CHECKS, PH_TIMESTEP, PH_SMOOTHING, PH_GRAVITY

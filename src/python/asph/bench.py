@@ -106,8 +106,14 @@ def pancake2d(quick: bool = False, repeat: int = 1) -> int:
     """`asph bench --pancake2d`: runs/pancake2d_tilted.nml to a/a_c = 1.5 with SPH and ASPH
     (--quick: 32 x 32, mesh 64): steps, wall seconds and the engine's phase timers, the
     shares of hydro (density + forces + smoothing), neighbour search and PM, and the L1
-    errors against the 1D reference (asph.pancake2d, docs/pancake2d.md)."""
+    errors against the 1D reference (asph.pancake2d, docs/pancake2d.md).  Under
+    `mpirun -np N` the run is shared out over the slabs; the timers are the maximum over
+    ranks and rank 0 prints."""
     from pathlib import Path
+
+    from mpi4py import MPI
+    comm = MPI.COMM_WORLD
+    say = print if comm.Get_rank() == 0 else (lambda *a, **k: None)
 
     from . import pancake2d as pk
     # the scene of the source checkout (or of the current directory, for an installed package)
@@ -119,17 +125,21 @@ def pancake2d(quick: bool = False, repeat: int = 1) -> int:
         raise AsphError("asph bench --pancake2d needs runs/pancake2d_tilted.nml: run it from the repository")
     size = ["zeldovich.n_side=32", "pm.n_mesh=64"] if quick else []
     ref = pk.reference_profile(1.5)
-    print(f"asph bench --pancake2d ({'quick: 32^2, mesh 64' if quick else '64^2 gas + 64^2 DM, mesh 128'}; one rank)")
+    ranks = comm.Get_size()
+    say(f"asph bench --pancake2d ({'quick: 32^2, mesh 64' if quick else '64^2 gas + 64^2 DM, mesh 128'}; "
+        f"{ranks} rank{'s' if ranks > 1 else ''})")
     header = (f"{'method':6} {'steps':>6} {'wall s':>8} {'hydro %':>8} {'neighb %':>8} {'PM %':>6} {'other %':>7} "
               f"{'builds':>6} {'L1 logT':>8} {'L1 logrho':>9} {'shock/h':>7}")
-    print(header)
-    print("-" * len(header))
+    say(header)
+    say("-" * len(header))
     for method, overrides in METHODS.items():
         rows = []
         for _ in range(max(1, repeat)):
             scene = Scene.read(scene_path, size + [o for o in overrides if "switch_time" not in o])
             run = Run(scene)
             result = run.evolve(out=None, progress=False, figure=False)
+            result.wall = comm.allreduce(result.wall, op=MPI.MAX)
+            result.timers = {k: comm.allreduce(v, op=MPI.MAX) for k, v in result.timers.items()}
             e = pk.errors(pk.fold_run(scene, run.sim), ref)
             rows.append((result, e))
             run.close()
@@ -140,7 +150,7 @@ def pancake2d(quick: bool = False, repeat: int = 1) -> int:
         share = {k: 100.0 * v / total for k, v in (("hydro", hydro), ("neighbours", t.get("neighbours", 0)),
                                                     ("pm", t.get("gravity", 0)))}
         other = 100.0 - sum(share.values())
-        print(f"{method:6} {result.steps:6d} {result.wall:8.2f} {share['hydro']:8.1f} {share['neighbours']:8.1f} "
+        say(f"{method:6} {result.steps:6d} {result.wall:8.2f} {share['hydro']:8.1f} {share['neighbours']:8.1f} "
               f"{share['pm']:6.1f} {other:7.1f} {result.pairs['builds']:6d} {e.l1_logT_shocked:8.3f} "
               f"{e.l1_logrho_shocked:9.3f} {e.shock_error_h:7.2f}")
     return 0
