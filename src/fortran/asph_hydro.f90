@@ -31,6 +31,7 @@ module asph_hydro
     logical :: aniso = .false.     !< ASPH kernel (metric) instead of scalar h
     logical :: viscous = .true.    !< any artificial viscosity
     logical :: switched = .false.  !< viscosity only for pairs with a particle's switch on
+    logical :: both_switched = .false.  !< ... only for pairs with both particles' switches on
     logical :: balsara = .false.   !< Balsara shear limiter (needs gas%sigma)
     logical :: gradient = .false.  !< compute gas%sigma, the linearly exact velocity gradient
     logical :: moments = .false.   !< compute psi, the ideal-H second moments
@@ -230,7 +231,13 @@ contains
 
       pi_ij = 0.0_dp
       pair_viscous = opt%viscous
-      if (opt%switched) pair_viscous = gas%visc_on(i) > 0.0_dp .or. gas%visc_on(j) > 0.0_dp
+      if (opt%switched) then    ! Paper I's switch: either particle's (default) or both (§4.1)
+        if (opt%both_switched) then
+          pair_viscous = gas%visc_on(i) > 0.0_dp .and. gas%visc_on(j) > 0.0_dp
+        else
+          pair_viscous = gas%visc_on(i) > 0.0_dp .or. gas%visc_on(j) > 0.0_dp
+        end if
+      end if
       ! the viscosity sees the total relative velocity p_ij + Hdot x_ij (eq. 2.5); the
       ! heating below still uses p_ij, which keeps the energy bookkeeping exact
       vdotx_h = vdotx + opt%hubble*r2

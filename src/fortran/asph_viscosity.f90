@@ -8,7 +8,10 @@
 !> with expansion, else switch_time (10 t_end when switch_time = 0, so that T = t_end at
 !> the defaults: the kernel would invert within the run's duration).  A pair
 !> about to cross within one step also fires it (the safety net of §4.1).  It stays on
-!> for switch_hold further steps.  A pair is viscous if either particle's switch is on.
+!> for switch_hold further steps.  A pair is viscous if either particle's switch is on
+!> (switch_pairs = 'either', the default), or only if both are ('both': Paper I's rule read
+!> literally; no precursor heating ahead of the shock, but a less accurate post-shock state,
+!> docs/pancake2d.md).
 module asph_viscosity
   use asph_kinds, only: dp, msg_len
   use asph_errors, only: ERR_INPUT, raise_error
@@ -26,6 +29,7 @@ module asph_viscosity
     real(dp) :: switch_horizon = 0.1_dp !< shock tracking: T = switch_horizon * t_ref
     real(dp) :: switch_time = 0.0_dp    !< shock tracking without expansion: t_ref (0: 10 t_end)
     integer :: switch_hold = 5          !< shock tracking: steps the switch stays on after firing
+    character(len=8) :: switch_pairs = 'either'  !< shock tracking: a pair is viscous if 'either' or 'both' are on
   end type viscosity_params_t
 
 contains
@@ -37,8 +41,9 @@ contains
     real(dp) :: alpha, beta, eps2, switch_horizon, switch_time
     logical :: balsara
     integer :: switch_hold, ios
+    character(len=8) :: switch_pairs
     character(len=msg_len) :: iom
-    namelist /viscosity/ alpha, beta, eps2, balsara, switch_horizon, switch_time, switch_hold
+    namelist /viscosity/ alpha, beta, eps2, balsara, switch_horizon, switch_time, switch_hold, switch_pairs
     alpha = p%alpha
     beta = p%beta
     eps2 = p%eps2
@@ -46,6 +51,7 @@ contains
     switch_horizon = p%switch_horizon
     switch_time = p%switch_time
     switch_hold = p%switch_hold
+    switch_pairs = p%switch_pairs
     ierr = 0
     rewind(unit)
     read(unit, nml=viscosity, iostat=ios, iomsg=iom)
@@ -62,7 +68,11 @@ contains
                        'switch_hold >= 0', ierr)
       return
     end if
-    p = viscosity_params_t(alpha, beta, eps2, balsara, switch_horizon, switch_time, switch_hold)
+    if (switch_pairs /= 'either' .and. switch_pairs /= 'both') then
+      call raise_error(ERR_INPUT, 'scene group &viscosity: switch_pairs must be ''either'' or ''both''', ierr)
+      return
+    end if
+    p = viscosity_params_t(alpha, beta, eps2, balsara, switch_horizon, switch_time, switch_hold, switch_pairs)
   end subroutine read_viscosity_nml
 
   subroutine write_viscosity_nml(unit, p)
@@ -71,7 +81,8 @@ contains
     real(dp) :: alpha, beta, eps2, switch_horizon, switch_time
     logical :: balsara
     integer :: switch_hold
-    namelist /viscosity/ alpha, beta, eps2, balsara, switch_horizon, switch_time, switch_hold
+    character(len=8) :: switch_pairs
+    namelist /viscosity/ alpha, beta, eps2, balsara, switch_horizon, switch_time, switch_hold, switch_pairs
     alpha = p%alpha
     beta = p%beta
     eps2 = p%eps2
@@ -79,6 +90,7 @@ contains
     switch_horizon = p%switch_horizon
     switch_time = p%switch_time
     switch_hold = p%switch_hold
+    switch_pairs = p%switch_pairs
     write(unit, nml=viscosity)
   end subroutine write_viscosity_nml
 

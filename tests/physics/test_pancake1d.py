@@ -70,6 +70,19 @@ def test_asph_beats_sph_at_the_same_particle_number(reference: Profile, n: int) 
     assert asph.l1_logrho_shocked < 0.5 * sph.l1_logrho_shocked
 
 
+def test_viscosity_of_both_switches_removes_the_thermal_precursor(reference: Profile) -> None:
+    # Paper I's rule read literally (viscous only where both kernels are about to invert):
+    # nothing ahead of the shock is heated beyond 2 h, where the default rule (either switch)
+    # leaves one particle per side between 2 h and 3 h; measured at N = 128: L1(log T) 0.039,
+    # L1(log rho) 0.047, shock 0.45 h out (default: 0.044, 0.039, 1.0 h)
+    either = errors(*run("asph", 128), reference)
+    both = errors(*run("asph", 128, extra=("viscosity.switch_pairs='both'",)), reference)
+    assert either.preheated > 0
+    assert both.preheated == 0
+    assert both.l1_logT_shocked < 0.05 and both.l1_logrho_shocked < 0.06
+    assert abs(both.shock_error_h) < 0.75
+
+
 def cold_but_preheated(gas) -> int:
     # unshocked gas (T_code < 1e-5) whose entropy u / (rho/rho_bar)^(2/3) rose above twice
     # its initial u~_0 = 1e-8: the preheating Paper I shows in SPH (PHYSICS.md §8.4)
