@@ -31,7 +31,7 @@ module asph_hydro
     logical :: aniso = .false.     !< ASPH kernel (metric) instead of scalar h
     logical :: viscous = .true.    !< any artificial viscosity
     logical :: switched = .false.  !< viscosity only for pairs with a particle's switch on
-    logical :: both_switched = .false.  !< ... only for pairs with both particles' switches on
+    logical :: heat_switched = .false.  !< a pair's viscous heat to the switched-on particle(s) only
     logical :: balsara = .false.   !< Balsara shear limiter (needs gas%sigma)
     logical :: gradient = .false.  !< compute gas%sigma, the linearly exact velocity gradient
     logical :: moments = .false.   !< compute psi, the ideal-H second moments
@@ -172,7 +172,7 @@ contains
     integer :: k, i, j, a, b, ndim, nall
     real(dp) :: dx(max_dim), dv(max_dim), gw(max_dim), eta_i(max_dim), eta_j(max_dim), binv(max_dim, max_dim)
     real(dp) :: mx_i(max_dim), mx_j(max_dim), dvh(max_dim), vdotx_h, xg, vg
-    real(dp) :: r2, wi, wj, g, vdotx, vdotg, q2i, q2j, mu_s, pi_ij, mu, fi, fj, common, vi, vj
+    real(dp) :: r2, wi, wj, g, vdotx, vdotg, q2i, q2j, mu_s, pi_ij, mu, fi, fj, common, vi, vj, share
     real(dp), allocatable :: norm_h(:), inv_h2(:), p_rho2(:), bmat(:, :, :), cmat(:, :, :), limiter(:)
     logical :: ok, pair_viscous
 
@@ -231,13 +231,7 @@ contains
 
       pi_ij = 0.0_dp
       pair_viscous = opt%viscous
-      if (opt%switched) then    ! Paper I's switch: either particle's (default) or both (§4.1)
-        if (opt%both_switched) then
-          pair_viscous = gas%visc_on(i) > 0.0_dp .and. gas%visc_on(j) > 0.0_dp
-        else
-          pair_viscous = gas%visc_on(i) > 0.0_dp .or. gas%visc_on(j) > 0.0_dp
-        end if
-      end if
+      if (opt%switched) pair_viscous = gas%visc_on(i) > 0.0_dp .or. gas%visc_on(j) > 0.0_dp
       ! the viscosity sees the total relative velocity p_ij + Hdot x_ij (eq. 2.5); the
       ! heating below still uses p_ij, which keeps the energy bookkeeping exact
       vdotx_h = vdotx + opt%hubble*r2
@@ -269,8 +263,10 @@ contains
         gas%acc(a, j) = gas%acc(a, j) + gas%m(i)*common*gw(a)
         vdotg = vdotg + dv(a)*gw(a)              ! v_ij . grad_i W_ij, symmetric in i <-> j
       end do
-      fi = p_rho2(i) + 0.5_dp*pi_ij
-      fj = p_rho2(j) + 0.5_dp*pi_ij
+      share = 0.5_dp      ! i's part of the pair's viscous heat (PHYSICS.md §4.1, asph_viscosity)
+      if (opt%heat_switched .and. pi_ij > 0.0_dp) share = gas%visc_on(i)/(gas%visc_on(i) + gas%visc_on(j))
+      fi = p_rho2(i) + share*pi_ij
+      fj = p_rho2(j) + (1.0_dp - share)*pi_ij
       gas%dudt(i) = gas%dudt(i) + gas%m(j)*fi*vdotg
       gas%dudt(j) = gas%dudt(j) + gas%m(i)*fj*vdotg
       gas%divv(i) = gas%divv(i) - gas%m(j)*vdotg

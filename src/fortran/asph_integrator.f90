@@ -478,7 +478,7 @@ contains
     opt%aniso = aniso(s)
     opt%viscous = s%cfg%phys%viscosity /= 'none'
     opt%switched = switched(s)
-    opt%both_switched = s%cfg%visc%switch_pairs == 'both'
+    opt%heat_switched = opt%switched .and. s%cfg%visc%heating == 'switched'
     opt%balsara = s%cfg%visc%balsara .and. opt%viscous
     opt%gradient = needs_gradient(s)
     opt%moments = allocated(s%gas%psi)

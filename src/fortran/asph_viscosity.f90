@@ -8,10 +8,11 @@
 !> with expansion, else switch_time (10 t_end when switch_time = 0, so that T = t_end at
 !> the defaults: the kernel would invert within the run's duration).  A pair
 !> about to cross within one step also fires it (the safety net of §4.1).  It stays on
-!> for switch_hold further steps.  A pair is viscous if either particle's switch is on
-!> (switch_pairs = 'either', the default), or only if both are ('both': Paper I's rule read
-!> literally; no precursor heating ahead of the shock, but a less accurate post-shock state,
-!> docs/pancake2d.md).
+!> for switch_hold further steps.  A pair is viscous if either particle's switch is on.
+!> Its viscous heat goes to the particles whose switch is on (heating = 'switched', the
+!> default: a pre-shock particle next to a shocked one is decelerated but not heated, which
+!> removes the thermal precursor ahead of the shock), or half to each ('shared', the
+!> symmetric SPH form).  Momentum is untouched and total energy is conserved either way.
 module asph_viscosity
   use asph_kinds, only: dp, msg_len
   use asph_errors, only: ERR_INPUT, raise_error
@@ -29,7 +30,7 @@ module asph_viscosity
     real(dp) :: switch_horizon = 0.1_dp !< shock tracking: T = switch_horizon * t_ref
     real(dp) :: switch_time = 0.0_dp    !< shock tracking without expansion: t_ref (0: 10 t_end)
     integer :: switch_hold = 5          !< shock tracking: steps the switch stays on after firing
-    character(len=8) :: switch_pairs = 'either'  !< shock tracking: a pair is viscous if 'either' or 'both' are on
+    character(len=8) :: heating = 'switched'  !< shock tracking: a pair's viscous heat to 'switched' or 'shared'
   end type viscosity_params_t
 
 contains
@@ -41,9 +42,9 @@ contains
     real(dp) :: alpha, beta, eps2, switch_horizon, switch_time
     logical :: balsara
     integer :: switch_hold, ios
-    character(len=8) :: switch_pairs
+    character(len=8) :: heating
     character(len=msg_len) :: iom
-    namelist /viscosity/ alpha, beta, eps2, balsara, switch_horizon, switch_time, switch_hold, switch_pairs
+    namelist /viscosity/ alpha, beta, eps2, balsara, switch_horizon, switch_time, switch_hold, heating
     alpha = p%alpha
     beta = p%beta
     eps2 = p%eps2
@@ -51,7 +52,7 @@ contains
     switch_horizon = p%switch_horizon
     switch_time = p%switch_time
     switch_hold = p%switch_hold
-    switch_pairs = p%switch_pairs
+    heating = p%heating
     ierr = 0
     rewind(unit)
     read(unit, nml=viscosity, iostat=ios, iomsg=iom)
@@ -68,11 +69,11 @@ contains
                        'switch_hold >= 0', ierr)
       return
     end if
-    if (switch_pairs /= 'either' .and. switch_pairs /= 'both') then
-      call raise_error(ERR_INPUT, 'scene group &viscosity: switch_pairs must be ''either'' or ''both''', ierr)
+    if (heating /= 'switched' .and. heating /= 'shared') then
+      call raise_error(ERR_INPUT, 'scene group &viscosity: heating must be ''switched'' or ''shared''', ierr)
       return
     end if
-    p = viscosity_params_t(alpha, beta, eps2, balsara, switch_horizon, switch_time, switch_hold, switch_pairs)
+    p = viscosity_params_t(alpha, beta, eps2, balsara, switch_horizon, switch_time, switch_hold, heating)
   end subroutine read_viscosity_nml
 
   subroutine write_viscosity_nml(unit, p)
@@ -81,8 +82,8 @@ contains
     real(dp) :: alpha, beta, eps2, switch_horizon, switch_time
     logical :: balsara
     integer :: switch_hold
-    character(len=8) :: switch_pairs
-    namelist /viscosity/ alpha, beta, eps2, balsara, switch_horizon, switch_time, switch_hold, switch_pairs
+    character(len=8) :: heating
+    namelist /viscosity/ alpha, beta, eps2, balsara, switch_horizon, switch_time, switch_hold, heating
     alpha = p%alpha
     beta = p%beta
     eps2 = p%eps2
@@ -90,7 +91,7 @@ contains
     switch_horizon = p%switch_horizon
     switch_time = p%switch_time
     switch_hold = p%switch_hold
-    switch_pairs = p%switch_pairs
+    heating = p%heating
     write(unit, nml=viscosity)
   end subroutine write_viscosity_nml
 

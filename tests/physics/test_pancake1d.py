@@ -43,7 +43,7 @@ def errors(scene, gas, ref, beyond_h: float = 2.0):
 def test_asph_matches_the_reference_at_128(reference: Profile) -> None:
     scene, gas = run("asph", 128)
     e = errors(scene, gas, reference, beyond_h=3.0)
-    # measured: L1(log T) 0.045, L1(log rho) 0.041 in the shocked region (a factor 1.1 and
+    # measured: L1(log T) 0.043, L1(log rho) 0.039 in the shocked region (a factor 1.1 and
     # 1.1 on average); SPH at the same N gives 0.103 and 0.136
     assert e.l1_logT_shocked < 0.06
     assert e.l1_logrho_shocked < 0.055
@@ -51,9 +51,9 @@ def test_asph_matches_the_reference_at_128(reference: Profile) -> None:
     # inside (the smoothed shock sits about one h out at every N; it converges: 0.0261,
     # 0.0229, 0.0213, 0.0205 for N = 64 ... 512)
     assert abs(e.shock_error_h) < 1.25
-    # no preheating beyond 3 h of the shock (between 2 h and 3 h the smoothed shock's
-    # thermal precursor leaves one particle per side above 1.1x its adiabat, with SPH too)
-    assert e.preheated == 0
+    # no preheating beyond 2 h of the shock (no unshocked particle above 1.1x its adiabat;
+    # the next test shows the precursor that the shared heating of viscous pairs leaves)
+    assert errors(scene, gas, reference, beyond_h=2.0).preheated == 0
     # and the cold infall far from the shock is on the reference's adiabat
     far = np.abs(gas.x[:, 0] - 0.5) > 0.1
     t_ad = (2.0 / 3.0) * 1e-8 * (gas.rho[far] / 0.5) ** (2.0 / 3.0)
@@ -64,23 +64,24 @@ def test_asph_matches_the_reference_at_128(reference: Profile) -> None:
 def test_asph_beats_sph_at_the_same_particle_number(reference: Profile, n: int) -> None:
     asph = errors(*run("asph", n), reference)
     sph = errors(*run("sph", n), reference)
-    # measured (N = 64, 128): ASPH 0.047, 0.044 against SPH 0.182, 0.103 in L1(log T), and
-    # 0.063, 0.039 against 0.268, 0.136 in L1(log rho), shocked region
+    # measured (N = 64, 128): ASPH 0.085, 0.043 against SPH 0.182, 0.103 in L1(log T), and
+    # 0.075, 0.039 against 0.268, 0.136 in L1(log rho), shocked region
     assert asph.l1_logT_shocked < 0.5 * sph.l1_logT_shocked
     assert asph.l1_logrho_shocked < 0.5 * sph.l1_logrho_shocked
 
 
-def test_viscosity_of_both_switches_removes_the_thermal_precursor(reference: Profile) -> None:
-    # Paper I's rule read literally (viscous only where both kernels are about to invert):
-    # nothing ahead of the shock is heated beyond 2 h, where the default rule (either switch)
-    # leaves one particle per side between 2 h and 3 h; measured at N = 128: L1(log T) 0.039,
-    # L1(log rho) 0.047, shock 0.45 h out (default: 0.044, 0.039, 1.0 h)
-    either = errors(*run("asph", 128), reference)
-    both = errors(*run("asph", 128, extra=("viscosity.switch_pairs='both'",)), reference)
-    assert either.preheated > 0
-    assert both.preheated == 0
-    assert both.l1_logT_shocked < 0.05 and both.l1_logrho_shocked < 0.06
-    assert abs(both.shock_error_h) < 0.75
+def test_switched_heating_removes_the_thermal_precursor(reference: Profile) -> None:
+    # with shock tracking a viscous pair's heat goes to the particle(s) whose switch is on
+    # (&viscosity heating = 'switched', the default): nothing ahead of the shock is heated
+    # above 1.1x its adiabat beyond 2 h, where the symmetric split ('shared') leaves one
+    # particle per side between 2 h and 3 h.  Measured at N = 128: L1(log T) 0.043 / 0.045,
+    # L1(log rho) 0.039 / 0.041, shock 0.99 h out with both.
+    switched = errors(*run("asph", 128), reference)
+    shared = errors(*run("asph", 128, extra=("viscosity.heating='shared'",)), reference)
+    assert shared.preheated > 0
+    assert switched.preheated == 0
+    assert switched.l1_logT_shocked <= 1.05 * shared.l1_logT_shocked
+    assert switched.l1_logrho_shocked <= 1.05 * shared.l1_logrho_shocked
 
 
 def cold_but_preheated(gas) -> int:
@@ -91,8 +92,9 @@ def cold_but_preheated(gas) -> int:
 
 
 def test_shock_tracking_removes_the_preheating_of_viscosity_everywhere() -> None:
-    # just after the caustic (a/a_c = 1.1), N = 512: measured 4 cold-but-preheated
-    # particles with shock tracking, 12 with ASPH's viscosity always on, 16 with SPH
+    # just after the caustic (a/a_c = 1.1), N = 512: measured 2 cold-but-preheated
+    # particles with shock tracking (4 with heating = 'shared'), 12 with ASPH's viscosity
+    # always on, 16 with SPH
     switched = cold_but_preheated(run("asph", 512, 1.1)[1])
     always = cold_but_preheated(run("asph", 512, 1.1, ("physics.viscosity='monaghan'",))[1])
     sph = cold_but_preheated(run("sph", 512, 1.1)[1])

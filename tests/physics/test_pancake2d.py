@@ -167,22 +167,24 @@ def test_tensors_follow_the_collapse_at_26_degrees() -> None:
 # ----------------------------------------------------------------------------- after the caustic
 def test_profile_along_the_normal_against_the_1d_reference(tilted: Evolved) -> None:
     e = pk.errors(tilted.final, REF)
-    # measured 0.148 (T) and 0.160 (rho) in Lagrangian coordinate over the shocked gas
+    # measured 0.180 (T) and 0.122 (rho) in Lagrangian coordinate over the shocked gas
     # outside |s| < 1e-3 lambda_p.  The 1D code at the same resolution per wavelength
     # (N = 45 or 64 sheets, runs/pancake1d.nml) gives 0.067/0.076: on the 45-degree lattice
     # alternate rows of shocked gas differ in entropy by up to 2.4x (docs/pancake2d.md),
     # which doubles the particle-level L1; the aligned scene (below) has 0.061/0.093
     assert e.shocked > 1000
-    assert e.l1_logT_shocked < 0.17
-    assert e.l1_logrho_shocked < 0.18
+    # (with the symmetric split of viscous heat, heating = 'shared': 0.151 / 0.143, and the
+    # thermal precursor of test_no_preheating_ahead_of_the_shock)
+    assert e.l1_logT_shocked < 0.2
+    assert e.l1_logrho_shocked < 0.14
     # SPH (h ∝ rho^-1/2, viscosity always on) is worse in both (measured 0.192, 0.191)
     # -- see test_sph_is_worse
 
 
 def test_sph_is_worse(tilted: Evolved, tilted_sph: Evolved) -> None:
     asph, sph = pk.errors(tilted.final, REF), pk.errors(tilted_sph.final, REF)
-    assert sph.l1_logT_shocked > 1.15 * asph.l1_logT_shocked      # measured 0.192 vs 0.148
-    assert sph.l1_logrho_shocked > 1.1 * asph.l1_logrho_shocked   # 0.191 vs 0.160
+    assert sph.l1_logT_shocked > 1.04 * asph.l1_logT_shocked      # measured 0.192 vs 0.180
+    assert sph.l1_logrho_shocked > 1.4 * asph.l1_logrho_shocked   # 0.191 vs 0.122
 
 
 def test_shock_position_within_one_smoothing_length(tilted: Evolved) -> None:
@@ -195,14 +197,14 @@ def test_shock_position_within_one_smoothing_length(tilted: Evolved) -> None:
 
 def test_no_preheating_ahead_of_the_shock(tilted: Evolved, tilted_sph: Evolved) -> None:
     e = pk.errors(tilted.final, REF)
-    # Unshocked gas against its adiabat (the reference at its q).  What holds: beyond 2.5
-    # h_n of the shock every particle is within 10 % (measured: the last one above 1.1
-    # sits 2.32 h_n ahead); between 2 and 2.5 h_n two rows (128 particles) are up to 1.36x
-    # (the smoothed shock's thermal precursor, 2-4 h in 1D too).
+    # Unshocked gas against its adiabat (the reference at its q): beyond 2 h_n of the shock
+    # every particle is within 10 % (measured: at most 1.007x; the last one above 1.1x sits
+    # 1.09 h_n ahead).  With heating = 'shared' two rows between 2 and 2.5 h_n reach 1.39x:
+    # entropy from pairs of a pre-shock and a shocked particle (docs/pancake2d.md).
     assert e.preshock > 1000
-    assert e.precursor_h < 2.5
-    assert e.preheat_max < 1.5
-    assert e.preheated <= 2 * 64
+    assert e.preheated == 0
+    assert e.preheat_max < 1.1
+    assert e.precursor_h < 2.0
     # control: SPH with viscosity everywhere preheats the same gas up to 6.6x
     s = pk.errors(tilted_sph.final, REF)
     assert s.preheat_max > 3.0

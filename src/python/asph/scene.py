@@ -90,9 +90,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "switch_time": Key("float", 0.0, "shock tracking without expansion: t_ref (0: 10 t_end, so that the "
                            "horizon is the run's duration at the default switch_horizon)"),
         "switch_hold": Key("int", 5, "shock tracking: steps the switch stays on after it last fired"),
-        "switch_pairs": Key("str", "either", "shock tracking: a pair is viscous when 'either' particle's switch "
-                            "is on, or only when 'both' are (no heating ahead of the shock, a less accurate "
-                            "post-shock state: docs/pancake2d.md)", choices=("either", "both")),
+        "heating": Key("str", "switched", "shock tracking: a viscous pair's heat goes to the particle(s) whose "
+                       "switch is on ('switched': no heating ahead of the shock), or half to each ('shared')",
+                       choices=("switched", "shared")),
     },
     "neighbours": {
         "skin": Key("float", 0.2, "pair lists are built with radius 3h (1 + skin) and reused while still complete"),
