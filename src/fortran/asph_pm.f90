@@ -425,9 +425,11 @@ contains
       nd = pm%ndim
       call route_out(pm, x, m)
       nr = pm%rt_nrecv
-      call deposit(pm, pm%rt_rbuf(1:nd, 1:nr), pm%rt_rbuf(nv, 1:nr))
+      call deposit(pm, x, m)             ! this rank's planes of its own particles: no copy
+      call deposit(pm, pm%rt_rbuf(1:nd, 1:nr), pm%rt_rbuf(nv, 1:nr), keep=.true.)
       call solve(pm)
       call ensure_buffer(pm%rt_vbuf, nv, nr)
+      call interpolate(pm, x, acc, pot)  ! partial sums of this rank's planes, in place
       call interpolate(pm, pm%rt_rbuf(1:nd, 1:nr), pm%rt_vbuf(1:nd, 1:nr), pm%rt_vbuf(nv, 1:nr))
       call route_back(pm, acc, pot)
     else
@@ -450,7 +452,8 @@ contains
       nd = pm%ndim
       call route_out(pm, x, m)
       nr = pm%rt_nrecv
-      call deposit(pm, pm%rt_rbuf(1:nd, 1:nr), pm%rt_rbuf(nd + 1, 1:nr))
+      call deposit(pm, x, m)
+      call deposit(pm, pm%rt_rbuf(1:nd, 1:nr), pm%rt_rbuf(nd + 1, 1:nr), keep=.true.)
     else
       call deposit(pm, x, m)
       if (pm%nranks > 1) call sum_density(pm)
@@ -646,14 +649,20 @@ contains
   end subroutine block_cells
 
   !> CIC density rho~ = sum m w / Delta^ndim into this rank's planes (axis 3; all in 1D).
-  subroutine deposit(pm, x, m)
+  !> keep: add to the mesh instead of starting from zero.
+  subroutine deposit(pm, x, m, keep)
     type(pm_t), intent(inout) :: pm
     real(dp), intent(in) :: x(:, :), m(:)
+    logical, intent(in), optional :: keep
     integer :: p, p0, q, nb, ic(blk, 3), i0, i1, j0, j1, k0, k1, kl0, kl1, n
     real(dp) :: fc(blk, 3), fx, fy, fz, gx, gy, gz, wm, inv_vol, t0
     t0 = MPI_Wtime()
     pm%density_valid = .false.
-    pm%r = 0.0_dp
+    if (.not. present(keep)) then
+      pm%r = 0.0_dp
+    else if (.not. keep) then
+      pm%r = 0.0_dp
+    end if
     n = pm%n
     inv_vol = pm%inv_delta**pm%ndim
     associate (r => pm%r)
@@ -1010,18 +1019,19 @@ contains
     type(pm_t), intent(inout) :: pm
     real(dp), intent(in) :: x(:, :), m(:)
     integer, allocatable :: pos(:)
-    integer :: p, q, o, k0, k1, nv, nd, e, nsend, nrecv, np, me, slot, nself
+    integer :: p, q, o, k0, k1, nv, nd, e, nsend, nrecv, np, me
     real(dp) :: f, t0
     t0 = MPI_Wtime()
     nd = pm%ndim
     nv = nd + 1
     np = size(m)
+    me = pm%rank
     if (.not. allocated(pm%rt_scnt)) allocate(pm%rt_scnt(0:pm%nranks - 1), pm%rt_rcnt(0:pm%nranks - 1), &
                                               pm%rt_sdsp(0:pm%nranks - 1), pm%rt_rdsp(0:pm%nranks - 1))
     if (allocated(pm%rt_dest)) then
       if (size(pm%rt_dest, 2) < np) deallocate(pm%rt_dest)
     end if
-    if (.not. allocated(pm%rt_dest)) allocate(pm%rt_dest(2, np))
+    if (.not. allocated(pm%rt_dest)) allocate(pm%rt_dest(2, grown(np)))
     allocate(pos(0:pm%nranks - 1))
     associate (scnt => pm%rt_scnt, rcnt => pm%rt_rcnt, sdsp => pm%rt_sdsp, rdsp => pm%rt_rdsp, &
                dest => pm%rt_dest)
@@ -1033,7 +1043,9 @@ contains
         dest(1, p) = pm%owner(k0)
         dest(2, p) = pm%owner(k1)
         if (dest(2, p) == dest(1, p)) dest(2, p) = -1
-        scnt(dest(1, p)) = scnt(dest(1, p)) + 1
+        if (dest(1, p) == me) dest(1, p) = -1      ! handled in place by deposit/interpolate
+        if (dest(2, p) == me) dest(2, p) = -1
+        if (dest(1, p) >= 0) scnt(dest(1, p)) = scnt(dest(1, p)) + 1
         if (dest(2, p) >= 0) scnt(dest(2, p)) = scnt(dest(2, p)) + 1
       end do
       sdsp(0) = 0
@@ -1053,32 +1065,21 @@ contains
       if (.not. allocated(pm%rt_sidx)) allocate(pm%rt_sidx(grown(nsend)))
       call ensure_buffer(pm%rt_sbuf, nv, nsend)
       call ensure_buffer(pm%rt_rbuf, nv, nrecv)
-      ! particles staying on this rank go straight to their receive slots (no MPI copy)
-      me = pm%rank
-      pos = sdsp
-      do p = 1, np
-        do q = 1, 2
-          o = dest(q, p)
-          if (o < 0) cycle
-          pos(o) = pos(o) + 1
-          pm%rt_sidx(pos(o)) = p
-          if (o == me) then
-            slot = rdsp(me) + pos(o) - sdsp(me)
-            pm%rt_rbuf(1:nd, slot) = x(:, p)
-            pm%rt_rbuf(nv, slot) = m(p)
-          else
+      if (nsend > 0) then
+        pos = sdsp
+        do p = 1, np
+          do q = 1, 2
+            o = dest(q, p)
+            if (o < 0) cycle
+            pos(o) = pos(o) + 1
+            pm%rt_sidx(pos(o)) = p
             pm%rt_sbuf(1:nd, pos(o)) = x(:, p)
             pm%rt_sbuf(nv, pos(o)) = m(p)
-          end if
+          end do
         end do
-      end do
-      nself = scnt(me)
-      scnt(me) = 0
-      rcnt(me) = 0
+      end if
       call MPI_Alltoallv(pm%rt_sbuf, nv*scnt, nv*sdsp, MPI_DOUBLE_PRECISION, &
                          pm%rt_rbuf, nv*rcnt, nv*rdsp, MPI_DOUBLE_PRECISION, pm%comm, e)
-      scnt(me) = nself
-      rcnt(me) = nself
     end associate
     pm%rt_nsend = nsend
     pm%rt_nrecv = nrecv
@@ -1086,39 +1087,24 @@ contains
   end subroutine route_out
 
   !> Return the owners' partial (acc, pot) in rt_vbuf to the holders (into rt_sbuf, free
-  !> by now) and add them up.
+  !> by now) and add them to this rank's own partial sums (already in acc, pot).  Two
+  !> partial sums of one particle (its cloud straddles two slabs) are added to the
+  !> holder's zero or to each other: the result is the serial v0 + v1 bit for bit.
   subroutine route_back(pm, acc, pot)
     type(pm_t), intent(inout) :: pm
-    real(dp), intent(out) :: acc(:, :)
-    real(dp), intent(out), optional :: pot(:)
-    integer :: q, p, nv, nd, e, me, nself, lo, hi, off
+    real(dp), intent(inout) :: acc(:, :)
+    real(dp), intent(inout), optional :: pot(:)
+    integer :: q, p, nv, nd, e
     real(dp) :: t0
     t0 = MPI_Wtime()
     nd = pm%ndim
     nv = nd + 1
-    me = pm%rank
-    nself = pm%rt_scnt(me)
-    pm%rt_scnt(me) = 0
-    pm%rt_rcnt(me) = 0
     call MPI_Alltoallv(pm%rt_vbuf, nv*pm%rt_rcnt, nv*pm%rt_rdsp, MPI_DOUBLE_PRECISION, &
                        pm%rt_sbuf, nv*pm%rt_scnt, nv*pm%rt_sdsp, MPI_DOUBLE_PRECISION, pm%comm, e)
-    pm%rt_scnt(me) = nself
-    pm%rt_rcnt(me) = nself
-    ! this rank's own slots are read where the interpolation left them
-    lo = pm%rt_sdsp(me) + 1
-    hi = pm%rt_sdsp(me) + nself
-    off = pm%rt_rdsp(me) - pm%rt_sdsp(me)
-    acc = 0.0_dp
-    if (present(pot)) pot = 0.0_dp
     do q = 1, pm%rt_nsend
       p = pm%rt_sidx(q)
-      if (q >= lo .and. q <= hi) then
-        acc(:, p) = acc(:, p) + pm%rt_vbuf(1:nd, q + off)
-        if (present(pot)) pot(p) = pot(p) + pm%rt_vbuf(nv, q + off)
-      else
-        acc(:, p) = acc(:, p) + pm%rt_sbuf(1:nd, q)
-        if (present(pot)) pot(p) = pot(p) + pm%rt_sbuf(nv, q)
-      end if
+      acc(:, p) = acc(:, p) + pm%rt_sbuf(1:nd, q)
+      if (present(pot)) pot(p) = pot(p) + pm%rt_sbuf(nv, q)
     end do
     pm%seconds(PM_PH_COMM) = pm%seconds(PM_PH_COMM) + (MPI_Wtime() - t0)
   end subroutine route_back
