@@ -956,6 +956,88 @@ contains
           end do
         end do
       case default
+        if (want_pot) then
+          call interp_3d_pot(pm, x, acc, pot)
+        else
+          call interp_3d(pm, x, acc)
+        end if
+      end select
+    end associate
+    pm%seconds(PM_PH_INTERP) = pm%seconds(PM_PH_INTERP) + (MPI_Wtime() - t0)
+  end subroutine interpolate
+
+  !> 3D CIC interpolation of the acceleration mesh (no potential): plane by plane partial
+  !> sums (see interpolate), written out as scalars so the compiler keeps them in registers.
+  subroutine interp_3d(pm, x, acc)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: x(:, :)
+    real(dp), intent(out) :: acc(:, :)
+    integer :: p, p0, q, nb, ic(blk, 3), i0, i1, j0, j1, k0, k1, kl0, kl1, n, nloc
+    real(dp) :: fc(blk, 3), fx, fy, fz, gx, gy, w00, w10, w01, w11, ax, ay, az, bx, by, bz
+    n = pm%n
+    nloc = pm%nloc
+    associate (a => pm%accm)
+      do p0 = 1, size(x, 2), blk
+        nb = min(blk, size(x, 2) - p0 + 1)
+        call block_cells(pm, x, p0, nb, ic, fc)
+        do q = 1, nb
+          p = p0 + q - 1
+          i0 = ic(q, 1) + 1
+          j0 = ic(q, 2) + 1
+          k0 = ic(q, 3)
+          fx = fc(q, 1)
+          fy = fc(q, 2)
+          fz = fc(q, 3)
+          i1 = i0 + 1
+          if (i1 > n) i1 = 1
+          j1 = j0 + 1
+          if (j1 > n) j1 = 1
+          k1 = k0 + 1
+          if (k1 == n) k1 = 0
+          kl0 = k0 - pm%start + 1
+          kl1 = k1 - pm%start + 1
+          gx = 1.0_dp - fx
+          gy = 1.0_dp - fy
+          ax = 0.0_dp; ay = 0.0_dp; az = 0.0_dp
+          bx = 0.0_dp; by = 0.0_dp; bz = 0.0_dp
+          if (kl0 >= 1 .and. kl0 <= nloc) then
+            w00 = gx*gy*(1.0_dp - fz)
+            w10 = fx*gy*(1.0_dp - fz)
+            w01 = gx*fy*(1.0_dp - fz)
+            w11 = fx*fy*(1.0_dp - fz)
+            ax = w00*a(1, i0, j0, kl0) + w10*a(1, i1, j0, kl0) + w01*a(1, i0, j1, kl0) + w11*a(1, i1, j1, kl0)
+            ay = w00*a(2, i0, j0, kl0) + w10*a(2, i1, j0, kl0) + w01*a(2, i0, j1, kl0) + w11*a(2, i1, j1, kl0)
+            az = w00*a(3, i0, j0, kl0) + w10*a(3, i1, j0, kl0) + w01*a(3, i0, j1, kl0) + w11*a(3, i1, j1, kl0)
+          end if
+          if (kl1 >= 1 .and. kl1 <= nloc) then
+            w00 = gx*gy*fz
+            w10 = fx*gy*fz
+            w01 = gx*fy*fz
+            w11 = fx*fy*fz
+            bx = w00*a(1, i0, j0, kl1) + w10*a(1, i1, j0, kl1) + w01*a(1, i0, j1, kl1) + w11*a(1, i1, j1, kl1)
+            by = w00*a(2, i0, j0, kl1) + w10*a(2, i1, j0, kl1) + w01*a(2, i0, j1, kl1) + w11*a(2, i1, j1, kl1)
+            bz = w00*a(3, i0, j0, kl1) + w10*a(3, i1, j0, kl1) + w01*a(3, i0, j1, kl1) + w11*a(3, i1, j1, kl1)
+          end if
+          acc(1, p) = ax + bx
+          acc(2, p) = ay + by
+          acc(3, p) = az + bz
+        end do
+      end do
+    end associate
+  end subroutine interp_3d
+
+  !> 3D CIC interpolation of the acceleration and the potential.
+  subroutine interp_3d_pot(pm, x, acc, pot)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: x(:, :)
+    real(dp), intent(out) :: acc(:, :), pot(:)
+    integer :: p, p0, q, nb, ic(blk, 3), i0, i1, j0, j1, k0, k1, kl0, kl1, n, nloc
+    real(dp) :: fc(blk, 3), fx, fy, fz, gx, gy, gz, w00, w10, w01, w11
+    real(dp) :: v0(4), v1(4)
+    logical, parameter :: want_pot = .true.
+    n = pm%n
+    nloc = pm%nloc
+    associate (a => pm%accm, phi => pm%phi)
         do p0 = 1, size(x, 2), blk
           nb = min(blk, size(x, 2) - p0 + 1)
           call block_cells(pm, x, p0, nb, ic, fc)
@@ -1006,10 +1088,8 @@ contains
             if (want_pot) pot(p) = v0(4) + v1(4)
           end do
         end do
-      end select
     end associate
-    pm%seconds(PM_PH_INTERP) = pm%seconds(PM_PH_INTERP) + (MPI_Wtime() - t0)
-  end subroutine interpolate
+  end subroutine interp_3d_pot
 
   !> Send each particle (x, m) to the owner(s) of the slab planes its CIC cloud touches.
   !> On return (pm%rt_*): particles per rank sent and received, the local particle of each
