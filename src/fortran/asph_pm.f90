@@ -83,6 +83,7 @@ module asph_pm
     real(dp), allocatable :: phi(:, :, :)      !< potential (n, nax2, 1-ng:nloc+ng)
     real(dp), allocatable :: accm(:, :, :, :)  !< (ndim, n, nax2, nloc): -grad phi on the mesh
     real(dp), allocatable :: s2(:)             !< sin^2(pi j/n), j = 0..n-1
+    real(dp), allocatable :: green(:, :, :)    !< influence = 'optimal': G_k (incl. 1/N^ndim), (n/2+1, nax2, nloc)
     integer, allocatable :: ip1(:), im1(:), ip2(:), im2(:)   !< periodic neighbours, 1-based
     ! ghost-plane exchange of the potential along axis 3 (precomputed in pm_create)
     integer, allocatable :: gs_cnt(:), gs_dsp(:), gr_cnt(:), gr_dsp(:)  !< in doubles, (0:nranks-1)
@@ -176,16 +177,21 @@ contains
   end subroutine pm_time_transforms
 
   !> Set up the mesh, the FFTW plans and the slab layout.  Collective over dom%comm.
-  !> gradient_order: 4 (default) or 2.
-  subroutine pm_create(pm, ndim, n_mesh, box_size, dom, ierr, gradient_order)
+  !> gradient_order: 4 (default) or 2.  influence: 'discrete' (default, -1/K^2) or
+  !> 'optimal' (Hockney & Eastwood's optimal influence function for CIC and this gradient,
+  !> reference force of Gaussian clouds of width reference_sigma cells, default 0.5; an
+  !> experiment, not a scene key: see docs/pm-gravity.md for why it is not the default).
+  subroutine pm_create(pm, ndim, n_mesh, box_size, dom, ierr, gradient_order, influence, reference_sigma)
     type(pm_t), intent(inout) :: pm
     integer, intent(in) :: ndim, n_mesh
     real(dp), intent(in) :: box_size
     type(domain_t), intent(in) :: dom
     integer, intent(out) :: ierr
     integer, intent(in), optional :: gradient_order
+    character(len=*), intent(in), optional :: influence
+    real(dp), intent(in), optional :: reference_sigma   !< 'optimal': reference cloud width, cells (0.5)
     integer(c_intptr_t) :: alloc_local, ln0, l0s, nn, nh
-    integer :: order, e, k, j, mine(3), lo(3), hi(3)
+    integer :: order, e, k, j, mine(4), lo(4), hi(4), kind_g
 
     ierr = 0
     call pm_destroy(pm)
@@ -211,6 +217,15 @@ contains
       call raise_error(ERR_INPUT, 'pm_create: gradient_order must be 2 or 4', ierr)
       return
     end if
+    kind_g = 0
+    if (present(influence)) then
+      if (influence == 'optimal') then
+        kind_g = 1
+      else if (influence /= 'discrete') then
+        call raise_error(ERR_INPUT, "pm_create: influence must be 'discrete' or 'optimal'", ierr)
+        return
+      end if
+    end if
 
     call MPI_Comm_dup(dom%comm, pm%comm, e)
     if (e /= MPI_SUCCESS) then
@@ -220,12 +235,12 @@ contains
     call MPI_Comm_rank(pm%comm, pm%rank, e)
     call MPI_Comm_size(pm%comm, pm%nranks, e)
     ! every rank must ask for the same mesh
-    mine = [ndim, n_mesh, order]
-    call MPI_Allreduce(mine, lo, 3, MPI_INTEGER, MPI_MIN, pm%comm, e)
-    call MPI_Allreduce(mine, hi, 3, MPI_INTEGER, MPI_MAX, pm%comm, e)
+    mine = [ndim, n_mesh, order, kind_g]
+    call MPI_Allreduce(mine, lo, 4, MPI_INTEGER, MPI_MIN, pm%comm, e)
+    call MPI_Allreduce(mine, hi, 4, MPI_INTEGER, MPI_MAX, pm%comm, e)
     if (any(lo /= hi)) then
       call MPI_Comm_free(pm%comm, e)
-      call raise_error(ERR_INPUT, 'pm_create: ranks disagree on ndim, n_mesh or gradient_order', ierr)
+      call raise_error(ERR_INPUT, 'pm_create: ranks disagree on ndim, n_mesh, gradient_order or influence', ierr)
       return
     end if
 
@@ -340,11 +355,113 @@ contains
     pm%phi = 0.0_dp
     pm%accm = 0.0_dp
     call build_ghost_plan(pm)
+    if (kind_g == 1) then
+      if (present(reference_sigma)) then
+        call optimal_influence(pm, reference_sigma)
+      else
+        call optimal_influence(pm, 0.5_dp)
+      end if
+    end if
     pm%seconds = 0.0_dp
     pm%calls = 0
     pm%density_valid = .false.
     pm%potential_valid = .false.
   end subroutine pm_create
+
+  !> Hockney & Eastwood's optimal influence function (Computer Simulation Using Particles,
+  !> eq. 8-22) for CIC assignment and interpolation, this solver's finite-difference
+  !> gradient D and as reference the force between two Gaussian clouds of width sig cells
+  !> (S^2 = exp(-|kappa|^2 sig^2); sig = 0: point masses); per mode k (kappa_d = 2 pi n_d/N):
+  !>   G(k) = -4 pi G Delta^2 sum_m U^2(k_m) (D.k_m) S^2(k_m)/|k_m|^2 / (|D|^2 [sum_m U^2(k_m)]^2),
+  !> k_m = k + 2 pi m/Delta the aliases (|m_d| <= 2 in the numerator; the denominator's sum
+  !> in closed form, prod_d (1 - 2/3 sin^2(pi n_d/N))), U = prod_d sinc^2(kappa_d/2).  It
+  !> minimises the mean square force error over particle positions relative to the mesh.
+  !> Where D = 0 (k = 0 and the Nyquist corners) the force vanishes anyway: the discrete
+  !> -1/K^2 keeps the potential there (0 at k = 0).  Stored with FFTW's 1/N^ndim.
+  subroutine optimal_influence(pm, sig)
+    type(pm_t), intent(inout) :: pm
+    real(dp), intent(in) :: sig      !< reference cloud: Gaussian of this width in cells
+    integer, parameter :: mmax = 2
+    integer :: i, j, k, d, nd, nmode(3), m1, m2, m3, mlo(3), mhi(3)
+    real(dp) :: twopi, dd(3), kap(3), num, den, d2, u2, k2, dk, x, norm, s
+    twopi = 2.0_dp*acos(-1.0_dp)
+    nd = pm%ndim
+    allocate(pm%green(pm%n/2 + 1, pm%nax(2), pm%nloc))
+    norm = -four_pi_g*pm%delta**2/real(pm%n, dp)**nd
+    mlo = 0
+    mhi = 0
+    mlo(1:nd) = -mmax
+    mhi(1:nd) = mmax
+    do k = 1, pm%nloc
+      do j = 1, pm%nax(2)
+        do i = 1, pm%n/2 + 1
+          nmode = 0
+          nmode(1) = i - 1
+          if (nd == 2) nmode(2) = pm%start + k - 1
+          if (nd == 3) then
+            nmode(2) = j - 1
+            nmode(3) = pm%start + k - 1
+          end if
+          do d = 1, nd
+            if (2*nmode(d) > pm%n) nmode(d) = nmode(d) - pm%n
+          end do
+          d2 = 0.0_dp
+          den = 1.0_dp
+          s = 0.0_dp
+          dd = 0.0_dp
+          do d = 1, nd
+            x = twopi*real(nmode(d), dp)/real(pm%n, dp)
+            if (pm%order == 4) then
+              dd(d) = (8.0_dp*sin(x) - sin(2.0_dp*x))/6.0_dp
+            else
+              dd(d) = sin(x)
+            end if
+            d2 = d2 + dd(d)**2
+            den = den*(1.0_dp - (2.0_dp/3.0_dp)*sin(0.5_dp*x)**2)
+            s = s + sin(0.5_dp*x)**2
+          end do
+          if (all(nmode == 0)) then
+            pm%green(i, j, k) = 0.0_dp
+            cycle
+          end if
+          if (d2 < 1.0e-28_dp) then       ! no force at this mode: keep the discrete potential
+            pm%green(i, j, k) = norm/(4.0_dp*s)
+            cycle
+          end if
+          num = 0.0_dp
+          do m3 = mlo(3), mhi(3)
+            do m2 = mlo(2), mhi(2)
+              do m1 = mlo(1), mhi(1)
+                kap = 0.0_dp
+                kap(1) = twopi*(real(nmode(1), dp)/real(pm%n, dp) + m1)
+                if (nd >= 2) kap(2) = twopi*(real(nmode(2), dp)/real(pm%n, dp) + m2)
+                if (nd >= 3) kap(3) = twopi*(real(nmode(3), dp)/real(pm%n, dp) + m3)
+                u2 = 1.0_dp
+                k2 = 0.0_dp
+                dk = 0.0_dp
+                do d = 1, nd
+                  u2 = u2*sinc(0.5_dp*kap(d))**4
+                  k2 = k2 + kap(d)**2
+                  dk = dk + dd(d)*kap(d)
+                end do
+                if (k2 > 0.0_dp) num = num + u2*dk/k2*exp(-k2*sig**2)
+              end do
+            end do
+          end do
+          pm%green(i, j, k) = norm*num/(d2*den**2)
+        end do
+      end do
+    end do
+  contains
+    real(dp) pure function sinc(y)
+      real(dp), intent(in) :: y
+      if (abs(y) < 1.0e-8_dp) then
+        sinc = 1.0_dp
+      else
+        sinc = sin(y)/y
+      end if
+    end function sinc
+  end subroutine optimal_influence
 
   !> Release plans, memory and the communicator.  Safe on a pm that was never created, and
   !> after MPI_Finalize (then the communicator and the MPI plans are left alone).
@@ -370,6 +487,7 @@ contains
     if (allocated(pm%phi)) deallocate(pm%phi)
     if (allocated(pm%accm)) deallocate(pm%accm)
     if (allocated(pm%s2)) deallocate(pm%s2, pm%ip1, pm%im1, pm%ip2, pm%im2)
+    if (allocated(pm%green)) deallocate(pm%green)
     if (allocated(pm%gs_cnt)) deallocate(pm%gs_cnt, pm%gs_dsp, pm%gr_cnt, pm%gr_dsp)
     if (allocated(pm%gs_plane)) deallocate(pm%gs_plane)
     if (allocated(pm%gr_slot)) deallocate(pm%gr_slot)
@@ -784,6 +902,9 @@ contains
     nh = pm%n/2 + 1
     three_d = pm%ndim == 3
     norm = -four_pi_g*pm%delta**2/(4.0_dp*real(pm%n, dp)**pm%ndim)
+    if (allocated(pm%green)) then
+      pm%c = pm%c*pm%green
+    else
     do k = 1, pm%nloc
       s3 = 0.0_dp
       if (pm%distributed) s3 = pm%s2(pm%start + k - 1)
@@ -800,6 +921,7 @@ contains
         end do
       end do
     end do
+    end if
     pm%seconds(PM_PH_GREEN) = pm%seconds(PM_PH_GREEN) + (MPI_Wtime() - t0)
 
     t0 = MPI_Wtime()

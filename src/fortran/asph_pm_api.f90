@@ -15,8 +15,10 @@ contains
 
   !> Create the solver on a communicator (mpi4py's comm.py2f()): ndim = 1, 2 or 3, n_mesh
   !> points per dimension, cubic box of side box_size, finite-difference gradient of
-  !> gradient_order = 4 (default) or 2 points.
-  subroutine pm_api_create(fcomm, ndim, n_mesh, box_size, gradient_order, ierr)
+  !> gradient_order = 4 (default) or 2 points; influence = 0 (default: the discrete -1/K^2)
+  !> or 1 (the optimal influence function with a reference cloud of reference_sigma cells,
+  !> default 0.5; an experiment, see docs/pm-gravity.md).
+  subroutine pm_api_create(fcomm, ndim, n_mesh, box_size, gradient_order, ierr, influence, reference_sigma)
     use asph_pm_session, only: pm_session
     use asph_pm, only: pm_create
     use asph_domain, only: domain_t, domain_init
@@ -27,12 +29,19 @@ contains
     !f2py integer(c_int) optional, intent(in) :: gradient_order = 4
     integer(c_int), intent(in) :: gradient_order
     integer(c_int), intent(out) :: ierr
+    !f2py integer(c_int) optional, intent(in) :: influence = 0
+    integer(c_int), intent(in) :: influence
+    !f2py real(c_double) optional, intent(in) :: reference_sigma = 0.5
+    real(c_double), intent(in) :: reference_sigma
+    character(len=8) :: kind_g
     type(domain_t) :: dom
     integer :: e
     call clear_error()
     call domain_init(dom, int(fcomm), e)
+    kind_g = 'discrete'
+    if (influence == 1) kind_g = 'optimal'
     if (e == 0) call pm_create(pm_session, int(ndim), int(n_mesh), real(box_size, dp), dom, e, &
-                               int(gradient_order))
+                               int(gradient_order), trim(kind_g), real(reference_sigma, dp))
     ierr = e
   end subroutine pm_api_create
 

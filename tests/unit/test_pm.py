@@ -47,10 +47,11 @@ class PMError(RuntimeError):
 class PM:
     """The module-level PM solver of asph_pm_api (one per process)."""
 
-    def __init__(self, comm, ndim: int, n_mesh: int, box: float = 1.0, order: int = 4):
+    def __init__(self, comm, ndim: int, n_mesh: int, box: float = 1.0, order: int = 4, influence: int = 0,
+                 sigma: float = 0.5):
         self.api = load_engine().asph_pm_api
         self.ndim, self.n, self.box = ndim, n_mesh, box
-        self._check(self.api.pm_api_create(comm.py2f(), ndim, n_mesh, box, order))
+        self._check(self.api.pm_api_create(comm.py2f(), ndim, n_mesh, box, order, influence, sigma))
 
     def _check(self, ierr: int) -> None:
         if ierr != 0:
@@ -430,6 +431,30 @@ def test_momentum_conserved_and_no_self_force(ndim, n, order):
         assert np.abs(shifted - acc).max() < 1e-10 * typical
         cells = pm.acc(np.mod(x + 3.0 / n, 1.0), m)
         assert np.abs(cells - acc).max() < 1e-10 * typical
+
+
+@pytest.mark.parametrize("ndim,n", [(1, 32), (2, 16), (3, 9)])
+def test_optimal_influence_conserves_momentum_and_keeps_long_range(ndim, n):
+    # the experimental influence = 'optimal' (pm_create, not a scene key): a real symmetric
+    # G, so momentum is conserved and there is no self-force; far from a source it is the
+    # exact force (2D N = 64, 8-12 cells: measured rms 0.0023 against 0.0033 for the default)
+    rng = np.random.default_rng(40 + ndim)
+    x = rng.uniform(0, 1.0, (300, ndim))
+    m = rng.uniform(0.1, 1.0, 300)
+    with PM(SELF, ndim, n, 1.0, 4, influence=1) as pm:
+        acc = pm.acc(x, m)
+        assert np.all(np.abs((m[:, None] * acc).sum(0)) < 1e-13 * (m[:, None] * np.abs(acc)).sum(0))
+        lone = pm.acc(rng.uniform(0, 1.0, (1, ndim)), [1.0])
+        assert np.abs(lone).max() < 1e-13 * np.abs(acc).max()
+    if ndim == 2:
+        saved = PM.__init__
+        PM.__init__ = lambda self, *a, **k: saved(self, *a, **{**k, "influence": 1})
+        try:
+            table = pair_force_errors(2, 64, 4, nsource=3)
+        finally:
+            PM.__init__ = saved
+        assert table[(8.0, 12.0)][1] < 0.006 and table[(4.0, 6.0)][1] < 0.02
+        assert abs(table[(8.0, 12.0)][0] - 1.0) < 0.01
 
 
 def test_zero_particles_and_zero_mass():
