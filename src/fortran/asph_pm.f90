@@ -279,7 +279,7 @@ contains
       end if
       pm%nloc = int(ln0)
       pm%start = int(l0s)
-      pm%ng = order/2
+      pm%ng = 2      ! the fused 2D interpolation reads 2 planes each side for either order
     else
       alloc_local = nh
       pm%nloc = 1
@@ -351,7 +351,11 @@ contains
       pm%im2(j) = modulo(j - 3, n_mesh) + 1
     end do
     allocate(pm%phi(pm%nax(1), pm%nax(2), 1 - pm%ng:pm%nloc + pm%ng))
-    allocate(pm%accm(ndim, pm%nax(1), pm%nax(2), pm%nloc))
+    if (ndim == 2) then
+      allocate(pm%accm(ndim, 1, 1, 0))   ! 2D interpolates the gradient from phi directly
+    else
+      allocate(pm%accm(ndim, pm%nax(1), pm%nax(2), pm%nloc))
+    end if
     pm%phi = 0.0_dp
     pm%accm = 0.0_dp
     call build_ghost_plan(pm)
@@ -745,20 +749,22 @@ contains
     integer, intent(in) :: p0, nb
     integer, intent(out) :: ic(blk, 3)
     real(dp), intent(out) :: fc(blk, 3)
-    real(dp) :: s, top, rn
+    real(dp) :: s, top, rn, inv, smin, smax
     integer :: d, q
-    logical :: outside
     rn = pm%rn
+    inv = pm%inv_delta
     top = rn - 0.5_dp               ! clamp for the conversion only: in range, int(s) = floor(s)
     do d = 1, pm%ndim
-      outside = .false.
+      smin = 0.0_dp                 ! min/max reductions (not a logical or): the loop vectorises
+      smax = 0.0_dp
       do q = 1, nb
-        s = x(d, p0 + q - 1)*pm%inv_delta
-        outside = outside .or. s < 0.0_dp .or. s >= rn
+        s = x(d, p0 + q - 1)*inv
+        smin = min(smin, s)
+        smax = max(smax, s)
         ic(q, d) = int(min(max(s, 0.0_dp), top))
         fc(q, d) = s - real(ic(q, d), dp)
       end do
-      if (outside) then
+      if (smin < 0.0_dp .or. smax >= rn) then
         do q = 1, nb
           call cell_of(pm, x(d, p0 + q - 1), ic(q, d), fc(q, d))
         end do
@@ -830,47 +836,73 @@ contains
           end do
         end do
       case default
-        do p0 = 1, size(m), blk
-          nb = min(blk, size(m) - p0 + 1)
-          call block_cells(pm, x, p0, nb, ic, fc)
-          do q = 1, nb
-            p = p0 + q - 1
-            i0 = ic(q, 1)
-            fx = fc(q, 1)
-            j0 = ic(q, 2)
-            fy = fc(q, 2)
-            k0 = ic(q, 3)
-            fz = fc(q, 3)
-            i1 = i0 + 1
-            if (i1 == n) i1 = 0
-            j1 = j0 + 1
-            if (j1 == n) j1 = 0
-            k1 = k0 + 1
-            if (k1 == n) k1 = 0
-            kl0 = k0 - pm%start + 1
-            kl1 = k1 - pm%start + 1
-            wm = m(p)*inv_vol
-            gx = 1.0_dp - fx
-            gy = 1.0_dp - fy
-            gz = 1.0_dp - fz
-            if (kl0 >= 1 .and. kl0 <= pm%nloc) then
-              r(i0 + 1, j0 + 1, kl0) = r(i0 + 1, j0 + 1, kl0) + gx*gy*gz*wm
-              r(i1 + 1, j0 + 1, kl0) = r(i1 + 1, j0 + 1, kl0) + fx*gy*gz*wm
-              r(i0 + 1, j1 + 1, kl0) = r(i0 + 1, j1 + 1, kl0) + gx*fy*gz*wm
-              r(i1 + 1, j1 + 1, kl0) = r(i1 + 1, j1 + 1, kl0) + fx*fy*gz*wm
-            end if
-            if (kl1 >= 1 .and. kl1 <= pm%nloc) then
-              r(i0 + 1, j0 + 1, kl1) = r(i0 + 1, j0 + 1, kl1) + gx*gy*fz*wm
-              r(i1 + 1, j0 + 1, kl1) = r(i1 + 1, j0 + 1, kl1) + fx*gy*fz*wm
-              r(i0 + 1, j1 + 1, kl1) = r(i0 + 1, j1 + 1, kl1) + gx*fy*fz*wm
-              r(i1 + 1, j1 + 1, kl1) = r(i1 + 1, j1 + 1, kl1) + fx*fy*fz*wm
-            end if
-          end do
-        end do
+        call deposit_3d(pm, x, m, inv_vol, r)
       end select
     end associate
     pm%seconds(PM_PH_ASSIGN) = pm%seconds(PM_PH_ASSIGN) + (MPI_Wtime() - t0)
   end subroutine deposit
+
+  !> 3D CIC deposit into this rank's planes, addressing the mesh as one linear array
+  !> (r(0:), first axis padded to n1pad): one base index per particle and constant corner
+  !> offsets, the weights factorised (x y products once, then times each plane's weight).
+  subroutine deposit_3d(pm, x, m, inv_vol, r)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: x(:, :), m(:), inv_vol
+    real(dp), intent(inout) :: r(0:*)
+    integer :: p, p0, q, nb, ic(blk, 3), n, nloc, kl0, kl1, k1
+    integer(i8) :: b, oi, oj, ok, row, plane
+    real(dp) :: fc(blk, 3), fx, fy, fz, gx, gy, wm, w00, w10, w01, w11, wz
+    logical :: in0, in1
+    n = pm%n
+    nloc = pm%nloc
+    row = pm%n1pad
+    plane = row*pm%nax(2)
+    do p0 = 1, size(m), blk
+      nb = min(blk, size(m) - p0 + 1)
+      call block_cells(pm, x, p0, nb, ic, fc)
+      do q = 1, nb
+        p = p0 + q - 1
+        kl0 = ic(q, 3) - pm%start + 1
+        k1 = ic(q, 3) + 1
+        if (k1 == n) k1 = 0
+        kl1 = k1 - pm%start + 1
+        in0 = kl0 >= 1 .and. kl0 <= nloc
+        in1 = kl1 >= 1 .and. kl1 <= nloc
+        if (.not. (in0 .or. in1)) cycle
+        fx = fc(q, 1)
+        fy = fc(q, 2)
+        fz = fc(q, 3)
+        oi = 1
+        if (ic(q, 1) == n - 1) oi = 1 - n
+        oj = row
+        if (ic(q, 2) == n - 1) oj = row*(1 - n)
+        wm = m(p)*inv_vol
+        gx = 1.0_dp - fx
+        gy = (1.0_dp - fy)*wm
+        fy = fy*wm
+        w00 = gx*gy
+        w10 = fx*gy
+        w01 = gx*fy
+        w11 = fx*fy
+        b = ic(q, 1) + row*ic(q, 2)
+        if (in0) then
+          ok = b + plane*(kl0 - 1)
+          wz = 1.0_dp - fz
+          r(ok) = r(ok) + w00*wz
+          r(ok + oi) = r(ok + oi) + w10*wz
+          r(ok + oj) = r(ok + oj) + w01*wz
+          r(ok + oi + oj) = r(ok + oi + oj) + w11*wz
+        end if
+        if (in1) then
+          ok = b + plane*(kl1 - 1)
+          r(ok) = r(ok) + w00*fz
+          r(ok + oi) = r(ok + oi) + w10*fz
+          r(ok + oj) = r(ok + oj) + w01*fz
+          r(ok + oi + oj) = r(ok + oi + oj) + w11*fz
+        end if
+      end do
+    end do
+  end subroutine deposit_3d
 
   !> 1D: add the ranks' full-mesh densities.
   subroutine sum_density(pm)
@@ -938,7 +970,7 @@ contains
     pm%seconds(PM_PH_GREEN) = pm%seconds(PM_PH_GREEN) + (MPI_Wtime() - t0)
     call exchange_ghosts(pm)
     t0 = MPI_Wtime()
-    call gradient(pm)
+    if (pm%ndim /= 2) call gradient(pm)
     pm%potential_valid = .true.
     pm%seconds(PM_PH_GREEN) = pm%seconds(PM_PH_GREEN) + (MPI_Wtime() - t0)
   end subroutine solve
@@ -1041,111 +1073,158 @@ contains
           end do
         end do
       case (2)
-        do p0 = 1, size(x, 2), blk
-          nb = min(blk, size(x, 2) - p0 + 1)
-          call block_cells(pm, x, p0, nb, ic, fc)
-          do q = 1, nb
-            p = p0 + q - 1
-            i0 = ic(q, 1)
-            fx = fc(q, 1)
-            k0 = ic(q, 2)
-            fz = fc(q, 2)
-            i1 = i0 + 1
-            if (i1 == n) i1 = 0
-            k1 = k0 + 1
-            if (k1 == n) k1 = 0
-            kl0 = k0 - pm%start + 1
-            kl1 = k1 - pm%start + 1
-            gx = 1.0_dp - fx
-            gz = 1.0_dp - fz
-            v0(1:3) = 0.0_dp
-            v1(1:3) = 0.0_dp
-            if (kl0 >= 1 .and. kl0 <= nloc) then
-              w00 = gx*gz
-              w10 = fx*gz
-              v0(1:2) = w00*a(1:2, i0 + 1, 1, kl0) + w10*a(1:2, i1 + 1, 1, kl0)
-              if (want_pot) v0(3) = w00*phi(i0 + 1, 1, kl0) + w10*phi(i1 + 1, 1, kl0)
-            end if
-            if (kl1 >= 1 .and. kl1 <= nloc) then
-              w01 = gx*fz
-              w11 = fx*fz
-              v1(1:2) = w01*a(1:2, i0 + 1, 1, kl1) + w11*a(1:2, i1 + 1, 1, kl1)
-              if (want_pot) v1(3) = w01*phi(i0 + 1, 1, kl1) + w11*phi(i1 + 1, 1, kl1)
-            end if
-            acc(1, p) = v0(1) + v1(1)
-            acc(2, p) = v0(2) + v1(2)
-            if (want_pot) pot(p) = v0(3) + v1(3)
-          end do
-        end do
+        call interp_2d(pm, x, acc, pot)
       case default
         if (want_pot) then
           call interp_3d_pot(pm, x, acc, pot)
         else
-          call interp_3d(pm, x, acc)
+          call interp_3d(pm, x, acc, pm%accm)
         end if
       end select
     end associate
     pm%seconds(PM_PH_INTERP) = pm%seconds(PM_PH_INTERP) + (MPI_Wtime() - t0)
   end subroutine interpolate
 
-  !> 3D CIC interpolation of the acceleration mesh (no potential): plane by plane partial
-  !> sums (see interpolate), written out as scalars so the compiler keeps them in registers.
-  subroutine interp_3d(pm, x, acc)
+  !> 2D: the finite-difference gradient of the potential interpolated straight to the
+  !> particles (no acceleration mesh: with one particle per several cells, writing and
+  !> re-reading it cost more than the extra stencil arithmetic).  Per plane c of the cloud
+  !> (this rank's planes only), v_c = w_c [(1-f) D phi(i0, c) + f D phi(i1, c)] with D the
+  !> 2- or 4-point difference along x (periodic) and along the slab axis (ghost planes);
+  !> acc = v_k0 + v_k1, the same grouping on any number of ranks.
+  subroutine interp_2d(pm, x, acc, pot)
     type(pm_t), intent(in) :: pm
     real(dp), intent(in) :: x(:, :)
     real(dp), intent(out) :: acc(:, :)
-    integer :: p, p0, q, nb, ic(blk, 3), i0, i1, j0, j1, k0, k1, kl0, kl1, n, nloc
-    real(dp) :: fc(blk, 3), fx, fy, fz, gx, gy, w00, w10, w01, w11, ax, ay, az, bx, by, bz
+    real(dp), intent(out), optional :: pot(:)
+    integer :: p, p0, q, nb, ic(blk, 3), n, nloc, kl0, kl1, k1, i0, i1, im2, im1, ip2, ip3, kk
+    real(dp) :: fc(blk, 3), fx, fz, gx, c1, c2, w, ax, az, sx(2), sz(2), sp(2)
+    logical :: want_pot, inside(2)
     n = pm%n
     nloc = pm%nloc
-    associate (a => pm%accm)
+    want_pot = present(pot)
+    if (pm%order == 4) then
+      c1 = -8.0_dp/(12.0_dp*pm%delta)
+      c2 = 1.0_dp/(12.0_dp*pm%delta)
+    else
+      c1 = -1.0_dp/(2.0_dp*pm%delta)
+      c2 = 0.0_dp
+    end if
+    associate (phi => pm%phi)
       do p0 = 1, size(x, 2), blk
         nb = min(blk, size(x, 2) - p0 + 1)
         call block_cells(pm, x, p0, nb, ic, fc)
         do q = 1, nb
           p = p0 + q - 1
-          i0 = ic(q, 1) + 1
-          j0 = ic(q, 2) + 1
-          k0 = ic(q, 3)
-          fx = fc(q, 1)
-          fy = fc(q, 2)
-          fz = fc(q, 3)
-          i1 = i0 + 1
-          if (i1 > n) i1 = 1
-          j1 = j0 + 1
-          if (j1 > n) j1 = 1
-          k1 = k0 + 1
+          kl0 = ic(q, 2) - pm%start + 1
+          k1 = ic(q, 2) + 1
           if (k1 == n) k1 = 0
-          kl0 = k0 - pm%start + 1
           kl1 = k1 - pm%start + 1
+          inside(1) = kl0 >= 1 .and. kl0 <= nloc
+          inside(2) = kl1 >= 1 .and. kl1 <= nloc
+          fx = fc(q, 1)
+          fz = fc(q, 2)
           gx = 1.0_dp - fx
-          gy = 1.0_dp - fy
-          ax = 0.0_dp; ay = 0.0_dp; az = 0.0_dp
-          bx = 0.0_dp; by = 0.0_dp; bz = 0.0_dp
-          if (kl0 >= 1 .and. kl0 <= nloc) then
-            w00 = gx*gy*(1.0_dp - fz)
-            w10 = fx*gy*(1.0_dp - fz)
-            w01 = gx*fy*(1.0_dp - fz)
-            w11 = fx*fy*(1.0_dp - fz)
-            ax = w00*a(1, i0, j0, kl0) + w10*a(1, i1, j0, kl0) + w01*a(1, i0, j1, kl0) + w11*a(1, i1, j1, kl0)
-            ay = w00*a(2, i0, j0, kl0) + w10*a(2, i1, j0, kl0) + w01*a(2, i0, j1, kl0) + w11*a(2, i1, j1, kl0)
-            az = w00*a(3, i0, j0, kl0) + w10*a(3, i1, j0, kl0) + w01*a(3, i0, j1, kl0) + w11*a(3, i1, j1, kl0)
+          i0 = ic(q, 1) + 1                     ! 1-based
+          if (i0 >= 3 .and. i0 <= n - 3) then   ! i0-2 .. i0+3 inside: no wrap
+            im2 = i0 - 2; im1 = i0 - 1; i1 = i0 + 1; ip2 = i0 + 2; ip3 = i0 + 3
+          else
+            im2 = pm%im2(i0); im1 = pm%im1(i0); i1 = pm%ip1(i0); ip2 = pm%ip2(i0); ip3 = pm%ip2(i1)
           end if
-          if (kl1 >= 1 .and. kl1 <= nloc) then
-            w00 = gx*gy*fz
-            w10 = fx*gy*fz
-            w01 = gx*fy*fz
-            w11 = fx*fy*fz
-            bx = w00*a(1, i0, j0, kl1) + w10*a(1, i1, j0, kl1) + w01*a(1, i0, j1, kl1) + w11*a(1, i1, j1, kl1)
-            by = w00*a(2, i0, j0, kl1) + w10*a(2, i1, j0, kl1) + w01*a(2, i0, j1, kl1) + w11*a(2, i1, j1, kl1)
-            bz = w00*a(3, i0, j0, kl1) + w10*a(3, i1, j0, kl1) + w01*a(3, i0, j1, kl1) + w11*a(3, i1, j1, kl1)
+          sx = 0.0_dp
+          sz = 0.0_dp
+          sp = 0.0_dp
+          if (inside(1)) then
+            kk = kl0
+            w = 1.0_dp - fz
+            ax = gx*(c1*(phi(i1, 1, kk) - phi(im1, 1, kk)) + c2*(phi(ip2, 1, kk) - phi(im2, 1, kk))) &
+                 + fx*(c1*(phi(ip2, 1, kk) - phi(i0, 1, kk)) + c2*(phi(ip3, 1, kk) - phi(im1, 1, kk)))
+            az = gx*(c1*(phi(i0, 1, kk + 1) - phi(i0, 1, kk - 1)) + c2*(phi(i0, 1, kk + 2) - phi(i0, 1, kk - 2))) &
+                 + fx*(c1*(phi(i1, 1, kk + 1) - phi(i1, 1, kk - 1)) + c2*(phi(i1, 1, kk + 2) - phi(i1, 1, kk - 2)))
+            sx(1) = w*ax
+            sz(1) = w*az
+            if (want_pot) sp(1) = w*(gx*phi(i0, 1, kk) + fx*phi(i1, 1, kk))
           end if
-          acc(1, p) = ax + bx
-          acc(2, p) = ay + by
-          acc(3, p) = az + bz
+          if (inside(2)) then
+            kk = kl1
+            w = fz
+            ax = gx*(c1*(phi(i1, 1, kk) - phi(im1, 1, kk)) + c2*(phi(ip2, 1, kk) - phi(im2, 1, kk))) &
+                 + fx*(c1*(phi(ip2, 1, kk) - phi(i0, 1, kk)) + c2*(phi(ip3, 1, kk) - phi(im1, 1, kk)))
+            az = gx*(c1*(phi(i0, 1, kk + 1) - phi(i0, 1, kk - 1)) + c2*(phi(i0, 1, kk + 2) - phi(i0, 1, kk - 2))) &
+                 + fx*(c1*(phi(i1, 1, kk + 1) - phi(i1, 1, kk - 1)) + c2*(phi(i1, 1, kk + 2) - phi(i1, 1, kk - 2)))
+            sx(2) = w*ax
+            sz(2) = w*az
+            if (want_pot) sp(2) = w*(gx*phi(i0, 1, kk) + fx*phi(i1, 1, kk))
+          end if
+          acc(1, p) = sx(1) + sx(2)
+          acc(2, p) = sz(1) + sz(2)
+          if (want_pot) pot(p) = sp(1) + sp(2)
         end do
       end do
     end associate
+  end subroutine interp_2d
+
+  !> 3D CIC interpolation of the acceleration mesh (no potential): plane by plane partial
+  !> sums (see interpolate), the mesh addressed linearly (a(0:), three doubles per point)
+  !> with one base index per particle and constant corner offsets.
+  subroutine interp_3d(pm, x, acc, a)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: x(:, :)
+    real(dp), intent(out) :: acc(:, :)
+    real(dp), intent(in) :: a(0:*)
+    integer :: p, p0, q, nb, ic(blk, 3), n, nloc, kl0, kl1, k1
+    integer(i8) :: b, oi, oj, ok, row, plane
+    real(dp) :: fc(blk, 3), fx, fy, fz, gx, gy, w00, w10, w01, w11, wz, ax, ay, az, bx, by, bz
+    n = pm%n
+    nloc = pm%nloc
+    row = 3_i8*n
+    plane = row*pm%nax(2)
+    do p0 = 1, size(x, 2), blk
+      nb = min(blk, size(x, 2) - p0 + 1)
+      call block_cells(pm, x, p0, nb, ic, fc)
+      do q = 1, nb
+        p = p0 + q - 1
+        kl0 = ic(q, 3) - pm%start + 1
+        k1 = ic(q, 3) + 1
+        if (k1 == n) k1 = 0
+        kl1 = k1 - pm%start + 1
+        fx = fc(q, 1)
+        fy = fc(q, 2)
+        fz = fc(q, 3)
+        oi = 3
+        if (ic(q, 1) == n - 1) oi = 3_i8*(1 - n)
+        oj = row
+        if (ic(q, 2) == n - 1) oj = row*(1 - n)
+        gx = 1.0_dp - fx
+        gy = 1.0_dp - fy
+        w00 = gx*gy
+        w10 = fx*gy
+        w01 = gx*fy
+        w11 = fx*fy
+        b = 3_i8*ic(q, 1) + row*ic(q, 2)
+        ax = 0.0_dp; ay = 0.0_dp; az = 0.0_dp
+        bx = 0.0_dp; by = 0.0_dp; bz = 0.0_dp
+        if (kl0 >= 1 .and. kl0 <= nloc) then
+          ok = b + plane*(kl0 - 1)
+          wz = 1.0_dp - fz
+          ax = (w00*wz)*a(ok) + (w10*wz)*a(ok + oi) + (w01*wz)*a(ok + oj) + (w11*wz)*a(ok + oi + oj)
+          ay = (w00*wz)*a(ok + 1) + (w10*wz)*a(ok + oi + 1) + (w01*wz)*a(ok + oj + 1) &
+               + (w11*wz)*a(ok + oi + oj + 1)
+          az = (w00*wz)*a(ok + 2) + (w10*wz)*a(ok + oi + 2) + (w01*wz)*a(ok + oj + 2) &
+               + (w11*wz)*a(ok + oi + oj + 2)
+        end if
+        if (kl1 >= 1 .and. kl1 <= nloc) then
+          ok = b + plane*(kl1 - 1)
+          bx = (w00*fz)*a(ok) + (w10*fz)*a(ok + oi) + (w01*fz)*a(ok + oj) + (w11*fz)*a(ok + oi + oj)
+          by = (w00*fz)*a(ok + 1) + (w10*fz)*a(ok + oi + 1) + (w01*fz)*a(ok + oj + 1) &
+               + (w11*fz)*a(ok + oi + oj + 1)
+          bz = (w00*fz)*a(ok + 2) + (w10*fz)*a(ok + oi + 2) + (w01*fz)*a(ok + oj + 2) &
+               + (w11*fz)*a(ok + oi + oj + 2)
+        end if
+        acc(1, p) = ax + bx
+        acc(2, p) = ay + by
+        acc(3, p) = az + bz
+      end do
+    end do
   end subroutine interp_3d
 
   !> 3D CIC interpolation of the acceleration and the potential.
