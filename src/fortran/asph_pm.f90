@@ -807,40 +807,55 @@ contains
           end do
         end do
       case (2)
-        do p0 = 1, size(m), blk
-          nb = min(blk, size(m) - p0 + 1)
-          call block_cells(pm, x, p0, nb, ic, fc)
-          do q = 1, nb
-            p = p0 + q - 1
-            i0 = ic(q, 1)
-            fx = fc(q, 1)
-            k0 = ic(q, 2)
-            fz = fc(q, 2)
-            i1 = i0 + 1
-            if (i1 == n) i1 = 0
-            k1 = k0 + 1
-            if (k1 == n) k1 = 0
-            kl0 = k0 - pm%start + 1
-            kl1 = k1 - pm%start + 1
-            wm = m(p)*inv_vol
-            gx = 1.0_dp - fx
-            gz = 1.0_dp - fz
-            if (kl0 >= 1 .and. kl0 <= pm%nloc) then
-              r(i0 + 1, 1, kl0) = r(i0 + 1, 1, kl0) + gx*gz*wm
-              r(i1 + 1, 1, kl0) = r(i1 + 1, 1, kl0) + fx*gz*wm
-            end if
-            if (kl1 >= 1 .and. kl1 <= pm%nloc) then
-              r(i0 + 1, 1, kl1) = r(i0 + 1, 1, kl1) + gx*fz*wm
-              r(i1 + 1, 1, kl1) = r(i1 + 1, 1, kl1) + fx*fz*wm
-            end if
-          end do
-        end do
+        call deposit_2d(pm, x, m, inv_vol, r)
       case default
         call deposit_3d(pm, x, m, inv_vol, r)
       end select
     end associate
     pm%seconds(PM_PH_ASSIGN) = pm%seconds(PM_PH_ASSIGN) + (MPI_Wtime() - t0)
   end subroutine deposit
+
+  !> 2D CIC deposit, as deposit_3d (linear mesh r(0:), rows of n1pad).
+  subroutine deposit_2d(pm, x, m, inv_vol, r)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: x(:, :), m(:), inv_vol
+    real(dp), intent(inout) :: r(0:*)
+    integer :: p, p0, q, nb, ic(blk, 3), n, nloc, kl0, kl1, k1
+    integer(i8) :: oi, ok, row
+    real(dp) :: fc(blk, 3), fx, fz, gx, wm, wz
+    n = pm%n
+    nloc = pm%nloc
+    row = pm%n1pad
+    do p0 = 1, size(m), blk
+      nb = min(blk, size(m) - p0 + 1)
+      call block_cells(pm, x, p0, nb, ic, fc)
+      do q = 1, nb
+        p = p0 + q - 1
+        kl0 = ic(q, 2) - pm%start + 1
+        k1 = ic(q, 2) + 1
+        if (k1 == n) k1 = 0
+        kl1 = k1 - pm%start + 1
+        fx = fc(q, 1)
+        fz = fc(q, 2)
+        oi = 1
+        if (ic(q, 1) == n - 1) oi = 1 - n
+        wm = m(p)*inv_vol
+        gx = 1.0_dp - fx
+        if (kl0 >= 1 .and. kl0 <= nloc) then
+          ok = ic(q, 1) + row*(kl0 - 1)
+          wz = (1.0_dp - fz)*wm
+          r(ok) = r(ok) + gx*wz
+          r(ok + oi) = r(ok + oi) + fx*wz
+        end if
+        if (kl1 >= 1 .and. kl1 <= nloc) then
+          ok = ic(q, 1) + row*(kl1 - 1)
+          wz = fz*wm
+          r(ok) = r(ok) + gx*wz
+          r(ok + oi) = r(ok + oi) + fx*wz
+        end if
+      end do
+    end do
+  end subroutine deposit_2d
 
   !> 3D CIC deposit into this rank's planes, addressing the mesh as one linear array
   !> (r(0:), first axis padded to n1pad): one base index per particle and constant corner
