@@ -15,12 +15,15 @@
 !>   mesh, an MPI_Allreduce sums the density, every rank solves the (tiny) problem redundantly.
 !> * Particle routing (2D/3D, decoupled ownership): a rank may hold any particles.  Each
 !>   particle's position and mass go (MPI_Alltoallv) to the owner(s) of the two slab planes its
-!>   CIC cloud touches (one owner, or two at a slab edge); each owner deposits only into its own
-!>   planes, so no ghost planes are needed for the density.  The owners interpolate the mesh
-!>   acceleration (and potential) from their own planes and send the partial sums back along
-!>   the reverse Alltoallv; the holder adds them.  The gradient along the slab axis needs ghost
-!>   planes of the potential (order/2 on each side), exchanged with a precomputed Alltoallv that
+!>   CIC cloud touches (one owner, or two at a slab edge) other than the holder itself (its own
+!>   planes are deposited and interpolated in place, no copy); each rank deposits only into
+!>   its own planes, so no ghost planes are needed for the density.  The owners interpolate
+!>   the acceleration (and potential) from their own planes and send the partial sums back
+!>   along the reverse Alltoallv; the holder adds them.  The gradient along the slab axis needs
+!>   ghost planes of the potential (2 on each side), exchanged with a precomputed Alltoallv that
 !>   also works when a slab is thinner than the stencil or empty (N not divisible by ranks).
+!> * Acceleration mesh (1D, 3D) interpolated by CIC; 2D interpolates the finite differences of
+!>   the potential at the particles directly (docs/pm-gravity.md, "Benchmark").
 !>
 !> Every entry point is collective over the communicator given to pm_create.
 module asph_pm
