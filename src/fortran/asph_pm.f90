@@ -15,12 +15,15 @@
 !>   mesh, an MPI_Allreduce sums the density, every rank solves the (tiny) problem redundantly.
 !> * Particle routing (2D/3D, decoupled ownership): a rank may hold any particles.  Each
 !>   particle's position and mass go (MPI_Alltoallv) to the owner(s) of the two slab planes its
-!>   CIC cloud touches (one owner, or two at a slab edge); each owner deposits only into its own
-!>   planes, so no ghost planes are needed for the density.  The owners interpolate the mesh
-!>   acceleration (and potential) from their own planes and send the partial sums back along
-!>   the reverse Alltoallv; the holder adds them.  The gradient along the slab axis needs ghost
-!>   planes of the potential (order/2 on each side), exchanged with a precomputed Alltoallv that
+!>   CIC cloud touches (one owner, or two at a slab edge) other than the holder itself (its own
+!>   planes are deposited and interpolated in place, no copy); each rank deposits only into
+!>   its own planes, so no ghost planes are needed for the density.  The owners interpolate
+!>   the acceleration (and potential) from their own planes and send the partial sums back
+!>   along the reverse Alltoallv; the holder adds them.  The gradient along the slab axis needs
+!>   ghost planes of the potential (2 on each side), exchanged with a precomputed Alltoallv that
 !>   also works when a slab is thinner than the stencil or empty (N not divisible by ranks).
+!> * Acceleration mesh (1D, 3D) interpolated by CIC; 2D interpolates the finite differences of
+!>   the potential at the particles directly (docs/pm-gravity.md, "Benchmark").
 !>
 !> Every entry point is collective over the communicator given to pm_create.
 module asph_pm
@@ -83,6 +86,7 @@ module asph_pm
     real(dp), allocatable :: phi(:, :, :)      !< potential (n, nax2, 1-ng:nloc+ng)
     real(dp), allocatable :: accm(:, :, :, :)  !< (ndim, n, nax2, nloc): -grad phi on the mesh
     real(dp), allocatable :: s2(:)             !< sin^2(pi j/n), j = 0..n-1
+    real(dp), allocatable :: green(:, :, :)    !< influence = 'optimal': G_k (incl. 1/N^ndim), (n/2+1, nax2, nloc)
     integer, allocatable :: ip1(:), im1(:), ip2(:), im2(:)   !< periodic neighbours, 1-based
     ! ghost-plane exchange of the potential along axis 3 (precomputed in pm_create)
     integer, allocatable :: gs_cnt(:), gs_dsp(:), gr_cnt(:), gr_dsp(:)  !< in doubles, (0:nranks-1)
@@ -176,16 +180,21 @@ contains
   end subroutine pm_time_transforms
 
   !> Set up the mesh, the FFTW plans and the slab layout.  Collective over dom%comm.
-  !> gradient_order: 4 (default) or 2.
-  subroutine pm_create(pm, ndim, n_mesh, box_size, dom, ierr, gradient_order)
+  !> gradient_order: 4 (default) or 2.  influence: 'discrete' (default, -1/K^2) or
+  !> 'optimal' (Hockney & Eastwood's optimal influence function for CIC and this gradient,
+  !> reference force of Gaussian clouds of width reference_sigma cells, default 0.5; an
+  !> experiment, not a scene key: see docs/pm-gravity.md for why it is not the default).
+  subroutine pm_create(pm, ndim, n_mesh, box_size, dom, ierr, gradient_order, influence, reference_sigma)
     type(pm_t), intent(inout) :: pm
     integer, intent(in) :: ndim, n_mesh
     real(dp), intent(in) :: box_size
     type(domain_t), intent(in) :: dom
     integer, intent(out) :: ierr
     integer, intent(in), optional :: gradient_order
+    character(len=*), intent(in), optional :: influence
+    real(dp), intent(in), optional :: reference_sigma   !< 'optimal': reference cloud width, cells (0.5)
     integer(c_intptr_t) :: alloc_local, ln0, l0s, nn, nh
-    integer :: order, e, k, j, mine(3), lo(3), hi(3)
+    integer :: order, e, k, j, mine(4), lo(4), hi(4), kind_g
 
     ierr = 0
     call pm_destroy(pm)
@@ -211,6 +220,15 @@ contains
       call raise_error(ERR_INPUT, 'pm_create: gradient_order must be 2 or 4', ierr)
       return
     end if
+    kind_g = 0
+    if (present(influence)) then
+      if (influence == 'optimal') then
+        kind_g = 1
+      else if (influence /= 'discrete') then
+        call raise_error(ERR_INPUT, "pm_create: influence must be 'discrete' or 'optimal'", ierr)
+        return
+      end if
+    end if
 
     call MPI_Comm_dup(dom%comm, pm%comm, e)
     if (e /= MPI_SUCCESS) then
@@ -220,12 +238,12 @@ contains
     call MPI_Comm_rank(pm%comm, pm%rank, e)
     call MPI_Comm_size(pm%comm, pm%nranks, e)
     ! every rank must ask for the same mesh
-    mine = [ndim, n_mesh, order]
-    call MPI_Allreduce(mine, lo, 3, MPI_INTEGER, MPI_MIN, pm%comm, e)
-    call MPI_Allreduce(mine, hi, 3, MPI_INTEGER, MPI_MAX, pm%comm, e)
+    mine = [ndim, n_mesh, order, kind_g]
+    call MPI_Allreduce(mine, lo, 4, MPI_INTEGER, MPI_MIN, pm%comm, e)
+    call MPI_Allreduce(mine, hi, 4, MPI_INTEGER, MPI_MAX, pm%comm, e)
     if (any(lo /= hi)) then
       call MPI_Comm_free(pm%comm, e)
-      call raise_error(ERR_INPUT, 'pm_create: ranks disagree on ndim, n_mesh or gradient_order', ierr)
+      call raise_error(ERR_INPUT, 'pm_create: ranks disagree on ndim, n_mesh, gradient_order or influence', ierr)
       return
     end if
 
@@ -264,7 +282,7 @@ contains
       end if
       pm%nloc = int(ln0)
       pm%start = int(l0s)
-      pm%ng = order/2
+      pm%ng = 2      ! the fused 2D interpolation reads 2 planes each side for either order
     else
       alloc_local = nh
       pm%nloc = 1
@@ -336,15 +354,121 @@ contains
       pm%im2(j) = modulo(j - 3, n_mesh) + 1
     end do
     allocate(pm%phi(pm%nax(1), pm%nax(2), 1 - pm%ng:pm%nloc + pm%ng))
-    allocate(pm%accm(ndim, pm%nax(1), pm%nax(2), pm%nloc))
+    if (ndim == 2) then
+      allocate(pm%accm(ndim, 1, 1, 0))   ! 2D interpolates the gradient from phi directly
+    else
+      allocate(pm%accm(ndim, pm%nax(1), pm%nax(2), pm%nloc))
+    end if
     pm%phi = 0.0_dp
     pm%accm = 0.0_dp
     call build_ghost_plan(pm)
+    if (kind_g == 1) then
+      if (present(reference_sigma)) then
+        call optimal_influence(pm, reference_sigma)
+      else
+        call optimal_influence(pm, 0.5_dp)
+      end if
+    end if
     pm%seconds = 0.0_dp
     pm%calls = 0
     pm%density_valid = .false.
     pm%potential_valid = .false.
   end subroutine pm_create
+
+  !> Hockney & Eastwood's optimal influence function (Computer Simulation Using Particles,
+  !> eq. 8-22) for CIC assignment and interpolation, this solver's finite-difference
+  !> gradient D and as reference the force between two Gaussian clouds of width sig cells
+  !> (S^2 = exp(-|kappa|^2 sig^2); sig = 0: point masses); per mode k (kappa_d = 2 pi n_d/N):
+  !>   G(k) = -4 pi G Delta^2 sum_m U^2(k_m) (D.k_m) S^2(k_m)/|k_m|^2 / (|D|^2 [sum_m U^2(k_m)]^2),
+  !> k_m = k + 2 pi m/Delta the aliases (|m_d| <= 2 in the numerator; the denominator's sum
+  !> in closed form, prod_d (1 - 2/3 sin^2(pi n_d/N))), U = prod_d sinc^2(kappa_d/2).  It
+  !> minimises the mean square force error over particle positions relative to the mesh.
+  !> Where D = 0 (k = 0 and the Nyquist corners) the force vanishes anyway: the discrete
+  !> -1/K^2 keeps the potential there (0 at k = 0).  Stored with FFTW's 1/N^ndim.
+  subroutine optimal_influence(pm, sig)
+    type(pm_t), intent(inout) :: pm
+    real(dp), intent(in) :: sig      !< reference cloud: Gaussian of this width in cells
+    integer, parameter :: mmax = 2
+    integer :: i, j, k, d, nd, nmode(3), m1, m2, m3, mlo(3), mhi(3)
+    real(dp) :: twopi, dd(3), kap(3), num, den, d2, u2, k2, dk, x, norm, s
+    twopi = 2.0_dp*acos(-1.0_dp)
+    nd = pm%ndim
+    allocate(pm%green(pm%n/2 + 1, pm%nax(2), pm%nloc))
+    norm = -four_pi_g*pm%delta**2/real(pm%n, dp)**nd
+    mlo = 0
+    mhi = 0
+    mlo(1:nd) = -mmax
+    mhi(1:nd) = mmax
+    do k = 1, pm%nloc
+      do j = 1, pm%nax(2)
+        do i = 1, pm%n/2 + 1
+          nmode = 0
+          nmode(1) = i - 1
+          if (nd == 2) nmode(2) = pm%start + k - 1
+          if (nd == 3) then
+            nmode(2) = j - 1
+            nmode(3) = pm%start + k - 1
+          end if
+          do d = 1, nd
+            if (2*nmode(d) > pm%n) nmode(d) = nmode(d) - pm%n
+          end do
+          d2 = 0.0_dp
+          den = 1.0_dp
+          s = 0.0_dp
+          dd = 0.0_dp
+          do d = 1, nd
+            x = twopi*real(nmode(d), dp)/real(pm%n, dp)
+            if (pm%order == 4) then
+              dd(d) = (8.0_dp*sin(x) - sin(2.0_dp*x))/6.0_dp
+            else
+              dd(d) = sin(x)
+            end if
+            d2 = d2 + dd(d)**2
+            den = den*(1.0_dp - (2.0_dp/3.0_dp)*sin(0.5_dp*x)**2)
+            s = s + sin(0.5_dp*x)**2
+          end do
+          if (all(nmode == 0)) then
+            pm%green(i, j, k) = 0.0_dp
+            cycle
+          end if
+          if (d2 < 1.0e-28_dp) then       ! no force at this mode: keep the discrete potential
+            pm%green(i, j, k) = norm/(4.0_dp*s)
+            cycle
+          end if
+          num = 0.0_dp
+          do m3 = mlo(3), mhi(3)
+            do m2 = mlo(2), mhi(2)
+              do m1 = mlo(1), mhi(1)
+                kap = 0.0_dp
+                kap(1) = twopi*(real(nmode(1), dp)/real(pm%n, dp) + m1)
+                if (nd >= 2) kap(2) = twopi*(real(nmode(2), dp)/real(pm%n, dp) + m2)
+                if (nd >= 3) kap(3) = twopi*(real(nmode(3), dp)/real(pm%n, dp) + m3)
+                u2 = 1.0_dp
+                k2 = 0.0_dp
+                dk = 0.0_dp
+                do d = 1, nd
+                  u2 = u2*sinc(0.5_dp*kap(d))**4
+                  k2 = k2 + kap(d)**2
+                  dk = dk + dd(d)*kap(d)
+                end do
+                if (k2 > 0.0_dp) num = num + u2*dk/k2*exp(-k2*sig**2)
+              end do
+            end do
+          end do
+          pm%green(i, j, k) = norm*num/(d2*den**2)
+        end do
+      end do
+    end do
+  contains
+    real(dp) pure function sinc(y)
+      real(dp), intent(in) :: y
+      if (abs(y) < 1.0e-8_dp) then
+        sinc = 1.0_dp
+      else
+        sinc = sin(y)/y
+      end if
+    end function sinc
+  end subroutine optimal_influence
 
   !> Release plans, memory and the communicator.  Safe on a pm that was never created, and
   !> after MPI_Finalize (then the communicator and the MPI plans are left alone).
@@ -370,6 +494,7 @@ contains
     if (allocated(pm%phi)) deallocate(pm%phi)
     if (allocated(pm%accm)) deallocate(pm%accm)
     if (allocated(pm%s2)) deallocate(pm%s2, pm%ip1, pm%im1, pm%ip2, pm%im2)
+    if (allocated(pm%green)) deallocate(pm%green)
     if (allocated(pm%gs_cnt)) deallocate(pm%gs_cnt, pm%gs_dsp, pm%gr_cnt, pm%gr_dsp)
     if (allocated(pm%gs_plane)) deallocate(pm%gs_plane)
     if (allocated(pm%gr_slot)) deallocate(pm%gr_slot)
@@ -425,9 +550,11 @@ contains
       nd = pm%ndim
       call route_out(pm, x, m)
       nr = pm%rt_nrecv
-      call deposit(pm, pm%rt_rbuf(1:nd, 1:nr), pm%rt_rbuf(nv, 1:nr))
+      call deposit(pm, x, m)             ! this rank's planes of its own particles: no copy
+      call deposit(pm, pm%rt_rbuf(1:nd, 1:nr), pm%rt_rbuf(nv, 1:nr), keep=.true.)
       call solve(pm)
       call ensure_buffer(pm%rt_vbuf, nv, nr)
+      call interpolate(pm, x, acc, pot)  ! partial sums of this rank's planes, in place
       call interpolate(pm, pm%rt_rbuf(1:nd, 1:nr), pm%rt_vbuf(1:nd, 1:nr), pm%rt_vbuf(nv, 1:nr))
       call route_back(pm, acc, pot)
     else
@@ -450,7 +577,8 @@ contains
       nd = pm%ndim
       call route_out(pm, x, m)
       nr = pm%rt_nrecv
-      call deposit(pm, pm%rt_rbuf(1:nd, 1:nr), pm%rt_rbuf(nd + 1, 1:nr))
+      call deposit(pm, x, m)
+      call deposit(pm, pm%rt_rbuf(1:nd, 1:nr), pm%rt_rbuf(nd + 1, 1:nr), keep=.true.)
     else
       call deposit(pm, x, m)
       if (pm%nranks > 1) call sum_density(pm)
@@ -624,20 +752,22 @@ contains
     integer, intent(in) :: p0, nb
     integer, intent(out) :: ic(blk, 3)
     real(dp), intent(out) :: fc(blk, 3)
-    real(dp) :: s, top, rn
+    real(dp) :: s, top, rn, inv, smin, smax
     integer :: d, q
-    logical :: outside
     rn = pm%rn
+    inv = pm%inv_delta
     top = rn - 0.5_dp               ! clamp for the conversion only: in range, int(s) = floor(s)
     do d = 1, pm%ndim
-      outside = .false.
+      smin = 0.0_dp                 ! min/max reductions (not a logical or): the loop vectorises
+      smax = 0.0_dp
       do q = 1, nb
-        s = x(d, p0 + q - 1)*pm%inv_delta
-        outside = outside .or. s < 0.0_dp .or. s >= rn
+        s = x(d, p0 + q - 1)*inv
+        smin = min(smin, s)
+        smax = max(smax, s)
         ic(q, d) = int(min(max(s, 0.0_dp), top))
         fc(q, d) = s - real(ic(q, d), dp)
       end do
-      if (outside) then
+      if (smin < 0.0_dp .or. smax >= rn) then
         do q = 1, nb
           call cell_of(pm, x(d, p0 + q - 1), ic(q, d), fc(q, d))
         end do
@@ -646,14 +776,20 @@ contains
   end subroutine block_cells
 
   !> CIC density rho~ = sum m w / Delta^ndim into this rank's planes (axis 3; all in 1D).
-  subroutine deposit(pm, x, m)
+  !> keep: add to the mesh instead of starting from zero.
+  subroutine deposit(pm, x, m, keep)
     type(pm_t), intent(inout) :: pm
     real(dp), intent(in) :: x(:, :), m(:)
+    logical, intent(in), optional :: keep
     integer :: p, p0, q, nb, ic(blk, 3), i0, i1, j0, j1, k0, k1, kl0, kl1, n
     real(dp) :: fc(blk, 3), fx, fy, fz, gx, gy, gz, wm, inv_vol, t0
     t0 = MPI_Wtime()
     pm%density_valid = .false.
-    pm%r = 0.0_dp
+    if (.not. present(keep)) then
+      pm%r = 0.0_dp
+    else if (.not. keep) then
+      pm%r = 0.0_dp
+    end if
     n = pm%n
     inv_vol = pm%inv_delta**pm%ndim
     associate (r => pm%r)
@@ -674,76 +810,117 @@ contains
           end do
         end do
       case (2)
-        do p0 = 1, size(m), blk
-          nb = min(blk, size(m) - p0 + 1)
-          call block_cells(pm, x, p0, nb, ic, fc)
-          do q = 1, nb
-            p = p0 + q - 1
-            i0 = ic(q, 1)
-            fx = fc(q, 1)
-            k0 = ic(q, 2)
-            fz = fc(q, 2)
-            i1 = i0 + 1
-            if (i1 == n) i1 = 0
-            k1 = k0 + 1
-            if (k1 == n) k1 = 0
-            kl0 = k0 - pm%start + 1
-            kl1 = k1 - pm%start + 1
-            wm = m(p)*inv_vol
-            gx = 1.0_dp - fx
-            gz = 1.0_dp - fz
-            if (kl0 >= 1 .and. kl0 <= pm%nloc) then
-              r(i0 + 1, 1, kl0) = r(i0 + 1, 1, kl0) + gx*gz*wm
-              r(i1 + 1, 1, kl0) = r(i1 + 1, 1, kl0) + fx*gz*wm
-            end if
-            if (kl1 >= 1 .and. kl1 <= pm%nloc) then
-              r(i0 + 1, 1, kl1) = r(i0 + 1, 1, kl1) + gx*fz*wm
-              r(i1 + 1, 1, kl1) = r(i1 + 1, 1, kl1) + fx*fz*wm
-            end if
-          end do
-        end do
+        call deposit_2d(pm, x, m, inv_vol, r)
       case default
-        do p0 = 1, size(m), blk
-          nb = min(blk, size(m) - p0 + 1)
-          call block_cells(pm, x, p0, nb, ic, fc)
-          do q = 1, nb
-            p = p0 + q - 1
-            i0 = ic(q, 1)
-            fx = fc(q, 1)
-            j0 = ic(q, 2)
-            fy = fc(q, 2)
-            k0 = ic(q, 3)
-            fz = fc(q, 3)
-            i1 = i0 + 1
-            if (i1 == n) i1 = 0
-            j1 = j0 + 1
-            if (j1 == n) j1 = 0
-            k1 = k0 + 1
-            if (k1 == n) k1 = 0
-            kl0 = k0 - pm%start + 1
-            kl1 = k1 - pm%start + 1
-            wm = m(p)*inv_vol
-            gx = 1.0_dp - fx
-            gy = 1.0_dp - fy
-            gz = 1.0_dp - fz
-            if (kl0 >= 1 .and. kl0 <= pm%nloc) then
-              r(i0 + 1, j0 + 1, kl0) = r(i0 + 1, j0 + 1, kl0) + gx*gy*gz*wm
-              r(i1 + 1, j0 + 1, kl0) = r(i1 + 1, j0 + 1, kl0) + fx*gy*gz*wm
-              r(i0 + 1, j1 + 1, kl0) = r(i0 + 1, j1 + 1, kl0) + gx*fy*gz*wm
-              r(i1 + 1, j1 + 1, kl0) = r(i1 + 1, j1 + 1, kl0) + fx*fy*gz*wm
-            end if
-            if (kl1 >= 1 .and. kl1 <= pm%nloc) then
-              r(i0 + 1, j0 + 1, kl1) = r(i0 + 1, j0 + 1, kl1) + gx*gy*fz*wm
-              r(i1 + 1, j0 + 1, kl1) = r(i1 + 1, j0 + 1, kl1) + fx*gy*fz*wm
-              r(i0 + 1, j1 + 1, kl1) = r(i0 + 1, j1 + 1, kl1) + gx*fy*fz*wm
-              r(i1 + 1, j1 + 1, kl1) = r(i1 + 1, j1 + 1, kl1) + fx*fy*fz*wm
-            end if
-          end do
-        end do
+        call deposit_3d(pm, x, m, inv_vol, r)
       end select
     end associate
     pm%seconds(PM_PH_ASSIGN) = pm%seconds(PM_PH_ASSIGN) + (MPI_Wtime() - t0)
   end subroutine deposit
+
+  !> 2D CIC deposit, as deposit_3d (linear mesh r(0:), rows of n1pad).
+  subroutine deposit_2d(pm, x, m, inv_vol, r)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: x(:, :), m(:), inv_vol
+    real(dp), intent(inout) :: r(0:*)
+    integer :: p, p0, q, nb, ic(blk, 3), n, nloc, kl0, kl1, k1
+    integer(i8) :: oi, ok, row
+    real(dp) :: fc(blk, 3), fx, fz, gx, wm, wz
+    n = pm%n
+    nloc = pm%nloc
+    row = pm%n1pad
+    do p0 = 1, size(m), blk
+      nb = min(blk, size(m) - p0 + 1)
+      call block_cells(pm, x, p0, nb, ic, fc)
+      do q = 1, nb
+        p = p0 + q - 1
+        kl0 = ic(q, 2) - pm%start + 1
+        k1 = ic(q, 2) + 1
+        if (k1 == n) k1 = 0
+        kl1 = k1 - pm%start + 1
+        fx = fc(q, 1)
+        fz = fc(q, 2)
+        oi = 1
+        if (ic(q, 1) == n - 1) oi = 1 - n
+        wm = m(p)*inv_vol
+        gx = 1.0_dp - fx
+        if (kl0 >= 1 .and. kl0 <= nloc) then
+          ok = ic(q, 1) + row*(kl0 - 1)
+          wz = (1.0_dp - fz)*wm
+          r(ok) = r(ok) + gx*wz
+          r(ok + oi) = r(ok + oi) + fx*wz
+        end if
+        if (kl1 >= 1 .and. kl1 <= nloc) then
+          ok = ic(q, 1) + row*(kl1 - 1)
+          wz = fz*wm
+          r(ok) = r(ok) + gx*wz
+          r(ok + oi) = r(ok + oi) + fx*wz
+        end if
+      end do
+    end do
+  end subroutine deposit_2d
+
+  !> 3D CIC deposit into this rank's planes, addressing the mesh as one linear array
+  !> (r(0:), first axis padded to n1pad): one base index per particle and constant corner
+  !> offsets, the weights factorised (x y products once, then times each plane's weight).
+  subroutine deposit_3d(pm, x, m, inv_vol, r)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: x(:, :), m(:), inv_vol
+    real(dp), intent(inout) :: r(0:*)
+    integer :: p, p0, q, nb, ic(blk, 3), n, nloc, kl0, kl1, k1
+    integer(i8) :: b, oi, oj, ok, row, plane
+    real(dp) :: fc(blk, 3), fx, fy, fz, gx, gy, wm, w00, w10, w01, w11, wz
+    logical :: in0, in1
+    n = pm%n
+    nloc = pm%nloc
+    row = pm%n1pad
+    plane = row*pm%nax(2)
+    do p0 = 1, size(m), blk
+      nb = min(blk, size(m) - p0 + 1)
+      call block_cells(pm, x, p0, nb, ic, fc)
+      do q = 1, nb
+        p = p0 + q - 1
+        kl0 = ic(q, 3) - pm%start + 1
+        k1 = ic(q, 3) + 1
+        if (k1 == n) k1 = 0
+        kl1 = k1 - pm%start + 1
+        in0 = kl0 >= 1 .and. kl0 <= nloc
+        in1 = kl1 >= 1 .and. kl1 <= nloc
+        if (.not. (in0 .or. in1)) cycle
+        fx = fc(q, 1)
+        fy = fc(q, 2)
+        fz = fc(q, 3)
+        oi = 1
+        if (ic(q, 1) == n - 1) oi = 1 - n
+        oj = row
+        if (ic(q, 2) == n - 1) oj = row*(1 - n)
+        wm = m(p)*inv_vol
+        gx = 1.0_dp - fx
+        gy = (1.0_dp - fy)*wm
+        fy = fy*wm
+        w00 = gx*gy
+        w10 = fx*gy
+        w01 = gx*fy
+        w11 = fx*fy
+        b = ic(q, 1) + row*ic(q, 2)
+        if (in0) then
+          ok = b + plane*(kl0 - 1)
+          wz = 1.0_dp - fz
+          r(ok) = r(ok) + w00*wz
+          r(ok + oi) = r(ok + oi) + w10*wz
+          r(ok + oj) = r(ok + oj) + w01*wz
+          r(ok + oi + oj) = r(ok + oi + oj) + w11*wz
+        end if
+        if (in1) then
+          ok = b + plane*(kl1 - 1)
+          r(ok) = r(ok) + w00*fz
+          r(ok + oi) = r(ok + oi) + w10*fz
+          r(ok + oj) = r(ok + oj) + w01*fz
+          r(ok + oi + oj) = r(ok + oi + oj) + w11*fz
+        end if
+      end do
+    end do
+  end subroutine deposit_3d
 
   !> 1D: add the ranks' full-mesh densities.
   subroutine sum_density(pm)
@@ -775,6 +952,9 @@ contains
     nh = pm%n/2 + 1
     three_d = pm%ndim == 3
     norm = -four_pi_g*pm%delta**2/(4.0_dp*real(pm%n, dp)**pm%ndim)
+    if (allocated(pm%green)) then
+      pm%c = pm%c*pm%green
+    else
     do k = 1, pm%nloc
       s3 = 0.0_dp
       if (pm%distributed) s3 = pm%s2(pm%start + k - 1)
@@ -791,6 +971,7 @@ contains
         end do
       end do
     end do
+    end if
     pm%seconds(PM_PH_GREEN) = pm%seconds(PM_PH_GREEN) + (MPI_Wtime() - t0)
 
     t0 = MPI_Wtime()
@@ -807,7 +988,7 @@ contains
     pm%seconds(PM_PH_GREEN) = pm%seconds(PM_PH_GREEN) + (MPI_Wtime() - t0)
     call exchange_ghosts(pm)
     t0 = MPI_Wtime()
-    call gradient(pm)
+    if (pm%ndim /= 2) call gradient(pm)
     pm%potential_valid = .true.
     pm%seconds(PM_PH_GREEN) = pm%seconds(PM_PH_GREEN) + (MPI_Wtime() - t0)
   end subroutine solve
@@ -910,43 +1091,172 @@ contains
           end do
         end do
       case (2)
-        do p0 = 1, size(x, 2), blk
-          nb = min(blk, size(x, 2) - p0 + 1)
-          call block_cells(pm, x, p0, nb, ic, fc)
-          do q = 1, nb
-            p = p0 + q - 1
-            i0 = ic(q, 1)
-            fx = fc(q, 1)
-            k0 = ic(q, 2)
-            fz = fc(q, 2)
-            i1 = i0 + 1
-            if (i1 == n) i1 = 0
-            k1 = k0 + 1
-            if (k1 == n) k1 = 0
-            kl0 = k0 - pm%start + 1
-            kl1 = k1 - pm%start + 1
-            gx = 1.0_dp - fx
-            gz = 1.0_dp - fz
-            v0(1:3) = 0.0_dp
-            v1(1:3) = 0.0_dp
-            if (kl0 >= 1 .and. kl0 <= nloc) then
-              w00 = gx*gz
-              w10 = fx*gz
-              v0(1:2) = w00*a(1:2, i0 + 1, 1, kl0) + w10*a(1:2, i1 + 1, 1, kl0)
-              if (want_pot) v0(3) = w00*phi(i0 + 1, 1, kl0) + w10*phi(i1 + 1, 1, kl0)
-            end if
-            if (kl1 >= 1 .and. kl1 <= nloc) then
-              w01 = gx*fz
-              w11 = fx*fz
-              v1(1:2) = w01*a(1:2, i0 + 1, 1, kl1) + w11*a(1:2, i1 + 1, 1, kl1)
-              if (want_pot) v1(3) = w01*phi(i0 + 1, 1, kl1) + w11*phi(i1 + 1, 1, kl1)
-            end if
-            acc(1, p) = v0(1) + v1(1)
-            acc(2, p) = v0(2) + v1(2)
-            if (want_pot) pot(p) = v0(3) + v1(3)
-          end do
-        end do
+        call interp_2d(pm, x, acc, pot)
       case default
+        if (want_pot) then
+          call interp_3d_pot(pm, x, acc, pot)
+        else
+          call interp_3d(pm, x, acc, pm%accm)
+        end if
+      end select
+    end associate
+    pm%seconds(PM_PH_INTERP) = pm%seconds(PM_PH_INTERP) + (MPI_Wtime() - t0)
+  end subroutine interpolate
+
+  !> 2D: the finite-difference gradient of the potential interpolated straight to the
+  !> particles (no acceleration mesh: with one particle per several cells, writing and
+  !> re-reading it cost more than the extra stencil arithmetic).  Per plane c of the cloud
+  !> (this rank's planes only), v_c = w_c [(1-f) D phi(i0, c) + f D phi(i1, c)] with D the
+  !> 2- or 4-point difference along x (periodic) and along the slab axis (ghost planes);
+  !> acc = v_k0 + v_k1, the same grouping on any number of ranks.
+  subroutine interp_2d(pm, x, acc, pot)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: x(:, :)
+    real(dp), intent(out) :: acc(:, :)
+    real(dp), intent(out), optional :: pot(:)
+    integer :: p, p0, q, nb, ic(blk, 3), n, nloc, kl0, kl1, k1, i0, i1, im2, im1, ip2, ip3, kk
+    real(dp) :: fc(blk, 3), fx, fz, gx, c1, c2, w, ax, az, sx(2), sz(2), sp(2)
+    logical :: want_pot, inside(2)
+    n = pm%n
+    nloc = pm%nloc
+    want_pot = present(pot)
+    if (pm%order == 4) then
+      c1 = -8.0_dp/(12.0_dp*pm%delta)
+      c2 = 1.0_dp/(12.0_dp*pm%delta)
+    else
+      c1 = -1.0_dp/(2.0_dp*pm%delta)
+      c2 = 0.0_dp
+    end if
+    associate (phi => pm%phi)
+      do p0 = 1, size(x, 2), blk
+        nb = min(blk, size(x, 2) - p0 + 1)
+        call block_cells(pm, x, p0, nb, ic, fc)
+        do q = 1, nb
+          p = p0 + q - 1
+          kl0 = ic(q, 2) - pm%start + 1
+          k1 = ic(q, 2) + 1
+          if (k1 == n) k1 = 0
+          kl1 = k1 - pm%start + 1
+          inside(1) = kl0 >= 1 .and. kl0 <= nloc
+          inside(2) = kl1 >= 1 .and. kl1 <= nloc
+          fx = fc(q, 1)
+          fz = fc(q, 2)
+          gx = 1.0_dp - fx
+          i0 = ic(q, 1) + 1                     ! 1-based
+          if (i0 >= 3 .and. i0 <= n - 3) then   ! i0-2 .. i0+3 inside: no wrap
+            im2 = i0 - 2; im1 = i0 - 1; i1 = i0 + 1; ip2 = i0 + 2; ip3 = i0 + 3
+          else
+            im2 = pm%im2(i0); im1 = pm%im1(i0); i1 = pm%ip1(i0); ip2 = pm%ip2(i0); ip3 = pm%ip2(i1)
+          end if
+          sx = 0.0_dp
+          sz = 0.0_dp
+          sp = 0.0_dp
+          if (inside(1)) then
+            kk = kl0
+            w = 1.0_dp - fz
+            ax = gx*(c1*(phi(i1, 1, kk) - phi(im1, 1, kk)) + c2*(phi(ip2, 1, kk) - phi(im2, 1, kk))) &
+                 + fx*(c1*(phi(ip2, 1, kk) - phi(i0, 1, kk)) + c2*(phi(ip3, 1, kk) - phi(im1, 1, kk)))
+            az = gx*(c1*(phi(i0, 1, kk + 1) - phi(i0, 1, kk - 1)) + c2*(phi(i0, 1, kk + 2) - phi(i0, 1, kk - 2))) &
+                 + fx*(c1*(phi(i1, 1, kk + 1) - phi(i1, 1, kk - 1)) + c2*(phi(i1, 1, kk + 2) - phi(i1, 1, kk - 2)))
+            sx(1) = w*ax
+            sz(1) = w*az
+            if (want_pot) sp(1) = w*(gx*phi(i0, 1, kk) + fx*phi(i1, 1, kk))
+          end if
+          if (inside(2)) then
+            kk = kl1
+            w = fz
+            ax = gx*(c1*(phi(i1, 1, kk) - phi(im1, 1, kk)) + c2*(phi(ip2, 1, kk) - phi(im2, 1, kk))) &
+                 + fx*(c1*(phi(ip2, 1, kk) - phi(i0, 1, kk)) + c2*(phi(ip3, 1, kk) - phi(im1, 1, kk)))
+            az = gx*(c1*(phi(i0, 1, kk + 1) - phi(i0, 1, kk - 1)) + c2*(phi(i0, 1, kk + 2) - phi(i0, 1, kk - 2))) &
+                 + fx*(c1*(phi(i1, 1, kk + 1) - phi(i1, 1, kk - 1)) + c2*(phi(i1, 1, kk + 2) - phi(i1, 1, kk - 2)))
+            sx(2) = w*ax
+            sz(2) = w*az
+            if (want_pot) sp(2) = w*(gx*phi(i0, 1, kk) + fx*phi(i1, 1, kk))
+          end if
+          acc(1, p) = sx(1) + sx(2)
+          acc(2, p) = sz(1) + sz(2)
+          if (want_pot) pot(p) = sp(1) + sp(2)
+        end do
+      end do
+    end associate
+  end subroutine interp_2d
+
+  !> 3D CIC interpolation of the acceleration mesh (no potential): plane by plane partial
+  !> sums (see interpolate), the mesh addressed linearly (a(0:), three doubles per point)
+  !> with one base index per particle and constant corner offsets.
+  subroutine interp_3d(pm, x, acc, a)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: x(:, :)
+    real(dp), intent(out) :: acc(:, :)
+    real(dp), intent(in) :: a(0:*)
+    integer :: p, p0, q, nb, ic(blk, 3), n, nloc, kl0, kl1, k1
+    integer(i8) :: b, oi, oj, ok, row, plane
+    real(dp) :: fc(blk, 3), fx, fy, fz, gx, gy, w00, w10, w01, w11, wz, ax, ay, az, bx, by, bz
+    n = pm%n
+    nloc = pm%nloc
+    row = 3_i8*n
+    plane = row*pm%nax(2)
+    do p0 = 1, size(x, 2), blk
+      nb = min(blk, size(x, 2) - p0 + 1)
+      call block_cells(pm, x, p0, nb, ic, fc)
+      do q = 1, nb
+        p = p0 + q - 1
+        kl0 = ic(q, 3) - pm%start + 1
+        k1 = ic(q, 3) + 1
+        if (k1 == n) k1 = 0
+        kl1 = k1 - pm%start + 1
+        fx = fc(q, 1)
+        fy = fc(q, 2)
+        fz = fc(q, 3)
+        oi = 3
+        if (ic(q, 1) == n - 1) oi = 3_i8*(1 - n)
+        oj = row
+        if (ic(q, 2) == n - 1) oj = row*(1 - n)
+        gx = 1.0_dp - fx
+        gy = 1.0_dp - fy
+        w00 = gx*gy
+        w10 = fx*gy
+        w01 = gx*fy
+        w11 = fx*fy
+        b = 3_i8*ic(q, 1) + row*ic(q, 2)
+        ax = 0.0_dp; ay = 0.0_dp; az = 0.0_dp
+        bx = 0.0_dp; by = 0.0_dp; bz = 0.0_dp
+        if (kl0 >= 1 .and. kl0 <= nloc) then
+          ok = b + plane*(kl0 - 1)
+          wz = 1.0_dp - fz
+          ax = (w00*wz)*a(ok) + (w10*wz)*a(ok + oi) + (w01*wz)*a(ok + oj) + (w11*wz)*a(ok + oi + oj)
+          ay = (w00*wz)*a(ok + 1) + (w10*wz)*a(ok + oi + 1) + (w01*wz)*a(ok + oj + 1) &
+               + (w11*wz)*a(ok + oi + oj + 1)
+          az = (w00*wz)*a(ok + 2) + (w10*wz)*a(ok + oi + 2) + (w01*wz)*a(ok + oj + 2) &
+               + (w11*wz)*a(ok + oi + oj + 2)
+        end if
+        if (kl1 >= 1 .and. kl1 <= nloc) then
+          ok = b + plane*(kl1 - 1)
+          bx = (w00*fz)*a(ok) + (w10*fz)*a(ok + oi) + (w01*fz)*a(ok + oj) + (w11*fz)*a(ok + oi + oj)
+          by = (w00*fz)*a(ok + 1) + (w10*fz)*a(ok + oi + 1) + (w01*fz)*a(ok + oj + 1) &
+               + (w11*fz)*a(ok + oi + oj + 1)
+          bz = (w00*fz)*a(ok + 2) + (w10*fz)*a(ok + oi + 2) + (w01*fz)*a(ok + oj + 2) &
+               + (w11*fz)*a(ok + oi + oj + 2)
+        end if
+        acc(1, p) = ax + bx
+        acc(2, p) = ay + by
+        acc(3, p) = az + bz
+      end do
+    end do
+  end subroutine interp_3d
+
+  !> 3D CIC interpolation of the acceleration and the potential.
+  subroutine interp_3d_pot(pm, x, acc, pot)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: x(:, :)
+    real(dp), intent(out) :: acc(:, :), pot(:)
+    integer :: p, p0, q, nb, ic(blk, 3), i0, i1, j0, j1, k0, k1, kl0, kl1, n, nloc
+    real(dp) :: fc(blk, 3), fx, fy, fz, gx, gy, gz, w00, w10, w01, w11
+    real(dp) :: v0(4), v1(4)
+    logical, parameter :: want_pot = .true.
+    n = pm%n
+    nloc = pm%nloc
+    associate (a => pm%accm, phi => pm%phi)
         do p0 = 1, size(x, 2), blk
           nb = min(blk, size(x, 2) - p0 + 1)
           call block_cells(pm, x, p0, nb, ic, fc)
@@ -997,10 +1307,8 @@ contains
             if (want_pot) pot(p) = v0(4) + v1(4)
           end do
         end do
-      end select
     end associate
-    pm%seconds(PM_PH_INTERP) = pm%seconds(PM_PH_INTERP) + (MPI_Wtime() - t0)
-  end subroutine interpolate
+  end subroutine interp_3d_pot
 
   !> Send each particle (x, m) to the owner(s) of the slab planes its CIC cloud touches.
   !> On return (pm%rt_*): particles per rank sent and received, the local particle of each
@@ -1010,18 +1318,19 @@ contains
     type(pm_t), intent(inout) :: pm
     real(dp), intent(in) :: x(:, :), m(:)
     integer, allocatable :: pos(:)
-    integer :: p, q, o, k0, k1, nv, nd, e, nsend, nrecv, np, me, slot, nself
+    integer :: p, q, o, k0, k1, nv, nd, e, nsend, nrecv, np, me
     real(dp) :: f, t0
     t0 = MPI_Wtime()
     nd = pm%ndim
     nv = nd + 1
     np = size(m)
+    me = pm%rank
     if (.not. allocated(pm%rt_scnt)) allocate(pm%rt_scnt(0:pm%nranks - 1), pm%rt_rcnt(0:pm%nranks - 1), &
                                               pm%rt_sdsp(0:pm%nranks - 1), pm%rt_rdsp(0:pm%nranks - 1))
     if (allocated(pm%rt_dest)) then
       if (size(pm%rt_dest, 2) < np) deallocate(pm%rt_dest)
     end if
-    if (.not. allocated(pm%rt_dest)) allocate(pm%rt_dest(2, np))
+    if (.not. allocated(pm%rt_dest)) allocate(pm%rt_dest(2, grown(np)))
     allocate(pos(0:pm%nranks - 1))
     associate (scnt => pm%rt_scnt, rcnt => pm%rt_rcnt, sdsp => pm%rt_sdsp, rdsp => pm%rt_rdsp, &
                dest => pm%rt_dest)
@@ -1033,7 +1342,9 @@ contains
         dest(1, p) = pm%owner(k0)
         dest(2, p) = pm%owner(k1)
         if (dest(2, p) == dest(1, p)) dest(2, p) = -1
-        scnt(dest(1, p)) = scnt(dest(1, p)) + 1
+        if (dest(1, p) == me) dest(1, p) = -1      ! handled in place by deposit/interpolate
+        if (dest(2, p) == me) dest(2, p) = -1
+        if (dest(1, p) >= 0) scnt(dest(1, p)) = scnt(dest(1, p)) + 1
         if (dest(2, p) >= 0) scnt(dest(2, p)) = scnt(dest(2, p)) + 1
       end do
       sdsp(0) = 0
@@ -1053,32 +1364,21 @@ contains
       if (.not. allocated(pm%rt_sidx)) allocate(pm%rt_sidx(grown(nsend)))
       call ensure_buffer(pm%rt_sbuf, nv, nsend)
       call ensure_buffer(pm%rt_rbuf, nv, nrecv)
-      ! particles staying on this rank go straight to their receive slots (no MPI copy)
-      me = pm%rank
-      pos = sdsp
-      do p = 1, np
-        do q = 1, 2
-          o = dest(q, p)
-          if (o < 0) cycle
-          pos(o) = pos(o) + 1
-          pm%rt_sidx(pos(o)) = p
-          if (o == me) then
-            slot = rdsp(me) + pos(o) - sdsp(me)
-            pm%rt_rbuf(1:nd, slot) = x(:, p)
-            pm%rt_rbuf(nv, slot) = m(p)
-          else
+      if (nsend > 0) then
+        pos = sdsp
+        do p = 1, np
+          do q = 1, 2
+            o = dest(q, p)
+            if (o < 0) cycle
+            pos(o) = pos(o) + 1
+            pm%rt_sidx(pos(o)) = p
             pm%rt_sbuf(1:nd, pos(o)) = x(:, p)
             pm%rt_sbuf(nv, pos(o)) = m(p)
-          end if
+          end do
         end do
-      end do
-      nself = scnt(me)
-      scnt(me) = 0
-      rcnt(me) = 0
+      end if
       call MPI_Alltoallv(pm%rt_sbuf, nv*scnt, nv*sdsp, MPI_DOUBLE_PRECISION, &
                          pm%rt_rbuf, nv*rcnt, nv*rdsp, MPI_DOUBLE_PRECISION, pm%comm, e)
-      scnt(me) = nself
-      rcnt(me) = nself
     end associate
     pm%rt_nsend = nsend
     pm%rt_nrecv = nrecv
@@ -1086,39 +1386,24 @@ contains
   end subroutine route_out
 
   !> Return the owners' partial (acc, pot) in rt_vbuf to the holders (into rt_sbuf, free
-  !> by now) and add them up.
+  !> by now) and add them to this rank's own partial sums (already in acc, pot).  Two
+  !> partial sums of one particle (its cloud straddles two slabs) are added to the
+  !> holder's zero or to each other: the result is the serial v0 + v1 bit for bit.
   subroutine route_back(pm, acc, pot)
     type(pm_t), intent(inout) :: pm
-    real(dp), intent(out) :: acc(:, :)
-    real(dp), intent(out), optional :: pot(:)
-    integer :: q, p, nv, nd, e, me, nself, lo, hi, off
+    real(dp), intent(inout) :: acc(:, :)
+    real(dp), intent(inout), optional :: pot(:)
+    integer :: q, p, nv, nd, e
     real(dp) :: t0
     t0 = MPI_Wtime()
     nd = pm%ndim
     nv = nd + 1
-    me = pm%rank
-    nself = pm%rt_scnt(me)
-    pm%rt_scnt(me) = 0
-    pm%rt_rcnt(me) = 0
     call MPI_Alltoallv(pm%rt_vbuf, nv*pm%rt_rcnt, nv*pm%rt_rdsp, MPI_DOUBLE_PRECISION, &
                        pm%rt_sbuf, nv*pm%rt_scnt, nv*pm%rt_sdsp, MPI_DOUBLE_PRECISION, pm%comm, e)
-    pm%rt_scnt(me) = nself
-    pm%rt_rcnt(me) = nself
-    ! this rank's own slots are read where the interpolation left them
-    lo = pm%rt_sdsp(me) + 1
-    hi = pm%rt_sdsp(me) + nself
-    off = pm%rt_rdsp(me) - pm%rt_sdsp(me)
-    acc = 0.0_dp
-    if (present(pot)) pot = 0.0_dp
     do q = 1, pm%rt_nsend
       p = pm%rt_sidx(q)
-      if (q >= lo .and. q <= hi) then
-        acc(:, p) = acc(:, p) + pm%rt_vbuf(1:nd, q + off)
-        if (present(pot)) pot(p) = pot(p) + pm%rt_vbuf(nv, q + off)
-      else
-        acc(:, p) = acc(:, p) + pm%rt_sbuf(1:nd, q)
-        if (present(pot)) pot(p) = pot(p) + pm%rt_sbuf(nv, q)
-      end if
+      acc(:, p) = acc(:, p) + pm%rt_sbuf(1:nd, q)
+      if (present(pot)) pot(p) = pot(p) + pm%rt_sbuf(nv, q)
     end do
     pm%seconds(PM_PH_COMM) = pm%seconds(PM_PH_COMM) + (MPI_Wtime() - t0)
   end subroutine route_back
