@@ -47,7 +47,8 @@ contains
     if (grav%sheets) then
       grav%cell = box_side/real(max(1, nsheets), dp)
     else
-      call pm_create(grav%pm, ndim, params%n_mesh, box_side, dom, ierr, params%gradient_order)
+      call pm_create(grav%pm, ndim, params%n_mesh, box_side, dom, ierr, params%gradient_order, &
+                     assignment=trim(params%assignment))
       if (ierr /= 0) return
       grav%cell = box_side/real(params%n_mesh, dp)
     end if

@@ -45,6 +45,7 @@ module asph_pm
   type :: pm_params_t
     integer :: n_mesh = 64          !< mesh points per dimension
     integer :: gradient_order = 4   !< finite-difference gradient: 4 or 2 points
+    character(len=8) :: assignment = 'cic'   !< mass assignment and interpolation: 'cic' or 'tsc'
   end type pm_params_t
 
   !> Timed phases (seconds per rank, accumulated until pm_timers_reset).
@@ -70,6 +71,7 @@ module asph_pm
     real(dp) :: inv_delta = 1.0_dp        !< n/box
     real(dp) :: rn = 0.0_dp               !< real(n)
     integer :: order = 4                  !< finite-difference gradient: 2 or 4 points
+    logical :: tsc = .false.              !< TSC assignment/interpolation (else CIC)
     integer :: ng = 0                     !< ghost planes of the potential each side (slab axis)
     logical :: distributed = .false.      !< .true. in 2D and 3D (FFTW-MPI slabs)
     type(MPI_Comm) :: comm                !< a duplicate of the caller's communicator
@@ -95,7 +97,7 @@ module asph_pm
     integer, allocatable :: gc_src(:), gc_dst(:)   !< ghost slots filled from this rank's planes
     ! particle routing (2D/3D on several ranks): buffers kept between calls (no page faults)
     integer :: rt_nsend = 0, rt_nrecv = 0
-    integer, allocatable :: rt_dest(:, :), rt_sidx(:)            !< owners of each particle; send slots
+    integer, allocatable :: rt_dest(:, :), rt_sidx(:)            !< owners of each particle (3, n); send slots
     integer, allocatable :: rt_scnt(:), rt_rcnt(:), rt_sdsp(:), rt_rdsp(:)   !< in particles, (0:nranks-1)
     real(dp), allocatable :: rt_sbuf(:, :), rt_rbuf(:, :), rt_vbuf(:, :)    !< (ndim+1, slots)
     logical :: density_valid = .false.    !< r holds the density (after pm_density)
@@ -111,10 +113,12 @@ contains
     type(pm_params_t), intent(inout) :: p
     integer, intent(out) :: ierr
     integer :: n_mesh, gradient_order, ios
+    character(len=8) :: assignment
     character(len=msg_len) :: iom
-    namelist /pm/ n_mesh, gradient_order
+    namelist /pm/ n_mesh, gradient_order, assignment
     n_mesh = p%n_mesh
     gradient_order = p%gradient_order
+    assignment = p%assignment
     ierr = 0
     rewind(unit)
     read(unit, nml=pm, iostat=ios, iomsg=iom)
@@ -130,16 +134,22 @@ contains
       call raise_error(ERR_INPUT, 'scene group &pm: gradient_order must be 2 or 4', ierr)
       return
     end if
-    p = pm_params_t(n_mesh, gradient_order)
+    if (assignment /= 'cic' .and. assignment /= 'tsc') then
+      call raise_error(ERR_INPUT, "scene group &pm: assignment must be 'cic' or 'tsc'", ierr)
+      return
+    end if
+    p = pm_params_t(n_mesh, gradient_order, assignment)
   end subroutine read_pm_nml
 
   subroutine write_pm_nml(unit, p)
     integer, intent(in) :: unit
     type(pm_params_t), intent(in) :: p
     integer :: n_mesh, gradient_order
-    namelist /pm/ n_mesh, gradient_order
+    character(len=8) :: assignment
+    namelist /pm/ n_mesh, gradient_order, assignment
     n_mesh = p%n_mesh
     gradient_order = p%gradient_order
+    assignment = p%assignment
     write(unit, nml=pm)
   end subroutine write_pm_nml
 
@@ -184,7 +194,10 @@ contains
   !> 'optimal' (Hockney & Eastwood's optimal influence function for CIC and this gradient,
   !> reference force of Gaussian clouds of width reference_sigma cells, default 0.5; an
   !> experiment, not a scene key: see docs/pm-gravity.md for why it is not the default).
-  subroutine pm_create(pm, ndim, n_mesh, box_size, dom, ierr, gradient_order, influence, reference_sigma)
+  !> assignment: 'cic' (default) or 'tsc' (triangular-shaped cloud, the same kernel for the
+  !> assignment and the interpolation).
+  subroutine pm_create(pm, ndim, n_mesh, box_size, dom, ierr, gradient_order, influence, reference_sigma, &
+                       assignment)
     type(pm_t), intent(inout) :: pm
     integer, intent(in) :: ndim, n_mesh
     real(dp), intent(in) :: box_size
@@ -193,8 +206,9 @@ contains
     integer, intent(in), optional :: gradient_order
     character(len=*), intent(in), optional :: influence
     real(dp), intent(in), optional :: reference_sigma   !< 'optimal': reference cloud width, cells (0.5)
+    character(len=*), intent(in), optional :: assignment
     integer(c_intptr_t) :: alloc_local, ln0, l0s, nn, nh
-    integer :: order, e, k, j, mine(4), lo(4), hi(4), kind_g
+    integer :: order, e, k, j, mine(5), lo(5), hi(5), kind_g, kind_a
 
     ierr = 0
     call pm_destroy(pm)
@@ -229,6 +243,19 @@ contains
         return
       end if
     end if
+    kind_a = 0
+    if (present(assignment)) then
+      if (assignment == 'tsc') then
+        kind_a = 1
+      else if (assignment /= 'cic') then
+        call raise_error(ERR_INPUT, "pm_create: assignment must be 'cic' or 'tsc'", ierr)
+        return
+      end if
+    end if
+    if (kind_a == 1 .and. kind_g == 1) then
+      call raise_error(ERR_INPUT, "pm_create: influence = 'optimal' is for CIC only", ierr)
+      return
+    end if
 
     call MPI_Comm_dup(dom%comm, pm%comm, e)
     if (e /= MPI_SUCCESS) then
@@ -238,12 +265,12 @@ contains
     call MPI_Comm_rank(pm%comm, pm%rank, e)
     call MPI_Comm_size(pm%comm, pm%nranks, e)
     ! every rank must ask for the same mesh
-    mine = [ndim, n_mesh, order, kind_g]
-    call MPI_Allreduce(mine, lo, 4, MPI_INTEGER, MPI_MIN, pm%comm, e)
-    call MPI_Allreduce(mine, hi, 4, MPI_INTEGER, MPI_MAX, pm%comm, e)
+    mine = [ndim, n_mesh, order, kind_g, kind_a]
+    call MPI_Allreduce(mine, lo, 5, MPI_INTEGER, MPI_MIN, pm%comm, e)
+    call MPI_Allreduce(mine, hi, 5, MPI_INTEGER, MPI_MAX, pm%comm, e)
     if (any(lo /= hi)) then
       call MPI_Comm_free(pm%comm, e)
-      call raise_error(ERR_INPUT, 'pm_create: ranks disagree on ndim, n_mesh, gradient_order or influence', ierr)
+      call raise_error(ERR_INPUT, 'pm_create: ranks disagree on ndim, n_mesh, gradient_order, influence or assignment', ierr)
       return
     end if
 
@@ -254,6 +281,7 @@ contains
     pm%inv_delta = real(n_mesh, dp)/box_size
     pm%rn = real(n_mesh, dp)
     pm%order = order
+    pm%tsc = kind_a == 1
     pm%distributed = ndim >= 2
     select case (ndim)
     case (1)
@@ -508,6 +536,7 @@ contains
     pm%rt_nsend = 0
     pm%rt_nrecv = 0
     pm%ready = .false.
+    pm%tsc = .false.
     pm%density_valid = .false.
     pm%potential_valid = .false.
     pm%nloc = 0
@@ -792,6 +821,11 @@ contains
     end if
     n = pm%n
     inv_vol = pm%inv_delta**pm%ndim
+    if (pm%tsc) then
+      call deposit_tsc(pm, x, m, inv_vol, pm%r)
+      pm%seconds(PM_PH_ASSIGN) = pm%seconds(PM_PH_ASSIGN) + (MPI_Wtime() - t0)
+      return
+    end if
     associate (r => pm%r)
       select case (pm%ndim)
       case (1)
@@ -1073,6 +1107,15 @@ contains
     n = pm%n
     nloc = pm%nloc
     want_pot = present(pot)
+    if (pm%tsc) then
+      if (pm%ndim == 2) then
+        call interp_tsc_2d(pm, x, acc, pot)
+      else
+        call interp_tsc(pm, x, acc, pot)
+      end if
+      pm%seconds(PM_PH_INTERP) = pm%seconds(PM_PH_INTERP) + (MPI_Wtime() - t0)
+      return
+    end if
     associate (a => pm%accm, phi => pm%phi)
       select case (pm%ndim)
       case (1)
@@ -1310,7 +1353,242 @@ contains
     end associate
   end subroutine interp_3d_pot
 
-  !> Send each particle (x, m) to the owner(s) of the slab planes its CIC cloud touches.
+  ! ------------------------------------------------------------------ TSC (assignment = 'tsc')
+  ! Triangular-shaped cloud (Hockney & Eastwood 5-3): a particle at s = x/Delta has the nearest
+  ! mesh point i0 = nint(s) (mod N) and d = s - i0 in [-1/2, 1/2); with f = d + 1/2 in [0, 1)
+  ! the weights of the points i0-1, i0, i0+1 are (1-f)^2/2, 3/4 - d^2, f^2/2 per dimension
+  ! (window sinc^3(k Delta/2)).  Deposit and interpolation use the same numbers, so momentum
+  ! is conserved to round-off.  Along the slab axis a cloud touches the three planes
+  ! i0-1 .. i0+1; each rank deposits into and interpolates from its own planes only (route_out
+  ! sends the particle to every other owner of one of them), plane by plane as CIC.
+
+  !> TSC cell of a coordinate: s = x/Delta + 1/2, i0 = floor(s) mod N (the nearest mesh
+  !> point, 0-based), f = s - floor(s).  The single definition of the routing and both kernels.
+  pure subroutine cell_of_tsc(pm, xd, i0, f)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: xd
+    integer, intent(out) :: i0
+    real(dp), intent(out) :: f
+    real(dp) :: s, fl
+    s = xd*pm%inv_delta + 0.5_dp
+    if (s >= 0.0_dp .and. s < pm%rn) then
+      i0 = int(s)
+      f = s - real(i0, dp)
+    else
+      fl = aint(s)
+      if (fl > s) fl = fl - 1.0_dp
+      f = s - fl
+      call wrap_cell(pm, fl, i0)
+    end if
+  end subroutine cell_of_tsc
+
+  !> cell_of_tsc for the particles p0 .. p0+nb-1 (as block_cells).
+  subroutine block_cells_tsc(pm, x, p0, nb, ic, fc)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: x(:, :)
+    integer, intent(in) :: p0, nb
+    integer, intent(out) :: ic(blk, 3)
+    real(dp), intent(out) :: fc(blk, 3)
+    real(dp) :: s, top, rn, inv, smin, smax
+    integer :: d, q
+    rn = pm%rn
+    inv = pm%inv_delta
+    top = rn - 0.5_dp
+    do d = 1, pm%ndim
+      smin = 0.0_dp
+      smax = 0.0_dp
+      do q = 1, nb
+        s = x(d, p0 + q - 1)*inv + 0.5_dp
+        smin = min(smin, s)
+        smax = max(smax, s)
+        ic(q, d) = int(min(max(s, 0.0_dp), top))
+        fc(q, d) = s - real(ic(q, d), dp)
+      end do
+      if (smin < 0.0_dp .or. smax >= rn) then
+        do q = 1, nb
+          call cell_of_tsc(pm, x(d, p0 + q - 1), ic(q, d), fc(q, d))
+        end do
+      end if
+    end do
+  end subroutine block_cells_tsc
+
+  !> The three mesh points (1-based, periodic) and TSC weights of one coordinate.
+  pure subroutine tsc_axis(n, i0, f, idx, w)
+    integer, intent(in) :: n, i0
+    real(dp), intent(in) :: f
+    integer, intent(out) :: idx(3)
+    real(dp), intent(out) :: w(3)
+    idx(2) = i0 + 1
+    idx(1) = i0
+    if (idx(1) == 0) idx(1) = n
+    idx(3) = i0 + 2
+    if (idx(3) > n) idx(3) = 1
+    w(1) = 0.5_dp*(1.0_dp - f)**2
+    w(2) = 0.75_dp - (f - 0.5_dp)**2
+    w(3) = 0.5_dp*f*f
+  end subroutine tsc_axis
+
+  !> The (up to) three planes of axis 3 of a TSC cloud: local indices kl(1:nz), weights wz;
+  !> kl = 0 where the plane is not this rank's.  1D: one plane of weight 1.
+  pure subroutine tsc_planes(pm, k0, f, nz, kl, wz)
+    type(pm_t), intent(in) :: pm
+    integer, intent(in) :: k0
+    real(dp), intent(in) :: f
+    integer, intent(out) :: nz, kl(3)
+    real(dp), intent(out) :: wz(3)
+    integer :: c
+    if (.not. pm%distributed) then
+      nz = 1
+      kl = 1
+      wz = [1.0_dp, 0.0_dp, 0.0_dp]
+      return
+    end if
+    nz = 3
+    call tsc_axis(pm%n, k0, f, kl, wz)
+    do c = 1, 3
+      kl(c) = kl(c) - pm%start          ! global 1-based -> local
+      if (kl(c) < 1 .or. kl(c) > pm%nloc) kl(c) = 0
+    end do
+  end subroutine tsc_planes
+
+  !> TSC density into this rank's planes (all dimensions).
+  subroutine deposit_tsc(pm, x, m, inv_vol, r)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: x(:, :), m(:), inv_vol
+    real(dp), intent(inout) :: r(:, :, :)
+    integer :: p, p0, q, nb, ic(blk, 3), n, nd, ny, nz, c, j, ix(3), iy(3), kl(3)
+    real(dp) :: fc(blk, 3), wx(3), wy(3), wz(3), wm, wjz
+    n = pm%n
+    nd = pm%ndim
+    ny = 1
+    iy = 1
+    wy = [1.0_dp, 0.0_dp, 0.0_dp]
+    if (nd == 3) ny = 3
+    do p0 = 1, size(m), blk
+      nb = min(blk, size(m) - p0 + 1)
+      call block_cells_tsc(pm, x, p0, nb, ic, fc)
+      do q = 1, nb
+        p = p0 + q - 1
+        call tsc_planes(pm, ic(q, nd), fc(q, nd), nz, kl, wz)
+        if (all(kl(1:nz) == 0)) cycle
+        call tsc_axis(n, ic(q, 1), fc(q, 1), ix, wx)
+        if (nd == 3) call tsc_axis(n, ic(q, 2), fc(q, 2), iy, wy)
+        wm = m(p)*inv_vol
+        do c = 1, nz
+          if (kl(c) == 0) cycle
+          do j = 1, ny
+            wjz = (wz(c)*wy(j))*wm
+            r(ix(1), iy(j), kl(c)) = r(ix(1), iy(j), kl(c)) + wx(1)*wjz
+            r(ix(2), iy(j), kl(c)) = r(ix(2), iy(j), kl(c)) + wx(2)*wjz
+            r(ix(3), iy(j), kl(c)) = r(ix(3), iy(j), kl(c)) + wx(3)*wjz
+          end do
+        end do
+      end do
+    end do
+  end subroutine deposit_tsc
+
+  !> 1D and 3D TSC interpolation of the acceleration mesh (and the potential) from this
+  !> rank's planes, one partial sum per plane, added in plane order (see interpolate).
+  subroutine interp_tsc(pm, x, acc, pot)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: x(:, :)
+    real(dp), intent(out) :: acc(:, :)
+    real(dp), intent(out), optional :: pot(:)
+    integer :: p, p0, q, nb, ic(blk, 3), n, nd, ny, nz, c, i, j, ix(3), iy(3), kl(3)
+    real(dp) :: fc(blk, 3), wx(3), wy(3), wz(3), w, v(4, 3), u(4)
+    logical :: want_pot
+    n = pm%n
+    nd = pm%ndim
+    want_pot = present(pot)
+    ny = 1
+    iy = 1
+    wy = [1.0_dp, 0.0_dp, 0.0_dp]
+    if (nd == 3) ny = 3
+    associate (a => pm%accm, phi => pm%phi)
+      do p0 = 1, size(x, 2), blk
+        nb = min(blk, size(x, 2) - p0 + 1)
+        call block_cells_tsc(pm, x, p0, nb, ic, fc)
+        do q = 1, nb
+          p = p0 + q - 1
+          call tsc_planes(pm, ic(q, nd), fc(q, nd), nz, kl, wz)
+          call tsc_axis(n, ic(q, 1), fc(q, 1), ix, wx)
+          if (nd == 3) call tsc_axis(n, ic(q, 2), fc(q, 2), iy, wy)
+          v = 0.0_dp
+          do c = 1, nz
+            if (kl(c) == 0) cycle
+            do j = 1, ny
+              u = 0.0_dp
+              do i = 1, 3
+                u(1:nd) = u(1:nd) + wx(i)*a(:, ix(i), iy(j), kl(c))
+                if (want_pot) u(4) = u(4) + wx(i)*phi(ix(i), iy(j), kl(c))
+              end do
+              w = wz(c)*wy(j)
+              v(:, c) = v(:, c) + w*u
+            end do
+          end do
+          acc(:, p) = (v(1:nd, 1) + v(1:nd, 2)) + v(1:nd, 3)
+          if (want_pot) pot(p) = (v(4, 1) + v(4, 2)) + v(4, 3)
+        end do
+      end do
+    end associate
+  end subroutine interp_tsc
+
+  !> 2D TSC interpolation of the finite differences of the potential (no acceleration
+  !> mesh, as interp_2d): per own plane c of the cloud, v_c = w_c sum_i wx_i D phi(ix_i, c).
+  subroutine interp_tsc_2d(pm, x, acc, pot)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(in) :: x(:, :)
+    real(dp), intent(out) :: acc(:, :)
+    real(dp), intent(out), optional :: pot(:)
+    integer :: p, p0, q, nb, ic(blk, 3), n, nz, c, i, ix(3), kl(3), kk, ii
+    real(dp) :: fc(blk, 3), wx(3), wz(3), c1, c2, v(3, 3), ax, az, ap
+    logical :: want_pot
+    n = pm%n
+    want_pot = present(pot)
+    if (pm%order == 4) then
+      c1 = -8.0_dp/(12.0_dp*pm%delta)
+      c2 = 1.0_dp/(12.0_dp*pm%delta)
+    else
+      c1 = -1.0_dp/(2.0_dp*pm%delta)
+      c2 = 0.0_dp
+    end if
+    associate (phi => pm%phi, ip1 => pm%ip1, im1 => pm%im1, ip2 => pm%ip2, im2 => pm%im2)
+      do p0 = 1, size(x, 2), blk
+        nb = min(blk, size(x, 2) - p0 + 1)
+        call block_cells_tsc(pm, x, p0, nb, ic, fc)
+        do q = 1, nb
+          p = p0 + q - 1
+          call tsc_planes(pm, ic(q, 2), fc(q, 2), nz, kl, wz)
+          call tsc_axis(n, ic(q, 1), fc(q, 1), ix, wx)
+          v = 0.0_dp
+          do c = 1, nz
+            kk = kl(c)
+            if (kk == 0) cycle
+            ax = 0.0_dp
+            az = 0.0_dp
+            ap = 0.0_dp
+            do i = 1, 3
+              ii = ix(i)
+              ax = ax + wx(i)*(c1*(phi(ip1(ii), 1, kk) - phi(im1(ii), 1, kk)) &
+                               + c2*(phi(ip2(ii), 1, kk) - phi(im2(ii), 1, kk)))
+              az = az + wx(i)*(c1*(phi(ii, 1, kk + 1) - phi(ii, 1, kk - 1)) &
+                               + c2*(phi(ii, 1, kk + 2) - phi(ii, 1, kk - 2)))
+              if (want_pot) ap = ap + wx(i)*phi(ii, 1, kk)
+            end do
+            v(1, c) = wz(c)*ax
+            v(2, c) = wz(c)*az
+            v(3, c) = wz(c)*ap
+          end do
+          acc(1, p) = (v(1, 1) + v(1, 2)) + v(1, 3)
+          acc(2, p) = (v(2, 1) + v(2, 2)) + v(2, 3)
+          if (want_pot) pot(p) = (v(3, 1) + v(3, 2)) + v(3, 3)
+        end do
+      end do
+    end associate
+  end subroutine interp_tsc_2d
+
+  !> Send each particle (x, m) to the owner(s) of the slab planes its cloud touches (CIC: i0,
+  !> i0+1; TSC: i0-1, i0, i0+1 with i0 the nearest plane), each owner once, never to itself.
   !> On return (pm%rt_*): particles per rank sent and received, the local particle of each
   !> send slot, and the received particles rt_rbuf(1:ndim, :) (positions), rt_rbuf(ndim+1, :)
   !> (masses) that this rank deposits and interpolates.
@@ -1318,7 +1596,7 @@ contains
     type(pm_t), intent(inout) :: pm
     real(dp), intent(in) :: x(:, :), m(:)
     integer, allocatable :: pos(:)
-    integer :: p, q, o, k0, k1, nv, nd, e, nsend, nrecv, np, me
+    integer :: p, q, o, k0, k1, km, nv, nd, e, nsend, nrecv, np, me, nq
     real(dp) :: f, t0
     t0 = MPI_Wtime()
     nd = pm%ndim
@@ -1330,23 +1608,44 @@ contains
     if (allocated(pm%rt_dest)) then
       if (size(pm%rt_dest, 2) < np) deallocate(pm%rt_dest)
     end if
-    if (.not. allocated(pm%rt_dest)) allocate(pm%rt_dest(2, grown(np)))
+    if (.not. allocated(pm%rt_dest)) allocate(pm%rt_dest(3, grown(np)))
+    nq = 2
+    if (pm%tsc) nq = 3
     allocate(pos(0:pm%nranks - 1))
     associate (scnt => pm%rt_scnt, rcnt => pm%rt_rcnt, sdsp => pm%rt_sdsp, rdsp => pm%rt_rdsp, &
                dest => pm%rt_dest)
       scnt = 0
-      do p = 1, np
-        call cell_of(pm, x(nd, p), k0, f)
-        k1 = k0 + 1
-        if (k1 == pm%n) k1 = 0
-        dest(1, p) = pm%owner(k0)
-        dest(2, p) = pm%owner(k1)
-        if (dest(2, p) == dest(1, p)) dest(2, p) = -1
-        if (dest(1, p) == me) dest(1, p) = -1      ! handled in place by deposit/interpolate
-        if (dest(2, p) == me) dest(2, p) = -1
-        if (dest(1, p) >= 0) scnt(dest(1, p)) = scnt(dest(1, p)) + 1
-        if (dest(2, p) >= 0) scnt(dest(2, p)) = scnt(dest(2, p)) + 1
-      end do
+      if (pm%tsc) then
+        do p = 1, np
+          call cell_of_tsc(pm, x(nd, p), k0, f)
+          km = k0 - 1
+          if (km < 0) km = pm%n - 1
+          k1 = k0 + 1
+          if (k1 == pm%n) k1 = 0
+          dest(1, p) = pm%owner(km)
+          dest(2, p) = pm%owner(k0)
+          dest(3, p) = pm%owner(k1)
+          if (dest(3, p) == dest(1, p) .or. dest(3, p) == dest(2, p)) dest(3, p) = -1
+          if (dest(2, p) == dest(1, p)) dest(2, p) = -1
+          do q = 1, 3
+            if (dest(q, p) == me) dest(q, p) = -1   ! handled in place by deposit/interpolate
+            if (dest(q, p) >= 0) scnt(dest(q, p)) = scnt(dest(q, p)) + 1
+          end do
+        end do
+      else
+        do p = 1, np
+          call cell_of(pm, x(nd, p), k0, f)
+          k1 = k0 + 1
+          if (k1 == pm%n) k1 = 0
+          dest(1, p) = pm%owner(k0)
+          dest(2, p) = pm%owner(k1)
+          if (dest(2, p) == dest(1, p)) dest(2, p) = -1
+          if (dest(1, p) == me) dest(1, p) = -1      ! handled in place by deposit/interpolate
+          if (dest(2, p) == me) dest(2, p) = -1
+          if (dest(1, p) >= 0) scnt(dest(1, p)) = scnt(dest(1, p)) + 1
+          if (dest(2, p) >= 0) scnt(dest(2, p)) = scnt(dest(2, p)) + 1
+        end do
+      end if
       sdsp(0) = 0
       do o = 1, pm%nranks - 1
         sdsp(o) = sdsp(o - 1) + scnt(o - 1)
@@ -1367,7 +1666,7 @@ contains
       if (nsend > 0) then
         pos = sdsp
         do p = 1, np
-          do q = 1, 2
+          do q = 1, nq
             o = dest(q, p)
             if (o < 0) cycle
             pos(o) = pos(o) + 1

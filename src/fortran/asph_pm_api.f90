@@ -17,8 +17,10 @@ contains
   !> points per dimension, cubic box of side box_size, finite-difference gradient of
   !> gradient_order = 4 (default) or 2 points; influence = 0 (default: the discrete -1/K^2)
   !> or 1 (the optimal influence function with a reference cloud of reference_sigma cells,
-  !> default 0.5; an experiment, see docs/pm-gravity.md).
-  subroutine pm_api_create(fcomm, ndim, n_mesh, box_size, gradient_order, ierr, influence, reference_sigma)
+  !> default 0.5; an experiment, see docs/pm-gravity.md); assignment = 0 (default: CIC) or
+  !> 1 (TSC).
+  subroutine pm_api_create(fcomm, ndim, n_mesh, box_size, gradient_order, ierr, influence, reference_sigma, &
+                           assignment)
     use asph_pm_session, only: pm_session
     use asph_pm, only: pm_create
     use asph_domain, only: domain_t, domain_init
@@ -33,15 +35,20 @@ contains
     integer(c_int), intent(in) :: influence
     !f2py real(c_double) optional, intent(in) :: reference_sigma = 0.5
     real(c_double), intent(in) :: reference_sigma
-    character(len=8) :: kind_g
+    !f2py integer(c_int) optional, intent(in) :: assignment = 0
+    integer(c_int), intent(in) :: assignment
+    character(len=8) :: kind_g, kind_a
     type(domain_t) :: dom
     integer :: e
     call clear_error()
     call domain_init(dom, int(fcomm), e)
     kind_g = 'discrete'
     if (influence == 1) kind_g = 'optimal'
+    kind_a = 'cic'
+    if (assignment == 1) kind_a = 'tsc'
+    if (assignment /= 0 .and. assignment /= 1) kind_a = '?'
     if (e == 0) call pm_create(pm_session, int(ndim), int(n_mesh), real(box_size, dp), dom, e, &
-                               int(gradient_order), trim(kind_g), real(reference_sigma, dp))
+                               int(gradient_order), trim(kind_g), real(reference_sigma, dp), trim(kind_a))
     ierr = e
   end subroutine pm_api_create
 
@@ -78,7 +85,7 @@ contains
     ierr = e
   end subroutine pm_api_accelerations_into
 
-  !> As pm_api_accelerations, and pot(n) = Phi~ interpolated at the particles (CIC).
+  !> As pm_api_accelerations, and pot(n) = Phi~ interpolated at the particles (CIC or TSC).
   subroutine pm_api_accelerations_potential(ndim, n, x, m, acc, pot, ierr)
     use asph_pm_session, only: pm_session
     use asph_pm, only: pm_accelerations
@@ -91,7 +98,7 @@ contains
     ierr = e
   end subroutine pm_api_accelerations_potential
 
-  !> The CIC density rho~ of the particles (each rank passes its own) on the full mesh,
+  !> The CIC (or TSC) density rho~ of the particles (each rank passes its own) on the full mesh,
   !> rho(i+1, j+1, k+1) at (i, j, k) Delta; shape (N, 1, 1), (N, N, 1) or (N, N, N).
   subroutine pm_api_density_mesh(ndim, n, x, m, nx, ny, nz, rho, ierr)
     use asph_pm_session, only: pm_session

@@ -16,6 +16,7 @@ import pytest
 from mpi4py import MPI  # initialises MPI before the engine is used
 
 FOUR_PI_G = 1.5
+ASSIGNMENTS = {"cic": 0, "tsc": 1}     # pm_api_create's assignment argument
 G_NEWTON = FOUR_PI_G / (4.0 * np.pi)
 
 
@@ -48,10 +49,11 @@ class PM:
     """The module-level PM solver of asph_pm_api (one per process)."""
 
     def __init__(self, comm, ndim: int, n_mesh: int, box: float = 1.0, order: int = 4, influence: int = 0,
-                 sigma: float = 0.5):
+                 sigma: float = 0.5, assignment: str = "cic"):
         self.api = load_engine().asph_pm_api
         self.ndim, self.n, self.box = ndim, n_mesh, box
-        self._check(self.api.pm_api_create(comm.py2f(), ndim, n_mesh, box, order, influence, sigma))
+        self._check(self.api.pm_api_create(comm.py2f(), ndim, n_mesh, box, order, influence, sigma,
+                                           ASSIGNMENTS[assignment]))
 
     def _check(self, ierr: int) -> None:
         if ierr != 0:
@@ -199,13 +201,30 @@ def fd_derivative(kd, delta, order):
     return (8.0 * np.sin(kd * delta) - np.sin(2.0 * kd * delta)) / (6.0 * delta)
 
 
-def mode_prediction(ndim, n, box, nvec, offset, order, rho_hat):
-    """Acceleration amplitude vector and potential amplitude of the CIC + discrete-G mode."""
+def tsc_shape(u):
+    """The TSC cloud's weight at a mesh point u cells from the particle."""
+    u = np.abs(u)
+    return np.where(u <= 0.5, 0.75 - u**2, np.where(u < 1.5, 0.5 * (1.5 - u) ** 2, 0.0))
+
+
+def lattice_window2(assignment, kvec, delta, f):
+    """|W|^2 of a lattice offset by f cells: assignment multiplies a mode by
+    W_d = sum_i S(i - f_d) e^{-i k_d (i - f_d) Delta} (S the cloud shape, i the mesh points),
+    interpolation by conj(W_d)."""
+    if assignment == "cic":
+        return np.prod((1 - f) ** 2 + f**2 + 2 * f * (1 - f) * np.cos(kvec * delta))
+    u = np.arange(-2, 4)[None, :] - f[:, None]                      # (ndim, points)
+    w = (tsc_shape(u) * np.exp(-1j * kvec[:, None] * u * delta)).sum(1)
+    return float(np.prod(np.abs(w) ** 2))
+
+
+def mode_prediction(ndim, n, box, nvec, offset, order, rho_hat, assignment="cic"):
+    """Acceleration amplitude vector and potential amplitude of the CIC/TSC + discrete-G mode."""
     delta = box / n
     kvec = 2.0 * np.pi * np.asarray(nvec[:ndim], float) / box
     K2 = 4.0 / delta**2 * np.sum(np.sin(np.pi * np.asarray(nvec[:ndim]) / n) ** 2)
     f = np.asarray(offset[:ndim], float)
-    window = np.prod((1 - f) ** 2 + f**2 + 2 * f * (1 - f) * np.cos(kvec * delta))   # |W|^2
+    window = lattice_window2(assignment, kvec, delta, f)
     pot_amp = -FOUR_PI_G * rho_hat * window / K2
     acc_amp = pot_amp * fd_derivative(kvec, delta, order)  # acc_d = acc_amp_d * sin(k.x)
     return kvec, acc_amp, pot_amp
@@ -263,6 +282,37 @@ def test_cic_conserves_mass(ndim, n):
         assert np.count_nonzero(one > 1e-12 * one.max()) == 1
 
 
+@pytest.mark.parametrize("ndim,n", [(1, 32), (2, 16), (3, 8), (2, 15), (3, 7), (1, 4), (2, 4)])
+def test_tsc_conserves_mass_and_spreads_over_three_points(ndim, n):
+    rng = np.random.default_rng(30 + ndim)
+    box = 2.5
+    x = rng.uniform(0, box, (400, ndim))
+    x[0] = 0.0
+    x[1] = np.nextafter(box, 0.0)             # nearest mesh point: 0 (periodic)
+    x[2] = -0.3 * box
+    x[3] = 1.7 * box
+    x[4] = (n - 0.5) * box / n                # exactly between two mesh points, at the wrap
+    m = rng.uniform(0.5, 2.0, 400)
+    cell = (box / n) ** ndim
+    with PM(SELF, ndim, n, box, assignment="tsc") as pm:
+        rho = pm.density(x, m)
+        assert rho.sum() * cell == pytest.approx(m.sum(), rel=1e-13)
+        assert rho.min() >= 0.0
+        # on a mesh point: 3/4 there and 1/8 on either side, per dimension
+        one = pm.density(np.full((1, ndim), box / n), [1.0]) * cell
+        w1 = np.array([0.125, 0.75, 0.125])
+        expect = w1
+        for _ in range(ndim - 1):
+            expect = np.multiply.outer(expect, w1)
+        sel = tuple(slice(0, 3) for _ in range(ndim)) + (0,) * (3 - ndim)
+        assert np.abs(one[sel] - expect).max() < 1e-14
+        assert np.count_nonzero(one > 1e-14) == 3**ndim
+        # just below L: the cloud centres on mesh point 0 and wraps
+        low = pm.density(np.full((1, ndim), np.nextafter(box, 0.0)), [1.0]) * cell
+        idx = (0,) * 3
+        assert low[idx] == pytest.approx(0.75**ndim, rel=1e-12)
+
+
 MODES = [
     # ndim, N, n-vector, lattice offset (cells), gradient order
     (1, 32, (3,), (0.0,), 4),
@@ -278,23 +328,26 @@ MODES = [
 ]
 
 
+@pytest.mark.parametrize("assignment", ["cic", "tsc"])
 @pytest.mark.parametrize("ndim,n,nvec,offset,order", MODES)
-def test_single_mode_exact(ndim, n, nvec, offset, order):
+def test_single_mode_exact(ndim, n, nvec, offset, order, assignment):
     """A cosine mass mode on a (shifted) lattice, one particle per cell.
 
     CIC assignment of the lattice gives the mesh mode times W_d = (1-f) e^{ik f D} +
     f e^{-ik(1-f)D} per dimension, interpolation multiplies by conj(W_d): the result is
     the discrete-Green, finite-difference solution times |W|^2 =
-    prod_d [(1-f)^2 + f^2 + 2 f (1-f) cos(k_d Delta)], exactly.
+    prod_d [(1-f)^2 + f^2 + 2 f (1-f) cos(k_d Delta)], exactly.  TSC: the same with
+    W_d = sum_i S(i - f) e^{-i k (i - f) Delta} over its three mesh points (lattice_window2).
     """
     box = 1.0
     delta = box / n
     x = lattice(ndim, n, box, offset)
     m0, amp = 0.7, 0.3
-    kvec, acc_amp, pot_amp = mode_prediction(ndim, n, box, nvec, offset, order, m0 * amp / delta**ndim)
+    kvec, acc_amp, pot_amp = mode_prediction(ndim, n, box, nvec, offset, order, m0 * amp / delta**ndim,
+                                             assignment)
     phase = x @ kvec
     m = m0 * (1.0 + amp * np.cos(phase))
-    with PM(SELF, ndim, n, box, order) as pm:
+    with PM(SELF, ndim, n, box, order, assignment=assignment) as pm:
         acc, pot = pm.acc(x, m, potential=True)
         phi = pm.potential_mesh()
     expected = np.sin(phase)[:, None] * acc_amp[None, :]
@@ -302,7 +355,7 @@ def test_single_mode_exact(ndim, n, nvec, offset, order):
     assert np.abs(acc - expected).max() <= 1e-11 * scale
     # the potential at the particles (CIC interpolation of the same mesh)
     assert np.abs(pot - pot_amp * np.cos(phase)).max() <= 1e-11 * abs(pot_amp)
-    if not any(offset):
+    if not any(offset) and assignment == "cic":
         # the mesh potential itself, at the mesh points: -4 pi G rho_k / K^2
         grid = [np.arange(n) * delta if d < ndim else np.zeros(1) for d in range(3)]
         X = np.meshgrid(*grid, indexing="ij")
@@ -411,12 +464,13 @@ def test_pair_force_accuracy(ndim, n, order):
     assert table[(0.5, 1.0)][0] < 0.8
 
 
+@pytest.mark.parametrize("assignment", ["cic", "tsc"])
 @pytest.mark.parametrize("ndim,n,order", [(1, 16, 4), (2, 16, 4), (2, 13, 2), (3, 8, 4), (3, 9, 2)])
-def test_momentum_conserved_and_no_self_force(ndim, n, order):
+def test_momentum_conserved_and_no_self_force(ndim, n, order, assignment):
     rng = np.random.default_rng(20 + ndim)
     x = rng.uniform(0, 1.0, (300, ndim))
     m = rng.uniform(0.1, 1.0, 300)
-    with PM(SELF, ndim, n, 1.0, order) as pm:
+    with PM(SELF, ndim, n, 1.0, order, assignment=assignment) as pm:
         acc = pm.acc(x, m)
         ptot = (m[:, None] * acc).sum(0)
         scale = (m[:, None] * np.abs(acc)).sum(0)

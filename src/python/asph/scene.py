@@ -109,9 +109,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
                        "conditions; snapshots' Time is a, Redshift 1/a - 1"),
     },
     "pm": {
-        "n_mesh": Key("int", 64, "gravity = 'pm': mesh points per dimension (CIC, discrete Green's function; "
+        "n_mesh": Key("int", 64, "gravity = 'pm': mesh points per dimension (discrete Green's function; "
                       "docs/pm-gravity.md)"),
         "gradient_order": Key("int", 4, "finite-difference gradient of the mesh potential: 4 or 2 points"),
+        "assignment": Key("str", "cic", "mass assignment and force interpolation (the same kernel both ways): "
+                          "'cic' (cloud in cell) or 'tsc' (triangular-shaped cloud, 3 points per dimension; "
+                          "less grid-scale aliasing)", choices=("cic", "tsc")),
     },
     "cosmology": {
         "box_mpc": Key("float", 10.0, "expansion = 'eds': the comoving box side L in Mpc (physical units only: "
