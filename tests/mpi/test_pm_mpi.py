@@ -49,9 +49,10 @@ def mesh_shape(ndim, n):
     return tuple(n if d < ndim else 1 for d in range(3))
 
 
-def run_pm(comm, ndim, n, order, x, m):
-    """(acc (n, ndim), pot (n,), potential mesh, density mesh) for this rank's particles."""
-    check(API.pm_api_create(comm.py2f(), ndim, n, 1.0, order))
+def run_pm(comm, ndim, n, order, x, m, assignment=0):
+    """(acc (n, ndim), pot (n,), potential mesh, density mesh) for this rank's particles.
+    assignment: 0 CIC, 1 TSC."""
+    check(API.pm_api_create(comm.py2f(), ndim, n, 1.0, order, assignment=assignment))
     try:
         pad = len(m) == 0           # f2py refuses zero-size arrays: one massless particle
         xf = np.asfortranarray(x.T) if not pad else np.zeros((ndim, 1), order="F")
@@ -112,12 +113,46 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("ndim,n,order,npart,how", CASES)
-def test_parallel_equals_serial(ndim, n, order, npart, how):
+def slab_holders(x, n):
+    """Each particle on the rank owning the slab plane floor(x_last/Delta) (the engine's slab
+    ownership), 1D: random."""
+    check(API.pm_api_create(WORLD.py2f(), x.shape[1], n, 1.0, 4))
+    try:
+        layout = API.pm_api_layout()
+    finally:
+        API.pm_api_destroy()
+    starts = WORLD.allgather(int(layout[2]) if layout[1] > 0 else n)
+    plane = np.floor(np.mod(x[:, -1], 1.0) * n).astype(int) % n
+    owner = np.zeros(len(x), int)
+    for r, st in enumerate(starts):
+        if st < n:
+            owner[plane >= st] = r if x.shape[1] >= 2 else 0
+    return owner
+
+
+TSC_CASES = [
+    # ndim, N, gradient order, particles, who holds them
+    (1, 32, 4, 300, "random"),
+    (2, 32, 4, 800, "random"),
+    (2, 32, 2, 800, "slab"),
+    (2, 15, 4, 500, "last"),
+    (2, 5, 2, 300, "random"),        # 4 ranks: 2, 2, 1, 0 planes: a cloud spans 3 owners
+    (2, 6, 4, 300, "slab"),
+    (3, 16, 4, 1500, "slab"),
+    (3, 9, 2, 700, "random"),
+    (3, 5, 4, 400, "rank0"),
+]
+
+
+@pytest.mark.parametrize("ndim,n,order,npart,how,assignment", [c + (0,) for c in CASES] + [c + (1,) for c in TSC_CASES])
+def test_parallel_equals_serial(ndim, n, order, npart, how, assignment):
     x, m = particles(ndim, n, npart, seed=100 * ndim + n)
-    ref_acc, ref_pot, ref_phi, ref_rho, _ = run_pm(MPI.COMM_SELF, ndim, n, order, x, m)
-    mine = holders(npart, how, seed=n) == RANK
-    acc, pot, phi, rho, layout = run_pm(WORLD, ndim, n, order, x[mine], m[mine])
+    ref_acc, ref_pot, ref_phi, ref_rho, _ = run_pm(MPI.COMM_SELF, ndim, n, order, x, m, assignment)
+    if how == "slab":
+        mine = slab_holders(x, n) == RANK
+    else:
+        mine = holders(npart, how, seed=n) == RANK
+    acc, pot, phi, rho, layout = run_pm(WORLD, ndim, n, order, x[mine], m[mine], assignment)
 
     scale = np.abs(ref_acc).max()
     err_acc = world_max(np.abs(acc - ref_acc[mine]).max(initial=0.0) / scale)
@@ -130,7 +165,7 @@ def test_parallel_equals_serial(ndim, n, order, npart, how):
     pscale = (m[:, None] * np.abs(ref_acc)).sum(0)
     nplanes = WORLD.allreduce(int(layout[1]))
     if RANK == 0:
-        print(f"{ndim}D N={n} order {order} {how}: acc {err_acc:.1e} pot {err_pot:.1e} "
+        print(f"{['CIC', 'TSC'][assignment]} {ndim}D N={n} order {order} {how}: acc {err_acc:.1e} pot {err_pot:.1e} "
               f"phi mesh {err_phi:.1e} rho mesh {err_rho:.1e} on {SIZE} ranks")
     assert count == npart
     assert err_acc < 1e-12
