@@ -10,6 +10,8 @@ time of one bare FFTW forward + backward transform pair of the same mesh with th
 plans, measured in the same run.  The ratio force / transforms is the figure of merit
 (target: 1.3).  Particle order matters for CIC (cache misses): 'cell' sorts the particles
 by mesh cell (slab axis slowest, x fastest, as the mesh is stored), 'random' shuffles them.
+Every case is measured with CIC (the default) and with TSC (`&pm assignment = 'tsc'`: 3^D
+mesh points per particle instead of 2^D), one row each.
 
 Under MPI (`mpirun -np 2 python -m asph bench --pm`) the slabs are FFTW-MPI's and the
 particles are routed to them by the solver.
@@ -44,7 +46,11 @@ def _particles(ndim: int, n_side: int, n_mesh: int, order: str, seed: int = 7) -
     return x, m
 
 
-def measure(api: Any, comm: Any, ndim: int, n_mesh: int, n_side: int, order: str, repeat: int) -> dict[str, float]:
+ASSIGNMENTS = (("cic", 0), ("tsc", 1))       # pm_api_create's assignment argument
+
+
+def measure(api: Any, comm: Any, ndim: int, n_mesh: int, n_side: int, order: str, repeat: int,
+            assignment: int = 0) -> dict[str, float]:
     def check(ierr: int) -> None:
         if ierr != 0:
             raise RuntimeError(api.pm_api_error_message().decode().strip())
@@ -56,7 +62,7 @@ def measure(api: Any, comm: Any, ndim: int, n_mesh: int, n_side: int, order: str
     xf = np.asfortranarray(x[lo:hi].T)
     mf = np.ascontiguousarray(m[lo:hi])
     acc = np.zeros_like(xf, order="F")            # reused: no new output array per call
-    check(api.pm_api_create(comm.py2f(), ndim, n_mesh, 1.0, 4))
+    check(api.pm_api_create(comm.py2f(), ndim, n_mesh, 1.0, 4, assignment=assignment))
     try:
         check(api.pm_api_accelerations_into(xf, mf, acc))   # warm-up (first touch)
         best: dict[str, float] | None = None
@@ -100,18 +106,20 @@ def main(quick: bool = False, repeat: int = 1) -> int:
     if rank == 0:
         print(f"asph bench --pm ({'quick' if quick else 'full'}; {size} rank(s); ms per PM force computation, "
               "maximum over ranks)")
-        header = (f"{'case':4} {'mesh':>6} {'particles':>9} {'order':>6} {'force':>8} {'assign':>7} {'fft':>7} "
-                  f"{'green+grad':>10} {'interp':>7} {'comm':>7} {'bare FFTs':>9} {'ratio':>6}")
+        header = (f"{'case':4} {'mesh':>6} {'particles':>9} {'order':>6} {'kernel':>6} {'force':>8} "
+                  f"{'assign':>7} {'fft':>7} {'green+grad':>10} {'interp':>7} {'comm':>7} {'bare FFTs':>9} {'ratio':>6}")
         print(header)
         print("-" * len(header))
     for label, ndim, n_mesh, n_side in (QUICK if quick else CASES):
         for order in ("cell", "random"):
-            r = measure(api, comm, ndim, n_mesh, n_side, order, repeat)
-            if rank == 0:
-                ms = {k: 1e3 * v for k, v in r.items() if k != "particles"}
-                print(f"{label:4} {n_mesh:>4}^{ndim} {int(r['particles']):9d} {order:>6} {ms['wall']:8.2f} "
-                      f"{ms['assign']:7.2f} {ms['fft']:7.2f} {ms['green_grad']:10.2f} {ms['interp']:7.2f} "
-                      f"{ms['comm']:7.2f} {ms['transforms']:9.2f} {r['wall'] / r['transforms']:6.2f}")
+            for kernel, assignment in ASSIGNMENTS:
+                r = measure(api, comm, ndim, n_mesh, n_side, order, repeat, assignment)
+                if rank == 0:
+                    ms = {k: 1e3 * v for k, v in r.items() if k != "particles"}
+                    print(f"{label:4} {n_mesh:>4}^{ndim} {int(r['particles']):9d} {order:>6} {kernel:>6} "
+                          f"{ms['wall']:8.2f} "
+                          f"{ms['assign']:7.2f} {ms['fft']:7.2f} {ms['green_grad']:10.2f} {ms['interp']:7.2f} "
+                          f"{ms['comm']:7.2f} {ms['transforms']:9.2f} {r['wall'] / r['transforms']:6.2f}")
     if rank == 0:
         print("force: wall time of one pm_accelerations call; fft includes FFTW-MPI's transposes; bare FFTs: one "
               "forward + backward pair of the same plans; ratio = force / bare FFTs (target 1.3)")
