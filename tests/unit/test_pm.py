@@ -407,7 +407,7 @@ def test_1d_sheet_force_exact_beyond_four_cells():
 SEP_BINS = [(0.5, 1.0), (1.0, 1.5), (1.5, 2.0), (2.0, 3.0), (3.0, 4.0), (4.0, 6.0), (8.0, 12.0)]
 
 
-def pair_force_errors(ndim, n, order, nsource=8, ntest=300, seed=7):
+def pair_force_errors(ndim, n, order, nsource=8, ntest=300, seed=7, assignment="cic"):
     """Table of (bin, <F.F_exact/|F_exact|^2>, rms |F - F_exact|/|F_exact|) for one source of
     unit mass and massless test particles at random separations (uniform in r, random
     direction), random source positions relative to the mesh."""
@@ -424,7 +424,7 @@ def pair_force_errors(ndim, n, order, nsource=8, ntest=300, seed=7):
         xt = np.mod(xs[None, :] + d, box)
         x = np.vstack([xs[None, :], xt])
         m = np.concatenate([[1.0], np.zeros(ntest)])
-        with PM(SELF, ndim, n, box, order) as pm:
+        with PM(SELF, ndim, n, box, order, assignment=assignment) as pm:
             acc = pm.acc(x, m)[1:]
         if ndim == 2:
             ex = exact_force_2d(d[:, 0], d[:, 1], 1.0, box)
@@ -450,9 +450,11 @@ RMS_TOL = {
 }
 
 
+@pytest.mark.parametrize("assignment", ["cic", "tsc"])
 @pytest.mark.parametrize("ndim,n,order", [(2, 64, 4), (2, 64, 2), (3, 32, 4), (3, 32, 2)])
-def test_pair_force_accuracy(ndim, n, order):
-    table = pair_force_errors(ndim, n, order, nsource=6 if ndim == 2 else 4)
+def test_pair_force_accuracy(ndim, n, order, assignment):
+    # TSC (measured, 2D 4-point: 0.036/0.012/0.0085/0.0028) is within the CIC bounds
+    table = pair_force_errors(ndim, n, order, nsource=6 if ndim == 2 else 4, assignment=assignment)
     for b, (ratio, rms, count) in table.items():
         print(f"{ndim}D order {order} sep {b[0]:4.1f}-{b[1]:4.1f}: <F/F_ex> {ratio:.3f} rms {rms:.4f} ({count})")
     for b, tol in RMS_TOL[ndim].items():
