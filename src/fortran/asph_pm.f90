@@ -5,6 +5,9 @@
 !>
 !> Choices (docs/pm-gravity.md):
 !> * CIC assignment and CIC interpolation with the same weights (§9.1); mesh point i at i*Delta.
+!>   Option (pm_create assignment = 'tsc', scene &pm assignment): TSC both ways, the cloud on
+!>   the three points i0-1..i0+1 (i0 the nearest) per dimension; routed to the owners of its
+!>   three slab planes; ghost planes unchanged (each plane's owner interpolates it).
 !> * Discrete Green's function -1/K^2, K^2 = (4/Delta^2) sum_d sin^2(pi n_d/N); k = 0 set to 0.
 !> * Finite-difference gradient on the mesh potential, 4-point (default) or 2-point.
 !> * 2D and 3D: FFTW-MPI slabs.  Fortran mesh rho(x, [y,] z) is declared to FFTW in reversed
