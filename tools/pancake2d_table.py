@@ -30,6 +30,7 @@ def main() -> int:
     ref = pk.reference_profile(1.5)
     print(f"{'run':11} {'steps':>5} {'L1 logT':>7} {'L1 logrho':>9} {'x_s':>7} {'err/h_n':>7} "
           f"{'preheat>2h':>10} {'n':>4} {'precursor':>9} {'H angle med/p90/max':>22} {'wall s':>6}")
+    folded = {}
     for label, name, extra in RUNS:
         scene = Scene.read(ROOT / "runs" / f"{name}.nml", extra + args.set)
         run = Run(scene)
@@ -37,6 +38,7 @@ def main() -> int:
         f = pk.fold_run(scene, run.sim)
         run.close()
         e = pk.errors(f, ref)
+        folded[label] = f
         angles = "—"
         if f.H is not None:
             al = pk.tensor_alignment(f, pk.geometry(scene).normal, np.abs(f.q) < ref.shock_q)
@@ -44,6 +46,12 @@ def main() -> int:
         print(f"{label:11} {result.steps:5d} {e.l1_logT_shocked:7.3f} {e.l1_logrho_shocked:9.3f} "
               f"{e.shock_x:7.4f} {e.shock_error_h:+7.2f} {e.preheat_max:10.3f} {e.preheated:4d} "
               f"{e.precursor_h:9.2f} {angles:>22} {result.wall:6.1f}", flush=True)
+    print("orientation: row-averaged Lagrangian profiles, 6 bins over 0.02 < |q|/lambda < 0.25, mean |dlog10|")
+    asph = [label for label, _, _ in RUNS if label.startswith("ASPH")]
+    for i, a in enumerate(asph):
+        for b in asph[i + 1:]:
+            d = pk.orientation_difference(folded[a], folded[b], nbins=6)
+            print(f"  {a} vs {b}: T {d['dlogT']:.3f}  rho {d['dlogrho']:.3f}")
     return 0
 
 
