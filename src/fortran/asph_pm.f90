@@ -16,7 +16,8 @@
 !>   axis 3 is the slab axis.
 !> * 1D: a serial FFTW plan on every rank; each rank deposits its particles into the full
 !>   mesh, an MPI_Allreduce sums the density, every rank solves the (tiny) problem redundantly.
-!> * Particle routing (2D/3D, decoupled ownership): a rank may hold any particles.  Each
+!> * Particle routing (2D/3D): a rank may hold any particles (the engine hands each rank the
+!>   particles of its own slab, asph_domain, so little travels).  Each
 !>   particle's position and mass go (MPI_Alltoallv) to the owner(s) of the two slab planes its
 !>   CIC cloud touches (one owner, or two at a slab edge) other than the holder itself (its own
 !>   planes are deposited and interpolated in place, no copy); each rank deposits only into
