@@ -79,13 +79,8 @@ contains
       s%gas%uf = s%gas%u
     end if
     call share_out(s)
-    if (s%cfg%phys%gravity /= 'none') then
-      call timer_start(s%timers, PH_GRAVITY)
-      call gravity_accelerations(s%grav, s%dom, s%cfg%ndim, s%gas, s%dm, ierr)
-      call timer_stop(s%timers, PH_GRAVITY)
-      call agree_on_error(s%dom, ierr)
-      if (ierr /= 0) return
-    end if
+    call gravity_pass(s, ierr)
+    if (ierr /= 0) return
     if (.not. has_gas(s)) then     ! dark matter only: no neighbour search, no hydro
       s%forces_ready = .true.
       return
@@ -298,16 +293,22 @@ contains
     type(state_t), intent(inout) :: s
     real(dp), intent(in) :: dt
     integer, intent(out) :: ierr
-    ierr = 0
-    if (s%cfg%phys%gravity /= 'none') then
-      call timer_start(s%timers, PH_GRAVITY)
-      call gravity_accelerations(s%grav, s%dom, s%cfg%ndim, s%gas, s%dm, ierr)
-      call timer_stop(s%timers, PH_GRAVITY)
-      call agree_on_error(s%dom, ierr)
-      if (ierr /= 0) return
-    end if
+    call gravity_pass(s, ierr)
+    if (ierr /= 0) return
     if (has_gas(s)) call hydro_forces(s, dt, ierr)
   end subroutine forces
+
+  !> g~ of the own gas and dark matter, when the scene has gravity.  Collective.
+  subroutine gravity_pass(s, ierr)
+    type(state_t), intent(inout) :: s
+    integer, intent(out) :: ierr
+    ierr = 0
+    if (s%cfg%phys%gravity == 'none') return
+    call timer_start(s%timers, PH_GRAVITY)
+    call gravity_accelerations(s%grav, s%dom, s%cfg%ndim, s%gas, s%dm, ierr)
+    call timer_stop(s%timers, PH_GRAVITY)
+    call agree_on_error(s%dom, ierr)
+  end subroutine gravity_pass
 
   !> The dark matter's initial check, the EdS clock (tau, d ln a/d tau) and its checks, and
   !> with gravity the PM mesh (the initial accelerations follow once the particles are
