@@ -41,7 +41,7 @@ def standalone_run(tmp_path: Path, ranks: int, scene: str) -> Path:
 @pytest.mark.parametrize("scene,ranks,rtol", [("sod1d", 1, 0.0), ("sod1d", 2, 1e-12), ("sod1d_asph", 1, 0.0)])
 def test_asphpm_matches_the_python_driver(tmp_path: Path, scene: str, ranks: int, rtol: float) -> None:
     # one rank: the same engine on the same doubles, bit for bit; two ranks: the pair
-    # sums are added in another order (MPI_Allreduce), equal to round-off
+    # sums visit halo copies in another order (slab decomposition), equal to round-off
     py_out = python_run(tmp_path, scene)
     pm_out = standalone_run(tmp_path, ranks, scene)
     for k in (0, 1):

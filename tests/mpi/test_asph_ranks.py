@@ -2,10 +2,11 @@
 pytest tests/mpi`, as tools/test.sh does).
 
 The per-particle matrices of ASPH's velocity gradient (B and C of sigma = C B^-1, and the
-ideal-H moments) are rank-3 arrays (ndim, ndim, n); their MPI_Allreduce was once silently
-skipped (asph_domain's sum_across handled ranks 1 and 2 only), so on two ranks every rank
-used the gradient of its own block of pairs: the tensors were 11 % off after 70 steps of
-the 2D pancake.  Both cases here failed then; now they agree to round-off.
+ideal-H moments) are rank-3 arrays (ndim, ndim, n).  In the earlier replicated-data engine
+their MPI_Allreduce was once silently skipped, so on two ranks every rank used the gradient
+of its own block of pairs: the tensors were 11 % off after 70 steps of the 2D pancake.
+Both cases here failed then; with the slab decomposition (each rank sums its own particles'
+pairs, halo included) they agree to round-off.
 """
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 
 Run under `mpirun -np 2 python -m pytest tests/mpi` (tools/test.sh does): every rank
 evolves the run on COMM_WORLD, then on COMM_SELF, and the states must agree.  The pair
-sums are split across ranks and added by MPI_Allreduce, so the order of additions
+sums of a rank's own particles take some neighbours from its halo, so the order of additions
 differs: agreement is to round-off (1e-12 relative), not bit for bit.  On one rank the
 two runs are the same computation and the test only checks that the path runs.
 """

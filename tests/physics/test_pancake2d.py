@@ -289,7 +289,7 @@ def test_ranks_and_drivers_agree(tmp_path: Path) -> None:
     # the small tilted pancake (ASPH + shock tracking + PM + EdS, 1024 + 1024 particles,
     # ~320 steps to a/a_c = 1.5): the Python driver and asphpm on 1 rank bit for bit;
     # asphpm on 2 and 4 ranks and the Python driver under mpirun -np 2 to round-off.  The
-    # hydro sums its pair blocks with MPI_Allreduce and the PM its slabs in another order,
+    # hydro sums visit halo copies and the PM its slabs in another order,
     # so the last bits differ: measured 2e-15 at a/a_c = 0.5 and <= 3e-12 (relative to each
     # field's largest value) at 1.5, after the shocks have amplified it over ~250 steps;
     # the bound 1e-9 leaves room for that growth and is still far below any physics (the
