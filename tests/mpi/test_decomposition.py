@@ -57,3 +57,25 @@ def test_each_rank_owns_its_slab(case: str) -> None:
             assert 0 < mine["halo"] <= total_gas - mine["gas"]
     else:
         assert mine["halo"] == 0
+
+
+def test_ranks_that_load_different_particles_are_refused() -> None:
+    # the engine shares out what every rank loaded, so the ranks must agree on it: a
+    # fingerprint mismatch is a clear input error on every rank, before any step
+    from asph import FortranError, ic as ic_makers
+    from asph.engine import Simulation
+    world = MPI.COMM_WORLD
+    scene = Scene.read(RUNS / "sod2d.nml", ["time.outputs=0.02", "time.t_end=0.02"])
+    gas = ic_makers.make_particles(scene).gas
+    if world.rank == world.size - 1 and world.size > 1:
+        gas.x = gas.x.copy()
+        gas.x[0, 0] += 1e-6 * scene["box"]["size"][0]     # one particle moved a little
+    sim = Simulation(scene, world)
+    sim.load_gas(gas)
+    if world.size == 1:
+        sim.start()                              # one rank: nothing to disagree with
+    else:
+        with pytest.raises(FortranError, match="loaded different particles") as err:
+            sim.start()
+        assert err.value.code == 2
+    sim.close()
