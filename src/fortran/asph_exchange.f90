@@ -17,6 +17,7 @@ module asph_exchange
   use asph_kinds, only: dp, i8
   use asph_domain, only: domain_t, owner_of, slab_distance
   use asph_particles, only: gas_t, dm_t, resize_gas, resize_dm, allocate_gas_like, allocate_dm
+  use asph_sort, only: sort_by_keys
   implicit none
   private
   public :: halo_t, migrate_gas, migrate_dm, build_halo, refresh_halo, gather_gas, gather_dm, &
@@ -332,47 +333,8 @@ contains
       seq(i) = transfer(rec(1, i), 1_i8)
       order(i) = i
     end do
-    call merge_sort(key, seq, order)
+    call sort_by_keys(key, seq, order)
   end subroutine cell_order
-
-  !> Sort `order` by (key, seq) ascending (stable bottom-up merge sort).
-  subroutine merge_sort(key, seq, order)
-    integer(i8), intent(in) :: key(:), seq(:)
-    integer, intent(inout) :: order(:)
-    integer, allocatable :: tmp(:)
-    integer :: n, width, lo, mid, hi, i, j, k
-    n = size(order)
-    allocate(tmp(n))
-    width = 1
-    do while (width < n)
-      lo = 1
-      do while (lo <= n)
-        mid = min(lo + width, n + 1)
-        hi = min(lo + 2*width, n + 1)
-        i = lo
-        j = mid
-        k = lo
-        do while (k < hi)
-          if (i < mid .and. (j >= hi .or. .not. before(order(j), order(i)))) then
-            tmp(k) = order(i)
-            i = i + 1
-          else
-            tmp(k) = order(j)
-            j = j + 1
-          end if
-          k = k + 1
-        end do
-        lo = hi
-      end do
-      order = tmp
-      width = 2*width
-    end do
-  contains
-    logical function before(a, b)
-      integer, intent(in) :: a, b
-      before = key(a) < key(b) .or. (key(a) == key(b) .and. seq(a) < seq(b))
-    end function before
-  end subroutine merge_sort
 
   ! ------------------------------------------------------------------ halo
 

@@ -30,10 +30,10 @@ contains
 
   !> Create the mesh and the plans (collective over dom).  box_side: the cubic box.
   !> sheets (1D): no mesh; the force criterion's length is the mean sheet spacing.
-  subroutine gravity_start(grav, params, ndim, box_side, ngas, dom, ierr, sheets, nsheets)
+  subroutine gravity_start(grav, params, ndim, box_side, dom, ierr, sheets, nsheets)
     type(gravity_t), intent(inout) :: grav
     type(pm_params_t), intent(in) :: params
-    integer, intent(in) :: ndim, ngas
+    integer, intent(in) :: ndim
     real(dp), intent(in) :: box_side
     type(domain_t), intent(in) :: dom
     integer, intent(out) :: ierr

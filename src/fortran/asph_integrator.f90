@@ -352,7 +352,7 @@ contains
     end if
     if (s%cfg%phys%gravity == 'none') return
     call timer_start(s%timers, PH_GRAVITY)
-    call gravity_start(s%grav, s%cfg%pm, s%cfg%ndim, s%cfg%box%size(1), s%gas%n, s%dom, ierr, &
+    call gravity_start(s%grav, s%cfg%pm, s%cfg%ndim, s%cfg%box%size(1), s%dom, ierr, &
                        s%cfg%phys%gravity == 'sheets', s%gas%n + s%dm%n)
     call timer_stop(s%timers, PH_GRAVITY)
   end subroutine start_gravity_and_expansion
@@ -438,15 +438,23 @@ contains
     call force_pass(s, dt, ierr)
   end subroutine hydro_forces
 
-  !> The halo takes its owners' values, the pair list is checked, and the density of the
-  !> own particles is summed; then their h (or tensor volume) follows from it.
-  subroutine density_pass(s, ierr)
+  !> Before every pair sum: the halo takes its owners' present values, then the pair list is
+  !> checked (and if need be rebuilt) for them.  Collective.
+  subroutine refresh_and_check_pairs(s, ierr)
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
     call timer_start(s%timers, PH_NEIGHBOURS)
     call refresh_halo(s%dom, s%cfg%ndim, s%gas, s%halo)
     call timer_stop(s%timers, PH_NEIGHBOURS)
     call ensure_pairs(s, ierr)
+  end subroutine refresh_and_check_pairs
+
+  !> The halo takes its owners' values, the pair list is checked, and the density of the
+  !> own particles is summed; then their h (or tensor volume) follows from it.
+  subroutine density_pass(s, ierr)
+    type(state_t), intent(inout) :: s
+    integer, intent(out) :: ierr
+    call refresh_and_check_pairs(s, ierr)
     if (ierr /= 0) return
     call timer_start(s%timers, PH_DENSITY)
     call density_sum(s%cfg%box, s%gas, s%pairs, aniso(s))
@@ -462,10 +470,7 @@ contains
     integer, intent(out) :: ierr
     type(force_options_t) :: opt
     integer :: n
-    call timer_start(s%timers, PH_NEIGHBOURS)
-    call refresh_halo(s%dom, s%cfg%ndim, s%gas, s%halo)
-    call timer_stop(s%timers, PH_NEIGHBOURS)
-    call ensure_pairs(s, ierr)
+    call refresh_and_check_pairs(s, ierr)
     if (ierr /= 0) return
     call timer_start(s%timers, PH_FORCES)
     n = s%gas%n

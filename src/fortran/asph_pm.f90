@@ -717,13 +717,7 @@ contains
     type(pm_t), intent(inout) :: pm
     integer :: i, j, k, jp1, jm1, jp2, jm2, n1, ilo, ihi
     real(dp) :: c1, c2
-    if (pm%order == 4) then
-      c1 = -8.0_dp/(12.0_dp*pm%delta)
-      c2 = 1.0_dp/(12.0_dp*pm%delta)
-    else
-      c1 = -1.0_dp/(2.0_dp*pm%delta)
-      c2 = 0.0_dp
-    end if
+    call gradient_coefficients(pm, c1, c2)
     n1 = pm%nax(1)
     ilo = 3                       ! i-2 >= 1 and i+2 <= n1 in [ilo, ihi]
     ihi = n1 - 2

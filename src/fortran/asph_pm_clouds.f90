@@ -78,8 +78,8 @@ contains
     type(pm_t), intent(inout) :: pm
     real(dp), intent(in) :: x(:, :), m(:)
     logical, intent(in), optional :: keep
-    integer :: p, p0, q, nb, ic(blk, 3), i0, i1, j0, j1, k0, k1, kl0, kl1, n
-    real(dp) :: fc(blk, 3), fx, fy, fz, gx, gy, gz, wm, inv_vol, t0
+    integer :: p, p0, q, nb, ic(blk, 3), i0, i1, n
+    real(dp) :: fc(blk, 3), fx, wm, inv_vol, t0
     t0 = MPI_Wtime()
     pm%density_valid = .false.
     if (.not. present(keep)) then
@@ -233,9 +233,8 @@ contains
     real(dp), intent(in) :: x(:, :)
     real(dp), intent(out) :: acc(:, :)
     real(dp), intent(out), optional :: pot(:)
-    integer :: p, p0, q, nb, ic(blk, 3), i0, i1, j0, j1, k0, k1, kl0, kl1, n, nloc
-    real(dp) :: fc(blk, 3), fx, fy, fz, gx, gy, gz, t0, w00, w10, w01, w11
-    real(dp) :: v0(4), v1(4)
+    integer :: p, p0, q, nb, ic(blk, 3), i0, i1, n, nloc
+    real(dp) :: fc(blk, 3), fx, gx, t0
     logical :: want_pot
     t0 = MPI_Wtime()
     n = pm%n
@@ -297,13 +296,7 @@ contains
     n = pm%n
     nloc = pm%nloc
     want_pot = present(pot)
-    if (pm%order == 4) then
-      c1 = -8.0_dp/(12.0_dp*pm%delta)
-      c2 = 1.0_dp/(12.0_dp*pm%delta)
-    else
-      c1 = -1.0_dp/(2.0_dp*pm%delta)
-      c2 = 0.0_dp
-    end if
+    call gradient_coefficients(pm, c1, c2)
     associate (phi => pm%phi)
       do p0 = 1, size(x, 2), blk
         nb = min(blk, size(x, 2) - p0 + 1)
@@ -679,13 +672,7 @@ contains
     logical :: want_pot
     n = pm%n
     want_pot = present(pot)
-    if (pm%order == 4) then
-      c1 = -8.0_dp/(12.0_dp*pm%delta)
-      c2 = 1.0_dp/(12.0_dp*pm%delta)
-    else
-      c1 = -1.0_dp/(2.0_dp*pm%delta)
-      c2 = 0.0_dp
-    end if
+    call gradient_coefficients(pm, c1, c2)
     associate (phi => pm%phi, ip1 => pm%ip1, im1 => pm%im1, ip2 => pm%ip2, im2 => pm%im2)
       do p0 = 1, size(x, 2), blk
         nb = min(blk, size(x, 2) - p0 + 1)

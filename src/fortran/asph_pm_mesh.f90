@@ -7,7 +7,7 @@ module asph_pm_mesh
   use asph_errors, only: ERR_INPUT, raise_error
   implicit none
   private
-  public :: pm_t, pm_params_t, read_pm_nml, write_pm_nml
+  public :: pm_t, pm_params_t, read_pm_nml, write_pm_nml, gradient_coefficients
 
   !> The scene's namelist group `&pm` (read only when gravity = 'pm').
   type :: pm_params_t
@@ -120,4 +120,17 @@ contains
     write(unit, nml=pm)
   end subroutine write_pm_nml
 
+  !> The finite-difference gradient g = c1 (P+1 - P-1) + c2 (P+2 - P-2) of the mesh
+  !> potential: 4-point (c1 = -8/(12 Delta), c2 = 1/(12 Delta)) or 2-point (c2 = 0).
+  pure subroutine gradient_coefficients(pm, c1, c2)
+    type(pm_t), intent(in) :: pm
+    real(dp), intent(out) :: c1, c2
+    if (pm%order == 4) then
+      c1 = -8.0_dp/(12.0_dp*pm%delta)
+      c2 = 1.0_dp/(12.0_dp*pm%delta)
+    else
+      c1 = -1.0_dp/(2.0_dp*pm%delta)
+      c2 = 0.0_dp
+    end if
+  end subroutine gradient_coefficients
 end module asph_pm_mesh

@@ -9,7 +9,8 @@
 !> the mass at x_i itself (coincident sheets exert no force on each other).
 !> 4 pi G = 3/2 in code units (§1.6).
 module asph_sheets
-  use asph_kinds, only: dp
+  use asph_kinds, only: dp, i8
+  use asph_sort, only: sort_by_keys, real_sort_key
   implicit none
   private
   public :: sheet_accelerations
@@ -49,42 +50,14 @@ contains
     end do
   end subroutine sheet_accelerations
 
-  !> Indices that sort x ascending (merge sort; stable).
+  !> Indices that sort x ascending (stable: equal positions keep their index order).
   subroutine sort_index(x, order)
     real(dp), intent(in) :: x(:)
     integer, intent(out) :: order(:)
-    integer, allocatable :: tmp(:)
-    integer :: n, width, lo, mid, hi, i, j, k
-    n = size(x)
-    order = [(i, i = 1, n)]
-    allocate(tmp(n))
-    width = 1
-    do while (width < n)
-      lo = 1
-      do while (lo <= n)
-        mid = min(lo + width - 1, n)
-        hi = min(lo + 2*width - 1, n)
-        i = lo
-        j = mid + 1
-        do k = lo, hi
-          if (j > hi) then
-            tmp(k) = order(i)
-            i = i + 1
-          else if (i > mid) then
-            tmp(k) = order(j)
-            j = j + 1
-          else if (x(order(j)) < x(order(i))) then
-            tmp(k) = order(j)
-            j = j + 1
-          else
-            tmp(k) = order(i)
-            i = i + 1
-          end if
-        end do
-        lo = lo + 2*width
-      end do
-      order = tmp
-      width = 2*width
-    end do
+    integer(i8), allocatable :: place(:)
+    integer :: i
+    order = [(i, i = 1, size(x))]
+    place = [(int(i, i8), i = 1, size(x))]
+    call sort_by_keys(real_sort_key(x), place, order)
   end subroutine sort_index
 end module asph_sheets

@@ -7,6 +7,7 @@ core_sources = files(
   'asph_timers.f90',
   'asph_box.f90',
   'asph_particles.f90',
+  'asph_sort.f90',
   'asph_kernel.f90',
   'asph_matrix.f90',
   'asph_htensor.f90',
