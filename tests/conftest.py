@@ -63,3 +63,28 @@ def asphpm_path() -> str | None:
 @pytest.fixture
 def tmp_out(tmp_path: Path) -> Path:
     return tmp_path / "out"
+
+
+MPI_TESTS = ROOT / "tests" / "mpi"
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """tests/mpi compares a run on N MPI ranks with the same run on one: on a single rank that
+    is a comparison with itself, so there they skip (with the reason) rather than pass.  With
+    ASPH_MPI_RANKS set (tools/test.sh sets it for its `mpirun -np 2` pass) a rank count other
+    than that is an error, so the MPI pass cannot silently turn into skips."""
+    mpi_items = [item for item in items if MPI_TESTS in Path(str(item.path)).parents]
+    if not mpi_items:
+        return
+    from mpi4py import MPI
+    size = MPI.COMM_WORLD.Get_size()
+    wanted = os.environ.get("ASPH_MPI_RANKS")
+    if wanted and size != int(wanted):
+        raise pytest.UsageError(f"ASPH_MPI_RANKS = {wanted} but MPI.COMM_WORLD has {size} rank(s): "
+                                f"run tests/mpi under `mpirun -np {wanted}`")
+    skip = pytest.mark.skip(reason="tests/mpi compare N MPI ranks with one; on a single rank that is a "
+                                   "comparison with itself: run them under `mpirun -np 2` (bash tools/test.sh does)")
+    for item in mpi_items:
+        item.add_marker(pytest.mark.mpi)
+        if size < 2:
+            item.add_marker(skip)
