@@ -319,20 +319,30 @@ contains
     if (allocated(g%sigma)) sigma = g%sigma(:, :, 1:n)
   end subroutine api_get_tensors
 
-  !> The anisotropic kernel W_i(x) = C_D sqrt(det M) exp(-x^T M x) and its gradient for
-  !> one metric M, at n offsets x (tests against quadrature).
-  subroutine api_kernel_aniso(ndim, n, x, m, w, grad)
+  !> The ASPH pair kernel W_ij = (W_i + W_j)/2, W_k(x) = C_D sqrt(det M_k) exp(-x^T M_k x), and
+  !> its gradient grad_i W_ij at n separations x = x_i - x_j, for metrics M_i = mi, M_j = mj
+  !> (mi = mj: one particle's kernel), evaluated as the force loop does (the gradient is
+  !> asph_hydro's aniso_pair_gradient); tests against quadrature and finite differences.
+  subroutine api_kernel_aniso(ndim, n, x, mi, mj, w, grad)
+    use asph_kinds, only: max_dim
     use asph_kernel, only: kernel_norm, kernel_w
-    use asph_matrix, only: determinant
+    use asph_matrix, only: determinant, sym_quadratic
+    use asph_hydro, only: aniso_pair_gradient
     integer(c_int), intent(in) :: ndim, n
-    real(c_double), intent(in) :: x(ndim, n), m(ndim, ndim)
+    real(c_double), intent(in) :: x(ndim, n), mi(ndim, ndim), mj(ndim, ndim)
     real(c_double), intent(out) :: w(n), grad(ndim, n)
     integer :: k
-    real(c_double) :: norm
-    norm = kernel_norm(int(ndim))*sqrt(determinant(int(ndim), m))
+    real(c_double) :: norm_i, norm_j, wi, wj, dx(max_dim), gw(max_dim)
+    norm_i = kernel_norm(int(ndim))*sqrt(determinant(int(ndim), mi))
+    norm_j = kernel_norm(int(ndim))*sqrt(determinant(int(ndim), mj))
+    dx = 0.0_c_double
     do k = 1, n
-      w(k) = kernel_w(dot_product(x(:, k), matmul(m, x(:, k))), norm, 1.0_c_double)
-      grad(:, k) = -2.0_c_double*w(k)*matmul(m, x(:, k))
+      dx(1:ndim) = x(:, k)
+      wi = kernel_w(sym_quadratic(int(ndim), mi, dx), norm_i, 1.0_c_double)
+      wj = kernel_w(sym_quadratic(int(ndim), mj, dx), norm_j, 1.0_c_double)
+      w(k) = 0.5_c_double*(wi + wj)
+      call aniso_pair_gradient(int(ndim), mi, mj, wi, wj, dx, gw)
+      grad(:, k) = gw(1:ndim)
     end do
   end subroutine api_kernel_aniso
 

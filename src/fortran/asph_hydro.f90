@@ -23,7 +23,7 @@ module asph_hydro
   implicit none
   private
   public :: hydro_params_t, read_hydro_nml, write_hydro_nml, density_sum, force_sum, equation_of_state, &
-            force_options_t
+            force_options_t, aniso_pair_gradient
 
   !> What the force loop computes besides the forces (set by the integrator from the
   !> scene's physics: only what is needed is done).
@@ -147,6 +147,19 @@ contains
     end do
   end subroutine matvec
 
+  !> grad_i W_ij = (grad W_i + grad W_j)/2 = -(W_i M_i + W_j M_j) x_ij of the ASPH pair kernel
+  !> (eq. 3.2; grad W_i = -2 W_i M_i x, §3.1), given W_i and W_j at x_ij.  The force loop's
+  !> gradient; asph_api exposes it so that the unit test checks this very routine.
+  pure subroutine aniso_pair_gradient(ndim, m_i, m_j, wi, wj, dx, gw)
+    integer, intent(in) :: ndim
+    real(dp), intent(in) :: m_i(ndim, ndim), m_j(ndim, ndim), wi, wj, dx(max_dim)
+    real(dp), intent(out) :: gw(max_dim)
+    real(dp) :: mx_i(max_dim), mx_j(max_dim)
+    call matvec(ndim, m_i, dx, mx_i)
+    call matvec(ndim, m_j, dx, mx_j)
+    gw = -(wi*mx_i + wj*mx_j)
+  end subroutine aniso_pair_gradient
+
   !> P = (gamma - 1) rho u and c = sqrt(gamma P / rho) for energies u.
   pure subroutine equation_of_state(p, rho, u, pres, cs)
     type(hydro_params_t), intent(in) :: p
@@ -171,7 +184,7 @@ contains
     real(dp), intent(inout), optional :: psi(:, :, :)
     integer :: k, i, j, a, b, ndim, nall
     real(dp) :: dx(max_dim), dv(max_dim), gw(max_dim), eta_i(max_dim), eta_j(max_dim), binv(max_dim, max_dim)
-    real(dp) :: mx_i(max_dim), mx_j(max_dim), dvh(max_dim), vdotx_h, xg, vg
+    real(dp) :: dvh(max_dim), vdotx_h, xg, vg
     real(dp) :: r2, wi, wj, g, vdotx, vdotg, q2i, q2j, mu_s, pi_ij, mu, fi, fj, common, vi, vj, share
     real(dp), allocatable :: norm_h(:), inv_h2(:), p_rho2(:), bmat(:, :, :), cmat(:, :, :), limiter(:)
     logical :: ok, pair_viscous
@@ -218,9 +231,7 @@ contains
         wi = kernel_w(q2i, norm_h(i), 1.0_dp)
         wj = kernel_w(q2j, norm_h(j), 1.0_dp)
         if (wi == 0.0_dp .and. wj == 0.0_dp) cycle
-        call matvec(ndim, gas%metric(:, :, i), dx, mx_i)
-        call matvec(ndim, gas%metric(:, :, j), dx, mx_j)
-        gw = -(wi*mx_i + wj*mx_j)
+        call aniso_pair_gradient(ndim, gas%metric(:, :, i), gas%metric(:, :, j), wi, wj, dx, gw)
       else
         wi = kernel_w(r2, norm_h(i), inv_h2(i))
         wj = kernel_w(r2, norm_h(j), inv_h2(j))

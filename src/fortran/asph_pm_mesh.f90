@@ -9,7 +9,7 @@ module asph_pm_mesh
   private
   public :: pm_t, pm_params_t, read_pm_nml, write_pm_nml, gradient_coefficients
 
-  !> The scene's namelist group `&pm` (read only when gravity = 'pm').
+  !> The scene's namelist group `&pm` (always read and checked; used only when gravity = 'pm').
   type :: pm_params_t
     integer :: n_mesh = 64          !< mesh points per dimension
     integer :: gradient_order = 4   !< finite-difference gradient: 4 or 2 points

@@ -3,7 +3,7 @@
 !> Reads the scene with the engine's own reader (asph_scene, as the Python driver does),
 !> the IC file DIR/<ic_file> that `asph ic SCENE` wrote, evolves to each output time with
 !> asph_integrator's evolve and writes DIR/<snapshot_prefix>_NNN.h5 on rank 0 after each.
-!> DIR defaults to out/<scene name>.  Every rank holds all particles (asph_domain), so
+!> DIR defaults to out/<scene name>.  Each rank keeps its own slab (asph_domain) after
 !> every rank reads the IC file; errors are agreed on collectively, the lowest failing
 !> rank prints one line `asphpm: error: ...` to stderr and the program exits with the
 !> error's code (asph_errors: 2 input, 3 state, 4 unavailable, 5 internal, 6 file I/O).

@@ -15,9 +15,17 @@ def random_spd(rng: np.random.Generator, ndim: int, aspect: float, scale: float 
     return q @ np.diag(1.0 / h**2) @ q.T
 
 
-def kernel(x: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    w, grad = engine().asph_api.api_kernel_aniso(np.ascontiguousarray(x.T), np.asfortranarray(m))
+def pair_kernel(x: np.ndarray, mi: np.ndarray, mj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """W_ij = (W_i + W_j)/2 and grad_i W_ij at separations x (n, ndim), computed as the
+    force loop computes them (its gradient is asph_hydro's aniso_pair_gradient)."""
+    w, grad = engine().asph_api.api_kernel_aniso(np.asfortranarray(x.T), np.asfortranarray(mi),
+                                                 np.asfortranarray(mj))
     return w, grad.T
+
+
+def kernel(x: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One particle's kernel W_i and its gradient: the pair kernel with M_j = M_i."""
+    return pair_kernel(x, m, m)
 
 
 @pytest.mark.parametrize("ndim", [1, 2, 3])
@@ -51,6 +59,32 @@ def test_gradient_matches_finite_differences(ndim: int) -> None:
             e[0, d] = eps
             fd = (kernel(x + e, m)[0] - kernel(x - e, m)[0]) / (2 * eps)
             assert g[0, d] == pytest.approx(fd[0], rel=1e-5, abs=1e-9 * np.abs(g).max())
+
+
+@pytest.mark.parametrize("ndim", [1, 2, 3])
+def test_pair_gradient_matches_finite_differences(ndim: int) -> None:
+    # the force loop's grad_i W_ij for two different metrics against central differences of
+    # W_ij = (W_i + W_j)/2, at separations inside i's kernel (|eta_i| < 2.5; j's kernel is
+    # non-zero at 40-60 % of them): measured worst relative difference 1e-9 (1D), 2e-8 (2D, 3D)
+    rng = np.random.default_rng(11 + ndim)
+    mi = random_spd(rng, ndim, 20.0, scale=0.5)
+    mj = random_spd(rng, ndim, 5.0, scale=0.3)
+    lam, vec = np.linalg.eigh(mi)
+    eta = rng.normal(size=(40, ndim))
+    eta *= (2.5 * rng.random((40, 1)) ** (1.0 / ndim)) / np.linalg.norm(eta, axis=1, keepdims=True)
+    x = eta @ (vec @ np.diag(lam**-0.5) @ vec.T).T
+    w, g = pair_kernel(x, mi, mj)
+    assert (w > 0).all()
+    eps = 1e-7
+    for d in range(ndim):
+        e = np.zeros(ndim)
+        e[d] = eps
+        fd = (pair_kernel(x + e, mi, mj)[0] - pair_kernel(x - e, mi, mj)[0]) / (2 * eps)
+        assert np.allclose(g[:, d], fd, rtol=1e-5, atol=1e-9 * np.abs(g).max())
+    # grad_j W_ji = -grad_i W_ij exactly (the pair force conserves momentum): the same pair
+    # seen from j is the separation -x with the metrics swapped
+    w_ji, g_ji = pair_kernel(-x, mj, mi)
+    assert np.array_equal(w_ji, w) and np.array_equal(g_ji, -g)
 
 
 @pytest.mark.parametrize("ndim", [1, 2, 3])
