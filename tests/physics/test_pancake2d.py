@@ -109,6 +109,7 @@ def test_set_up_is_the_papers() -> None:
     run.close()
 
 
+@pytest.mark.slow   # uses the module's evolved pancakes (tilted ~50 s, aligned ~25 s)
 def test_gas_and_dark_matter_follow_the_zeldovich_map(tilted: Evolved) -> None:
     # at a/a_c = 0.5 (b = 0.5) with the paper's 128 mesh: measured 8.0e-4 of the displacement
     # amplitude for both species; momenta 3.1e-3 and the spectral Jacobian's densities 1.1e-2
@@ -165,6 +166,7 @@ def test_tensors_follow_the_collapse_at_26_degrees() -> None:
 
 
 # ----------------------------------------------------------------------------- after the caustic
+@pytest.mark.slow   # uses the module's evolved pancakes (tilted ~50 s, aligned ~25 s)
 def test_profile_along_the_normal_against_the_1d_reference(tilted: Evolved) -> None:
     e = pk.errors(tilted.final, REF)
     # measured 0.180 (T) and 0.122 (rho) in Lagrangian coordinate over the shocked gas
@@ -181,12 +183,14 @@ def test_profile_along_the_normal_against_the_1d_reference(tilted: Evolved) -> N
     # -- see test_sph_is_worse
 
 
+@pytest.mark.slow   # uses the module's evolved pancakes (tilted ~50 s, aligned ~25 s)
 def test_sph_is_worse(tilted: Evolved, tilted_sph: Evolved) -> None:
     asph, sph = pk.errors(tilted.final, REF), pk.errors(tilted_sph.final, REF)
     assert sph.l1_logT_shocked > 1.04 * asph.l1_logT_shocked      # measured 0.192 vs 0.180
     assert sph.l1_logrho_shocked > 1.4 * asph.l1_logrho_shocked   # 0.191 vs 0.122
 
 
+@pytest.mark.slow   # uses the module's evolved pancakes (tilted ~50 s, aligned ~25 s)
 def test_shock_position_within_one_smoothing_length(tilted: Evolved) -> None:
     e = pk.errors(tilted.final, REF)
     # measured x_s = 0.0247 lambda_p against 0.0196, +0.46 h_n (h_n = 0.0109 lambda_p, the
@@ -195,6 +199,7 @@ def test_shock_position_within_one_smoothing_length(tilted: Evolved) -> None:
     assert e.h_shock < 0.02            # a smoothed-out shock would not pass with a huge h
 
 
+@pytest.mark.slow   # uses the module's evolved pancakes (tilted ~50 s, aligned ~25 s)
 def test_no_preheating_ahead_of_the_shock(tilted: Evolved, tilted_sph: Evolved) -> None:
     e = pk.errors(tilted.final, REF)
     # Unshocked gas against its adiabat (the reference at its q): beyond 2 h_n of the shock
@@ -210,6 +215,7 @@ def test_no_preheating_ahead_of_the_shock(tilted: Evolved, tilted_sph: Evolved) 
     assert s.preheat_max > 3.0
 
 
+@pytest.mark.slow   # uses the module's evolved pancakes (tilted ~50 s, aligned ~25 s)
 def test_orientation_independence(tilted: Evolved, aligned: Evolved) -> None:
     e45, e0 = pk.errors(tilted.final, REF), pk.errors(aligned.final, REF)
     # same resolution per wavelength; the shock positions agree to 0.0006 lambda_p
@@ -226,6 +232,7 @@ def test_orientation_independence(tilted: Evolved, aligned: Evolved) -> None:
     assert e0.l1_logT_shocked < 0.05 and e0.l1_logrho_shocked < 0.1
 
 
+@pytest.mark.slow   # uses the module's evolved pancakes (tilted ~50 s, aligned ~25 s)
 def test_shocked_tensors_are_squashed_along_the_normal(tilted: Evolved, aligned: Evolved) -> None:
     for run in (tilted, aligned):
         g = pk.geometry(run.scene)
@@ -239,6 +246,7 @@ def test_shocked_tensors_are_squashed_along_the_normal(tilted: Evolved, aligned:
         assert al["aspect_median"] > 10
 
 
+@pytest.mark.slow   # uses the module's evolved pancakes (tilted ~50 s, aligned ~25 s)
 def test_run_is_stable(tilted: Evolved) -> None:
     st = pk.stability(tilted.arrays["H"], tilted.arrays, tilted.scene["asph"]["aspect_max"])
     assert st["finite"]
@@ -248,6 +256,7 @@ def test_run_is_stable(tilted: Evolved) -> None:
     assert np.all(tilted.arrays["u"] > 0) and np.all(tilted.arrays["rho"] > 0)
 
 
+@pytest.mark.slow   # uses the module's evolved pancakes (tilted ~50 s, aligned ~25 s)
 def test_layzer_irvine(tilted: Evolved) -> None:
     # |C(a)|/(a|W|) over 40 samples to a/a_c = 1.5, W from an independent numpy PM on the
     # same mesh: measured at most 6.6e-3 (single-sample spikes: the lattice moving through
@@ -285,6 +294,7 @@ def test_third_angle_after_the_caustic(tilted: Evolved) -> None:
 SMALL = ["--set", "zeldovich.n_side=32", "--set", "pm.n_mesh=64"]
 
 
+@pytest.mark.slow   # ~90 s: both drivers, one and two ranks
 def test_ranks_and_drivers_agree(tmp_path: Path) -> None:
     # the small tilted pancake (ASPH + shock tracking + PM + EdS, 1024 + 1024 particles,
     # ~320 steps to a/a_c = 1.5): the Python driver and asphpm on 1 rank bit for bit;

@@ -77,6 +77,7 @@ def shock_index(pr):
     (0.5, 0.0, 1e-5, 1e-5),
     (1.0, 0.02, 1e-5, 1e-4),
 ])
+@pytest.mark.slow   # uses the low-resolution reference solutions (~25 s and ~10 s to solve)
 def test_gas_follows_zeldovich(low, b, qmin, tol_x, tol_p):
     pr = low[b]
     xz, pz = zel_zone(pr.q, b, 0.5 / N_LOW)
@@ -88,6 +89,7 @@ def test_gas_follows_zeldovich(low, b, qmin, tol_x, tol_p):
     assert np.max(np.abs(pr.x - xw)[m]) > 5 * tol_x
 
 
+@pytest.mark.slow   # uses the low-resolution reference solutions (~25 s and ~10 s to solve)
 @pytest.mark.parametrize("b", [0.5, 1.0])
 def test_dm_follows_zeldovich(low, b):
     pr = low[b]
@@ -98,6 +100,7 @@ def test_dm_follows_zeldovich(low, b):
     assert np.isnan(pr.shock_x) and np.isnan(pr.dm_edge_x)
 
 
+@pytest.mark.slow   # uses the low-resolution reference solutions (~25 s and ~10 s to solve)
 def test_density_from_jacobian(low):
     """rho~/rho~bar = 1/(1 - b cos kq) at a/a_c = 0.5 (zone average over the interfaces)."""
     pr = low[0.5]
@@ -133,6 +136,7 @@ def check_jump(pr, n_gas, tol_u, tol_rho):
     assert r_post / r_pre == pytest.approx((GAMMA + 1) / (GAMMA - 1), rel=tol_rho)
 
 
+@pytest.mark.slow   # uses the low-resolution reference solutions (~25 s and ~10 s to solve)
 @pytest.mark.parametrize("b", [1.5, 3.0])
 def test_strong_shock_jump_conditions(low, b):
     """Rankine-Hugoniot at n = 400: observed within 0.4 % (energy) and 0.8 % (density);
@@ -141,6 +145,7 @@ def test_strong_shock_jump_conditions(low, b):
     check_jump(low[b], N_LOW, 0.01, 0.02)
 
 
+@pytest.mark.slow   # uses the low-resolution reference solutions (~25 s and ~10 s to solve)
 @pytest.mark.parametrize("b", [1.5, 3.0])
 def test_unshocked_gas_stays_on_its_adiabat(low, b):
     """Outside the shock the gas is never shocked: u~ = u0 (rho~/rho~bar)^{2/3} exactly in
@@ -151,6 +156,7 @@ def test_unshocked_gas_stays_on_its_adiabat(low, b):
     assert np.allclose(pr.u[m], U0 * pr.rho[m] ** (2.0 / 3.0), rtol=1e-2)
 
 
+@pytest.mark.slow   # uses the low-resolution reference solutions (~25 s and ~10 s to solve)
 @pytest.mark.parametrize("b, qmin, tol", [(0.5, 0.0, 1e-3), (1.0, 0.02, 5e-3), (1.0, 0.0, 0.03)])
 def test_no_preheating_before_the_caustic(low, b, qmin, tol):
     """Before a_c the whole flow is smooth and adiabatic: u~ = u0 (rho~/rho~bar)^{2/3}.
@@ -171,6 +177,7 @@ def test_plain_vnr_viscosity_preheats():
 
 
 # ---- 3. Layzer-Irvine -----------------------------------------------------------------------
+@pytest.mark.slow   # uses the low-resolution reference solutions (~25 s and ~10 s to solve)
 @pytest.mark.parametrize("b", OUTPUTS)
 def test_layzer_irvine(low, b):
     """|C(a)|/(a|W|) (PHYSICS.md 8.1) stays below 1e-4 (observed ~1e-5 at n = 400)."""
@@ -191,6 +198,7 @@ def test_layzer_irvine_detects_wrong_dynamics(monkeypatch):
 
 
 # ---- 4. convergence with resolution ---------------------------------------------------------
+@pytest.mark.slow   # uses the low-resolution reference solutions (~25 s and ~10 s to solve)
 @pytest.mark.parametrize("b", [1.5, 3.0])
 def test_shock_position_converges(low, lower, stored, b):
     """The shock position converges at first order (PHYSICS-doc table: error halves per
@@ -208,6 +216,7 @@ def test_shock_position_converges(low, lower, stored, b):
 
 
 # ---- 5. against the stored high-resolution profiles ------------------------------------------
+@pytest.mark.slow   # uses the low-resolution reference solutions (~25 s and ~10 s to solve)
 @pytest.mark.parametrize("b", OUTPUTS)
 def test_low_resolution_matches_stored(low, stored, b):
     """n = 400 against the stored n = 4000 profile, in Lagrangian coordinate.
@@ -249,6 +258,7 @@ def test_low_resolution_matches_stored(low, stored, b):
         assert pr.dm_edge_q == pytest.approx(ref.dm_edge_q, abs=2e-3)
 
 
+@pytest.mark.slow   # uses the low-resolution reference solutions (~25 s and ~10 s to solve)
 @pytest.mark.parametrize("b", [1.5, 3.0])
 def test_dm_phase_space_matches_stored(low, stored, b):
     """DM x(q) and p(q) (single valued in q even where multi-streamed) vs the stored run.
@@ -316,6 +326,7 @@ def test_stored_jump_condition_and_energy(stored, b):
 
 
 # ---- 7. API -----------------------------------------------------------------------------------
+@pytest.mark.slow   # uses the low-resolution reference solutions (~25 s and ~10 s to solve)
 def test_save_load_roundtrip(low, tmp_path):
     pr = low[1.5]
     path = tmp_path / "p.npz"
@@ -327,6 +338,7 @@ def test_save_load_roundtrip(low, tmp_path):
     assert back.meta["n_gas"] == N_LOW
 
 
+@pytest.mark.slow   # uses the low-resolution reference solutions (~25 s and ~10 s to solve)
 def test_interpolate_at_q_symmetry(low):
     pr = low[1.5]
     q = np.array([0.05, 0.2, 0.3])
