@@ -56,6 +56,11 @@ def test_every_run_scene_is_valid() -> None:
     ("&physics hydro = 'sfh' /\n", "did you mean 'sph'"),
     ("&box periodic = 3 /\n", "expected a logical"),
     ("&time t_end = 0.1, outputs = 0.2 /\n", "outputs must lie in [0, t_end]"),
+    # with expansion the interval starts at a_start, and `asph check` refuses what the engine would
+    ("&physics expansion='eds' / &time a_start=0.1, t_end=0.5, outputs=0.05 /\n",
+     "outputs must lie in [a_start, t_end] = [0.1, 0.5]; got 0.05"),
+    ("", "has no namelist group"),                                          # an empty file
+    ("! only a comment\n", "has no namelist group"),
 ])
 def test_bad_scenes_are_refused_with_a_clear_message(tmp_path: Path, text: str, needle: str) -> None:
     with pytest.raises(SceneError, match=None) as err:
@@ -74,7 +79,6 @@ EDS = "&physics expansion='eds' / &time a_start=0.1, t_end=0.5 / "
     (EDS + "&box size=2.0 /", "&box size must be 1"),
     (EDS + "&hydro gamma=1.4 /", "needs &hydro gamma = 5/3"),
     (EDS + "&cosmology omega_b=0.5, omega_dm=0.6 /", "omega_b + omega_dm must be 1"),
-    ("&physics expansion='eds' / &time a_start=0.1, t_end=0.5, outputs=0.05 /", "precedes a_start"),
     (EDS, "no dark matter needs &cosmology omega_dm = 0"),
     (EDS.replace("'eds'", "'eds', dark_matter=.true., hydro='none'") + "&cosmology omega_b=0.5, omega_dm=0.5 /",
      "hydro = 'none' (no gas) needs &cosmology omega_b = 0"),
@@ -149,3 +153,32 @@ def test_help_of_every_subcommand() -> None:
     for sub in ("run", "ic", "check", "info", "bench"):
         proc = asph_cli(sub, "--help")
         assert proc.returncode == 0 and "usage: asph " + sub in proc.stdout
+
+
+def test_overrides_are_checked_once_after_all_of_them(capsys: pytest.CaptureFixture[str]) -> None:
+    # outputs = 0.04 is beyond the scene's own t_end only until the next override moves t_end:
+    # each override checked alone refused the pair
+    from asph.cli import main
+    sod = str(RUNS / "sod1d.nml")
+    assert main(["check", sod, "--set", "time.t_end=0.04", "--set", "time.outputs=0.04"]) == 0
+    resolved = f90nml.reads(capsys.readouterr().out)
+    assert resolved["time"]["t_end"] == 0.04 and resolved["time"]["outputs"] == 0.04
+    assert main(["check", sod, "--set", "time.outputs=0.04", "--set", "time.t_end=0.03"]) == 2
+    assert "outputs must lie in [0, t_end] = [0, 0.03]; got 0.04" in capsys.readouterr().err
+
+
+def test_check_and_run_agree_on_outputs_before_a_start(capsys: pytest.CaptureFixture[str]) -> None:
+    from asph.cli import main
+    scene = str(RUNS / "pancake2d_tilted.nml")
+    assert main(["check", scene, "--set", "time.outputs=0.01"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("asph: error: &time outputs must lie in [a_start, t_end]") and "got 0.01" in err
+
+
+def test_a_file_that_is_not_a_namelist_is_one_clean_error(capsys: pytest.CaptureFixture[str]) -> None:
+    from asph.cli import main
+    assert main(["check", str(RUNS.parent / "README.md")]) == 2
+    out, err = capsys.readouterr()
+    assert out == ""                                  # f90nml's parser state is not printed
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "is not a valid namelist file (" in lines[0] and "&scene" in lines[0]

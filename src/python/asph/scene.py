@@ -9,6 +9,7 @@ types, choices and the groups only the Python driver reads.
 """
 from __future__ import annotations
 
+import contextlib
 import copy
 import difflib
 import io
@@ -181,6 +182,18 @@ SCHEMA: dict[str, dict[str, Key]] = {
 IC_GROUPS = {"shocktube": "shocktube", "zeldovich": "zeldovich", "linear_mode": "linear_mode"}
 
 
+def _parse(text: str, what: str) -> Any:
+    """f90nml's reading of a namelist text; its errors (some with empty messages, some after
+    printing its parser state to stdout) become one SceneError and nothing on stdout."""
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            return f90nml.reads(text)
+    except Exception as exc:  # f90nml raises several types for malformed files
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise SceneError(f"{what} ({detail}); a scene is Fortran namelist groups, "
+                         "e.g. &scene ndim = 1 /") from None
+
+
 def _nearest(word: str, candidates: list[str]) -> str:
     close = difflib.get_close_matches(word, candidates, n=1, cutoff=0.5)
     return f" (did you mean '{close[0]}'?)" if close else f" (valid: {', '.join(sorted(candidates))})"
@@ -254,28 +267,27 @@ class Scene:
     # -- reading -------------------------------------------------------------------
     @classmethod
     def read(cls, path: str | Path, overrides: list[str] | None = None) -> "Scene":
+        """Read and check a scene file; ``overrides`` ('group.key=value') are all applied
+        first and the scene is checked once, so that overrides that only make sense
+        together (t_end and outputs) are accepted."""
         path = Path(path)
         if not path.is_file():
             raise SceneError(f"scene '{path}' does not exist")
-        try:
-            nml = f90nml.read(str(path))
-        except Exception as exc:  # f90nml raises several types for malformed files
-            raise SceneError(f"scene '{path}' is not a valid namelist file: {exc}") from None
-        scene = cls.from_namelist(nml, path=path)
+        nml = _parse(path.read_text(errors="replace"), f"scene '{path}' is not a valid namelist file")
+        if not nml:
+            raise SceneError(f"scene '{path}' has no namelist group (&scene ... /): an empty scene is refused")
+        scene = cls.from_namelist(nml, path=path, check=False)
         for item in overrides or []:
-            scene = scene.with_override(item)
+            scene = scene.with_override(item, check=False)
+        scene.check()
         return scene
 
     @classmethod
     def from_text(cls, text: str, path: Path | None = None) -> "Scene":
-        try:
-            nml = f90nml.reads(text)
-        except Exception as exc:
-            raise SceneError(f"scene text is not a valid namelist: {exc}") from None
-        return cls.from_namelist(nml, path=path)
+        return cls.from_namelist(_parse(text, "scene text is not a valid namelist"), path=path)
 
     @classmethod
-    def from_namelist(cls, nml: Mapping[str, Any], path: Path | None = None) -> "Scene":
+    def from_namelist(cls, nml: Mapping[str, Any], path: Path | None = None, check: bool = True) -> "Scene":
         values = defaults()
         given: dict[str, set[str]] = {}
         where = f"scene '{path}'" if path else "scene"
@@ -293,11 +305,13 @@ class Scene:
                 values[group][name] = _convert(group, name, SCHEMA[group][name], value)
                 given.setdefault(group, set()).add(name)
         scene = cls(values=values, path=path, given=given)
-        scene.check()
+        if check:
+            scene.check()
         return scene
 
-    def with_override(self, item: str) -> "Scene":
-        """A copy with one 'group.key=value' override (value in namelist syntax)."""
+    def with_override(self, item: str, check: bool = True) -> "Scene":
+        """A copy with one 'group.key=value' override (value in namelist syntax); checked
+        unless ``check`` is false (the caller checks after its last override)."""
         if "=" not in item or "." not in item.split("=", 1)[0]:
             raise SceneError(f"override '{item}': expected group.key=value, e.g. time.t_end=0.1")
         lhs, rhs = item.split("=", 1)
@@ -308,7 +322,8 @@ class Scene:
             raise SceneError(f"override '{item}': unknown key '{name}' in &{group}"
                              f"{_nearest(name, list(SCHEMA[group]))}")
         try:
-            parsed = f90nml.reads(f"&{group}\n {name} = {rhs}\n/\n")[group][name]
+            with contextlib.redirect_stdout(io.StringIO()):  # f90nml prints its state on some errors
+                parsed = f90nml.reads(f"&{group}\n {name} = {rhs}\n/\n")[group][name]
         except Exception as exc:
             raise SceneError(f"override '{item}': cannot parse the value: {exc}") from None
         values = copy.deepcopy(self.values)
@@ -316,7 +331,8 @@ class Scene:
         given = copy.deepcopy(self.given)
         given.setdefault(group, set()).add(name)
         scene = Scene(values=values, path=self.path, given=given)
-        scene.check()
+        if check:
+            scene.check()
         return scene
 
     # -- checks of what the engine does not read -----------------------------------
@@ -332,8 +348,15 @@ class Scene:
         outputs = v["time"]["outputs"]
         if any(b <= a for a, b in zip(outputs, outputs[1:])):
             raise SceneError("&time outputs must be increasing")
-        if outputs and (outputs[0] < 0 or outputs[-1] > v["time"]["t_end"]):
-            raise SceneError("&time outputs must lie in [0, t_end]")
+        # with expansion the times are scale factors and the run starts at a_start: an output
+        # before it could never be written (the engine refuses it too; asph check must agree)
+        comoving = v["physics"]["expansion"] == "eds"
+        start, start_name = (v["time"]["a_start"], "a_start") if comoving else (0.0, "0")
+        t_end = v["time"]["t_end"]
+        if outputs and (outputs[0] < start or outputs[-1] > t_end):
+            bad = outputs[0] if outputs[0] < start else outputs[-1]
+            raise SceneError(f"&time outputs must lie in [{start_name}, t_end] = [{start:g}, {t_end:g}]; "
+                             f"got {bad:g}")
         if ic == "shocktube":
             st = v["shocktube"]
             size = v["box"]["size"][0]

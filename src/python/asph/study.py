@@ -54,7 +54,8 @@ def members(scene: Scene, out: Path | None) -> list[Member]:
                 overrides.append(f"{SIZE_KEYS[ic]}={size}")
             member = scene
             for item in overrides:
-                member = member.with_override(item)
+                member = member.with_override(item, check=False)
+            member.check()   # once, after all overrides (they may only make sense together)
             label = "_".join(str(p) for p in (method or "scene", size) if p is not None)
             runs.append(Member(label=label, method=method or "scene", size=size, scene=member,
                                out=(out / label) if out is not None else None))
