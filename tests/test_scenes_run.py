@@ -8,6 +8,7 @@ import h5py
 import pytest
 
 from asph.scene import Scene
+from asph.snapshot import read_snapshot
 
 from conftest import RUNS, asph_cli
 
@@ -33,7 +34,7 @@ def test_scene_runs_a_few_steps(scene: Path, tmp_path: Path) -> None:
         snaps = sorted(run.glob("snap_*.h5"))
         assert len(snaps) == 1
         with h5py.File(snaps[0]) as f:
-            assert f["Header"].attrs["Time"] == pytest.approx(t)
+            assert read_snapshot(snaps[0]).time == pytest.approx(t)   # a with expansion (Header/Scale-factor)
             if "PartType0" in f:
                 assert f["PartType0/Density"].shape[0] == f["Header"].attrs["NumPart_ThisFile"][0]
             else:  # dark matter only

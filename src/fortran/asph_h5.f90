@@ -12,7 +12,7 @@ module asph_h5
   use hdf5
   implicit none
   private
-  public :: h5_failed, h5_init, h5_group, h5_open_group, h5_close_group, h5_exists
+  public :: h5_failed, h5_init, h5_group, h5_open_group, h5_close_group, h5_exists, h5_link
   public :: attr_real, attr_reals, attr_int32, attr_int32s, attr_uint32s, attr_int64, attr_int64s, &
             attr_bool, attr_bools, attr_string, attr_strings
   public :: dset_reals, dset_reals2, dset_reals3, dset_ids, dset_close, read_dset_reals3
@@ -74,6 +74,18 @@ contains
     call h5gclose_f(gid, e)
     call fail_if(e, 'closing a group', err)
   end subroutine h5_close_group
+
+  !> A second name `alias` for the object `target` in the same group (an HDF5 hard link:
+  !> one dataset, two names; h5py's `g[alias] = g[target]`).
+  subroutine h5_link(loc, target, alias, err)
+    integer(hid_t), intent(in) :: loc
+    character(len=*), intent(in) :: target, alias
+    integer, intent(inout) :: err
+    integer :: e
+    if (err /= 0) return
+    call h5lcreate_hard_f(loc, target, loc, alias, e)
+    call fail_if(e, 'link '//alias//' -> '//target, err)
+  end subroutine h5_link
 
   !> Does the link `name` (a path relative to loc) exist?
   logical function h5_exists(loc, name, err)

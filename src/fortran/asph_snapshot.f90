@@ -32,6 +32,13 @@ module asph_snapshot
     'U_M exponent', 'U_t exponent', 'U_I exponent', 'U_T exponent']
   character(len=24), parameter :: unit_keys(6) = [character(len=24) :: 'UnitLength_in_cm', 'UnitMass_in_g', &
     'UnitVelocity_in_cm_per_s', 'UnitTime_in_s', 'UnitCurrent_in_cgs', 'UnitTemp_in_cgs']
+  !> SWIFT's unit names (/Units and /InternalCodeUnits hold exactly these five; swiftsimio
+  !> refuses others): mass, length, time, current, temperature.
+  character(len=29), parameter :: swift_unit_keys(5) = [character(len=29) :: 'Unit mass in cgs (U_M)', &
+    'Unit length in cgs (U_L)', 'Unit time in cgs (U_t)', 'Unit current in cgs (U_I)', &
+    'Unit temperature in cgs (U_T)']
+  !> The mean molecular weight of the Temperatures dataset (asph/snapshot.py MEAN_MOLECULAR_WEIGHT).
+  real(dp), parameter :: mean_molecular_weight = 1.0_dp
   integer, parameter :: n_types = 6
 
   !> One particle dataset: unit exponents of (length, mass, time, current, temperature),
@@ -40,7 +47,7 @@ module asph_snapshot
   type :: field_t
     integer :: dims(5) = 0
     real(dp) :: a_exp = 0.0_dp
-    character(len=200) :: description = ''
+    character(len=240) :: description = ''
   end type field_t
 
 contains
@@ -67,8 +74,15 @@ contains
       f = field_t([-3, 1, 0, 0, 0], -3.0_dp, 'SPH density by kernel summation (comoving runs: a^3 times '// &
                   'the proper value)')
     case ('SmoothingLength')
-      f = field_t([1, 0, 0, 0, 0], 1.0_dp, 'Smoothing length h of the Gaussian kernel exp(-r^2/h^2), '// &
-                  'truncated at 3h (ASPH: geometric mean of the axes)')
+      f = field_t([1, 0, 0, 0, 0], 1.0_dp, 'asph''s smoothing length h of the Gaussian kernel '// &
+                  'exp(-r^2/h^2), truncated at 3h (ASPH: geometric mean of the axes); not GADGET''s support radius')
+    case ('SmoothingLengths')
+      f = field_t([1, 0, 0, 0, 0], 1.0_dp, 'SWIFT''s smoothing length: twice the kernel''s standard '// &
+                  'deviation per axis, sqrt(2) SmoothingLength for asph''s Gaussian (any SWIFT kernel with this '// &
+                  'h has the same width)')
+    case ('Temperatures')
+      f = field_t([0, 0, 0, 0, 1], 0.0_dp, 'Gas temperature T = mu (gamma - 1) u m_p/k_B, physical, with '// &
+                  'mu = 1 (HydroScheme/Mean molecular weight); in a static box (gamma - 1) u')
     case ('Pressure')
       f = field_t([-1, 1, -2, 0, 0], -3.0_dp*gamma, 'Pressure (gamma - 1) rho u of the last force '// &
                   'evaluation (comoving runs: a^(3 gamma) times the proper value)')
@@ -95,11 +109,11 @@ contains
     real(dp) :: base(5), factor
     f = field_info(name, gamma)
     if (comoving) then
-      call attr_real(dset, 'a-scale exponent', f%a_exp, err)
+      call attr_reals(dset, 'a-scale exponent', [f%a_exp], err)
     else
-      call attr_real(dset, 'a-scale exponent', 0.0_dp, err)
+      call attr_reals(dset, 'a-scale exponent', [0.0_dp], err)
     end if
-    call attr_real(dset, 'h-scale exponent', 0.0_dp, err)
+    call attr_reals(dset, 'h-scale exponent', [0.0_dp], err)
     base = [units%length_cm, units%mass_g, units%time_s, 1.0_dp, 1.0_dp]
     factor = 1.0_dp
     do k = 1, 5
@@ -111,10 +125,12 @@ contains
         end if
       end do
     end do
-    call attr_real(dset, cgs_key, factor, err)
+    call attr_reals(dset, cgs_key, [factor], err)
     do k = 1, 5
-      call attr_real(dset, trim(unit_exponent_keys(k)), real(f%dims(k), dp), err)
+      call attr_reals(dset, trim(unit_exponent_keys(k)), [real(f%dims(k), dp)], err)
     end do
+    call attr_int32s(dset, 'Value stored as physical', [0], err)
+    call attr_int32s(dset, 'Property can be converted to comoving', [1], err)
     call attr_string(dset, 'Description', trim(f%description), err)
     call dset_close(dset, err)
   end subroutine dataset_attributes
@@ -152,8 +168,8 @@ contains
       return
     end if
     call write_header(file, s, gas%n, dm%n, err)
-    call write_units_parameters(file, s, err)
-    if (s%cfg%phys%expansion == 'eds') call write_cosmology(file, s, err)
+    call write_units_parameters(file, s, gas%n, err)
+    call write_cosmology(file, s, err)
     call write_scene(file, scene_text, entries(1:n_entries), err)
     call write_code(file, s, version, git_revision, err)
     if (gas%n > 0) call write_gas(file, s, gas, err)
@@ -177,6 +193,22 @@ contains
     end if
   end subroutine write_snapshot
 
+  !> EdS cosmic time t = (2/3) a^(3/2) in units of 1/H0 (PHYSICS.md §1.6), SWIFT's
+  !> Header/Time; asph/snapshot.py's cosmic_time does the same operations.
+  pure real(dp) function cosmic_time(a)
+    real(dp), intent(in) :: a
+    cosmic_time = (2.0_dp/3.0_dp)*a*sqrt(a)
+  end function cosmic_time
+
+  !> The state's scale factor: the time with expansion, 1 in a static box.
+  pure real(dp) function scale_factor(s)
+    type(state_t), intent(in) :: s
+    scale_factor = 1.0_dp
+    if (s%cfg%phys%expansion == 'eds') scale_factor = s%t
+  end function scale_factor
+
+  !> /Header: GADGET's attributes (scalars) and SWIFT's (one-element arrays: swiftsimio and
+  !> pynbody read them with [0]); the table is asph/snapshot.py's `layout`.
   subroutine write_header(file, s, ngas, ndm, err)
     integer(hid_t), intent(in) :: file
     type(state_t), intent(in) :: s
@@ -186,14 +218,18 @@ contains
     real(dp) :: box(3)
     integer(int64) :: counts(n_types)
     integer :: ndim
-    real(dp) :: redshift, omega0, hubble_h
+    real(dp) :: redshift, omega0, hubble_h, time
+    logical :: eds
+    eds = s%cfg%phys%expansion == 'eds'
     redshift = 0.0_dp
     omega0 = 0.0_dp
     hubble_h = 1.0_dp
-    if (s%cfg%phys%expansion == 'eds') then   ! GADGET: Time is the scale factor
+    time = s%t
+    if (eds) then   ! SWIFT: Time is the cosmic time, Scale-factor the scale factor
       redshift = 1.0_dp/s%t - 1.0_dp
       omega0 = 1.0_dp
       hubble_h = s%cfg%cosmo%hubble_h
+      time = cosmic_time(s%t)
     end if
     ndim = s%cfg%ndim
     box = 1.0_dp                       ! unused dimensions: unit extent
@@ -203,14 +239,15 @@ contains
     counts(2) = ndm
     call h5_group(file, 'Header', g, err)
     call attr_reals(g, 'BoxSize', box, err)
-    call attr_real(g, 'Time', s%t, err)
-    call attr_real(g, 'Redshift', redshift, err)
+    call attr_reals(g, 'Time', [time], err)
+    call attr_reals(g, 'Scale-factor', [scale_factor(s)], err)
+    call attr_reals(g, 'Redshift', [redshift], err)
     call attr_uint32s(g, 'NumPart_ThisFile', counts, err)
     call attr_uint32s(g, 'NumPart_Total', modulo(counts, 2_int64**32), err)
     call attr_uint32s(g, 'NumPart_Total_HighWord', counts/2_int64**32, err)
     call attr_reals(g, 'MassTable', spread(0.0_dp, 1, n_types), err)
-    call attr_int32(g, 'NumFilesPerSnapshot', 1, err)
-    call attr_int32(g, 'Dimension', s%cfg%ndim, err)
+    call attr_int32s(g, 'NumFilesPerSnapshot', [1], err)
+    call attr_int32s(g, 'Dimension', [ndim], err)
     call attr_int32(g, 'Flag_Entropy_ICs', 0, err)
     call attr_int32(g, 'Flag_Cooling', 0, err)
     call attr_int32(g, 'Flag_Sfr', 0, err)
@@ -230,24 +267,30 @@ contains
     if (s%cfg%phys%expansion == 'eds') u = code_units(s%cfg%cosmo)
   end function run_units
 
-  !> /Units and /Parameters (GADGET-4's keys): dimensionless in a static box.
-  subroutine write_units_parameters(file, s, err)
+  !> /Units and /InternalCodeUnits (SWIFT's five names), /Parameters (GADGET-4's keys and
+  !> the SWIFT parameters yt reads), /Policy, /HydroScheme, /SubgridScheme (empty).
+  subroutine write_units_parameters(file, s, ngas, err)
     integer(hid_t), intent(in) :: file
     type(state_t), intent(in) :: s
+    integer, intent(in) :: ngas
     integer, intent(inout) :: err
     integer(hid_t) :: g
-    integer :: k
+    integer :: k, j
     type(code_units_t) :: u
-    real(dp) :: values(6)
+    real(dp) :: values(6), swift_values(5)
     logical :: eds
+    character(len=17), parameter :: unit_groups(2) = [character(len=17) :: 'Units', 'InternalCodeUnits']
     eds = s%cfg%phys%expansion == 'eds'
     u = run_units(s)
     values = [u%length_cm, u%mass_g, u%velocity_cm_s, u%time_s, 1.0_dp, 1.0_dp]
-    call h5_group(file, 'Units', g, err)
-    do k = 1, size(unit_keys)
-      call attr_real(g, trim(unit_keys(k)), values(k), err)
+    swift_values = [u%mass_g, u%length_cm, u%time_s, 1.0_dp, 1.0_dp]
+    do j = 1, size(unit_groups)
+      call h5_group(file, trim(unit_groups(j)), g, err)
+      do k = 1, size(swift_unit_keys)
+        call attr_reals(g, trim(swift_unit_keys(k)), [swift_values(k)], err)
+      end do
+      call h5_close_group(g, err)
     end do
-    call h5_close_group(g, err)
     call h5_group(file, 'Parameters', g, err)
     call attr_int32(g, 'ComovingIntegrationOn', merge(1, 0, eds), err)
     if (eds) then
@@ -266,10 +309,31 @@ contains
     do k = 1, 3
       call attr_real(g, trim(unit_keys(k)), values(k), err)
     end do
+    call attr_int32(g, 'InitialConditions:periodic', merge(1, 0, s%cfg%box%periodic), err)
+    if (eds) then
+      call attr_real(g, 'Cosmology:Omega_m', 1.0_dp, err)
+      call attr_real(g, 'Cosmology:Omega_lambda', 0.0_dp, err)
+      call attr_real(g, 'Cosmology:Omega_b', s%cfg%cosmo%omega_b, err)
+      call attr_real(g, 'Cosmology:Omega_cdm', 1.0_dp - s%cfg%cosmo%omega_b, err)
+      call attr_real(g, 'Cosmology:h', s%cfg%cosmo%hubble_h, err)
+    end if
+    call h5_close_group(g, err)
+    call h5_group(file, 'Policy', g, err)
+    call attr_int32s(g, 'cosmological integration', [merge(1, 0, eds)], err)
+    call attr_int32s(g, 'hydrodynamics', [merge(1, 0, ngas > 0)], err)
+    call h5_close_group(g, err)
+    call h5_group(file, 'HydroScheme', g, err)
+    call attr_reals(g, 'Adiabatic index', [s%cfg%hydro%gamma], err)
+    call attr_int32s(g, 'Dimension', [s%cfg%ndim], err)
+    call attr_string(g, 'Kernel function', 'Gaussian exp(-r^2/h^2) truncated at 3h', err)
+    call attr_reals(g, 'Mean molecular weight', [mean_molecular_weight], err)
+    call h5_close_group(g, err)
+    call h5_group(file, 'SubgridScheme', g, err)
     call h5_close_group(g, err)
   end subroutine write_units_parameters
 
-  !> /Cosmology (SWIFT's keys, and ours: Omega_dm, the box in Mpc, the temperature unit);
+  !> /Cosmology: SWIFT's keys (one-element arrays; pynbody reads `Cosmological run` even
+  !> in a static box), and ours: Omega_dm, the box in Mpc, the temperature unit.
   !> asph/units.py gives the Python writer the same values.
   subroutine write_cosmology(file, s, err)
     integer(hid_t), intent(in) :: file
@@ -279,17 +343,28 @@ contains
     type(code_units_t) :: u
     u = run_units(s)
     call h5_group(file, 'Cosmology', g, err)
-    call attr_int32(g, 'Cosmological run', 1, err)
-    call attr_real(g, 'Omega_m', 1.0_dp, err)
-    call attr_real(g, 'Omega_lambda', 0.0_dp, err)
-    call attr_real(g, 'Omega_b', s%cfg%cosmo%omega_b, err)
-    call attr_real(g, 'h', s%cfg%cosmo%hubble_h, err)
-    call attr_real(g, 'H0 [internal units]', 1.0_dp, err)
-    call attr_real(g, 'Scale-factor', s%t, err)
-    call attr_real(g, 'Redshift', 1.0_dp/s%t - 1.0_dp, err)
-    call attr_real(g, 'Omega_dm', s%cfg%cosmo%omega_dm, err)
-    call attr_real(g, 'Box size [Mpc]', s%cfg%cosmo%box_mpc, err)
-    call attr_real(g, 'Temperature unit [K]', u%temp_unit_k, err)
+    if (s%cfg%phys%expansion /= 'eds') then
+      call attr_int32s(g, 'Cosmological run', [0], err)
+      call h5_close_group(g, err)
+      return
+    end if
+    call attr_int32s(g, 'Cosmological run', [1], err)
+    call attr_reals(g, 'Omega_m', [1.0_dp], err)
+    call attr_reals(g, 'Omega_lambda', [0.0_dp], err)
+    call attr_reals(g, 'Omega_b', [s%cfg%cosmo%omega_b], err)
+    call attr_reals(g, 'Omega_cdm', [1.0_dp - s%cfg%cosmo%omega_b], err)
+    call attr_reals(g, 'Omega_r', [0.0_dp], err)
+    call attr_reals(g, 'Omega_nu_0', [0.0_dp], err)
+    call attr_reals(g, 'w_0', [-1.0_dp], err)
+    call attr_reals(g, 'w_a', [0.0_dp], err)
+    call attr_reals(g, 'h', [s%cfg%cosmo%hubble_h], err)
+    call attr_reals(g, 'H0 [internal units]', [1.0_dp], err)
+    call attr_reals(g, 'Scale-factor', [s%t], err)
+    call attr_reals(g, 'Redshift', [1.0_dp/s%t - 1.0_dp], err)
+    call attr_reals(g, 'Time [internal units]', [cosmic_time(s%t)], err)
+    call attr_reals(g, 'Omega_dm', [s%cfg%cosmo%omega_dm], err)
+    call attr_reals(g, 'Box size [Mpc]', [s%cfg%cosmo%box_mpc], err)
+    call attr_reals(g, 'Temperature unit [K]', [u%temp_unit_k], err)
     call h5_close_group(g, err)
   end subroutine write_cosmology
 
@@ -398,7 +473,7 @@ contains
     type(gas_t), intent(in) :: gas
     integer, intent(inout) :: err
     integer(hid_t) :: g, d
-    real(dp) :: gamma
+    real(dp) :: gamma, a, t_unit
     logical :: comoving
     integer :: ndim
     type(code_units_t) :: units
@@ -410,12 +485,23 @@ contains
     call write_motion(g, ndim, gas%x, gas%v, gas%m, gas%id, comoving, gamma, units, err)
     call dset_reals(g, 'InternalEnergy', gas%u, d, err)
     call dataset_attributes(d, 'InternalEnergy', comoving, gamma, units, err)
+    call h5_link(g, 'InternalEnergy', 'InternalEnergies', err)   ! SWIFT's name, the same dataset
     call dset_reals(g, 'Density', gas%rho, d, err)
     call dataset_attributes(d, 'Density', comoving, gamma, units, err)
+    call h5_link(g, 'Density', 'Densities', err)
     call dset_reals(g, 'SmoothingLength', gas%h, d, err)
     call dataset_attributes(d, 'SmoothingLength', comoving, gamma, units, err)
+    ! SWIFT's h is twice the kernel's standard deviation per axis: sqrt(2) h for exp(-r^2/h^2)
+    call dset_reals(g, 'SmoothingLengths', gas%h*sqrt(2.0_dp), d, err)
+    call dataset_attributes(d, 'SmoothingLengths', comoving, gamma, units, err)
+    a = scale_factor(s)
+    t_unit = 1.0_dp
+    if (comoving) t_unit = units%temp_unit_k
+    call dset_reals(g, 'Temperatures', mean_molecular_weight*(gamma - 1.0_dp)*gas%u*t_unit/(a*a), d, err)
+    call dataset_attributes(d, 'Temperatures', comoving, gamma, units, err)
     call dset_reals(g, 'Pressure', gas%pres, d, err)
     call dataset_attributes(d, 'Pressure', comoving, gamma, units, err)
+    call h5_link(g, 'Pressure', 'Pressures', err)
     if (s%cfg%phys%viscosity == 'shock_tracking') then
       call dset_reals(g, 'ViscosityOn', gas%visc_on, d, err)
       call dataset_attributes(d, 'ViscosityOn', comoving, gamma, units, err)
@@ -570,7 +656,11 @@ contains
         call raise_error(ERR_INPUT, trim(where)//': Periodic differs from the scene''s &box periodic', ierr)
         exit reading
       end if
-      call read_attr_reals(g, 'Time', rval, err)
+      if (s%cfg%phys%expansion == 'eds') then   ! SWIFT's Time is the cosmic time
+        call read_attr_reals(g, 'Scale-factor', rval, err)
+      else
+        call read_attr_reals(g, 'Time', rval, err)
+      end if
       call read_attr_int64s(g, 'NumPart_ThisFile', counts, err)
       call h5_close_group(g, err)
       if (err /= 0) exit reading

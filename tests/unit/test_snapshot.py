@@ -8,7 +8,6 @@ the h5py writer makes from the same arrays.
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -69,9 +68,12 @@ def test_round_trip_1d(tmp_path: Path) -> None:
     s = snapshot.read_snapshot(path)
     assert s.ndim == 1 and s.time == 0.25 and s.periodic
     np.testing.assert_array_equal(s.box_size, [2.0])
-    assert set(s.gas) == set(gas)
+    assert set(s.gas) == set(gas) | {"SmoothingLengths", "Temperatures"}   # the two derived datasets
     for name, arr in gas.items():
         np.testing.assert_array_equal(s.gas[name], arr, err_msg=name)
+    # SWIFT's h = 2 sigma per axis = sqrt(2) h_Gauss; T = mu (gamma - 1) u with mu = 1, static box
+    np.testing.assert_allclose(s.gas["SmoothingLengths"], np.sqrt(2.0) * gas["SmoothingLength"], rtol=1e-15)
+    np.testing.assert_allclose(s.gas["Temperatures"], (2.0 / 3.0) * gas["InternalEnergy"], rtol=1e-15)
     assert s.gas["Coordinates"].shape == (200, 1)
     assert s.gas["ParticleIDs"].dtype == np.uint64
     assert s.dm == {} and s.cosmology is None
@@ -89,7 +91,7 @@ def test_round_trip_1d(tmp_path: Path) -> None:
     np.testing.assert_array_equal(h["MassTable"], np.zeros(6))
     assert (h["Redshift"], h["Omega0"], h["OmegaLambda"], h["HubbleParam"]) == (0.0, 0.0, 0.0, 1.0)
     assert h["NumFilesPerSnapshot"] == 1 and h["Flag_DoublePrecision"] == 1 and h["Flag_Sfr"] == 0
-    assert s.units == {k: 1.0 for k in snapshot.UNIT_KEYS}
+    assert all(s.units[k] == 1.0 for k in snapshot.UNIT_KEYS)
     assert s.parameters["ComovingIntegrationOn"] == 0
 
 
@@ -101,22 +103,31 @@ def test_stored_shapes_and_types(tmp_path: Path) -> None:
         np.testing.assert_array_equal(hdr["BoxSize"], [2.0, 1.0, 1.0])
         for key in ("NumPart_ThisFile", "NumPart_Total", "NumPart_Total_HighWord"):
             assert hdr[key].dtype == np.uint32 and hdr[key].shape == (6,)
-        for key in ("Dimension", "NumFilesPerSnapshot", "Periodic", "Flag_Entropy_ICs", "Flag_Cooling",
-                    "Flag_Sfr", "Flag_Feedback", "Flag_DoublePrecision"):
+        for key in ("Periodic", "Flag_Entropy_ICs", "Flag_Cooling", "Flag_Sfr", "Flag_Feedback",
+                    "Flag_DoublePrecision"):
             assert hdr[key].dtype == np.int32 and hdr[key].shape == ()
+        for key in ("Dimension", "NumFilesPerSnapshot"):     # SWIFT's one-element arrays
+            assert hdr[key].dtype == np.int32 and hdr[key].shape == (1,)
+        for key in ("Time", "Scale-factor", "Redshift"):
+            assert hdr[key].dtype == np.float64 and hdr[key].shape == (1,)
+        assert sorted(f["Units"].attrs) == sorted(snapshot.SWIFT_UNIT_KEYS.values())
+        assert f["Cosmology"].attrs["Cosmological run"].tolist() == [0]
         gas = f["PartType0"]
         assert gas["Coordinates"].shape == (200, 3) and gas["Velocities"].shape == (200, 3)
         assert not np.any(gas["Coordinates"][:, 1:])
         assert gas["ParticleIDs"].dtype == np.uint64
+        aliases = {f.alias: k for k, f in snapshot.GAS_FIELDS.items() if f.alias}
         for name, dset in gas.items():
             assert dset.dtype in (np.float64, np.uint64), name
+            assert dset.attrs["a-scale exponent"].shape == (1,)
             assert dset.attrs["a-scale exponent"] == 0.0 and dset.attrs["h-scale exponent"] == 0.0
             assert dset.attrs[snapshot.CGS_KEY] == 1.0
-            assert dset.attrs["Description"].decode() == snapshot.GAS_FIELDS[name].description
+            spec = snapshot.GAS_FIELDS[aliases.get(name, name)]
+            assert dset.attrs["Description"].decode() == spec.description
+        assert gas["Densities"] == gas["Density"] and gas["InternalEnergies"] == gas["InternalEnergy"]  # links
         assert gas["Density"].attrs["U_L exponent"] == -3.0 and gas["Density"].attrs["U_M exponent"] == 1.0
         assert f["Scene"].attrs["box.periodic"].dtype == np.bool_
         assert f["Scene"].attrs["scene.name"].dtype.kind == "S"
-        assert "Cosmology" not in f
 
 
 def test_round_trip_2d_with_dark_matter_units_and_cosmology(tmp_path: Path) -> None:
@@ -136,10 +147,13 @@ def test_round_trip_2d_with_dark_matter_units_and_cosmology(tmp_path: Path) -> N
     s = snapshot.read_snapshot(path)
     for name, arr in gas.items():
         np.testing.assert_array_equal(s.gas[name], arr, err_msg=name)
+    # 1/a^2 of the comoving u~ (no temperature unit given: 1 K per code unit)
+    np.testing.assert_allclose(s.gas["Temperatures"], 0.4 * gas["InternalEnergy"] / 0.25, rtol=1e-15)
     for name, arr in dm.items():
         np.testing.assert_array_equal(s.dm[name], arr, err_msg=name)
     np.testing.assert_array_equal(s.header["NumPart_ThisFile"], [n, ndm, 0, 0, 0, 0])
     assert s.header["Redshift"] == pytest.approx(1.0) and s.header["HubbleParam"] == 0.5
+    assert s.header["Scale-factor"] == 0.5 and s.header["Time"] == pytest.approx(2.0 / 3.0 * 0.5**1.5, rel=1e-15)
     assert s.parameters["ComovingIntegrationOn"] == 1
     assert s.cosmology["Omega_m"] == 1.0 and s.cosmology["Scale-factor"] == 0.5
     assert s.units["UnitTime_in_s"] == pytest.approx(3.0857e19)
@@ -221,11 +235,9 @@ def test_summarise(tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------------------ asphpm
 def find_asphpm() -> Path | None:
-    found = shutil.which("asphpm")
-    if found:
-        return Path(found)
-    built = REPO / "builddir" / "asphpm"
-    return built if built.is_file() and os.access(built, os.X_OK) else None
+    from conftest import asphpm_path    # beside this Python, on PATH, or a development build
+    found = asphpm_path()
+    return Path(found) if found else None
 
 
 def child_env() -> dict[str, str]:
@@ -415,7 +427,7 @@ def test_asphpm_evolved_the_ic(fortran_run: dict[str, Any]) -> None:
     np.testing.assert_array_equal(s.gas["Masses"], gas["Masses"])
     assert not np.array_equal(s.gas["Coordinates"], gas["Coordinates"])  # it moved
     assert set(s.gas) == {"Coordinates", "Velocities", "Masses", "ParticleIDs", "InternalEnergy", "Density",
-                          "SmoothingLength", "Pressure"}
+                          "SmoothingLength", "SmoothingLengths", "Temperatures", "Pressure"}
     assert abs((s.gas["Masses"][:, None] * s.gas["Velocities"]).sum()) < 1e-12
     assert set(s.timers) >= {"neighbours", "density", "forces"} and s.timers["density"] > 0
     assert s.scene["scene.name"] == "tube" and s.scene["time.t_end"] == 0.01

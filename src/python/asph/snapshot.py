@@ -37,6 +37,14 @@ CGS_KEY = "Conversion factor to CGS (not including cosmological corrections)"
 UNIT_EXPONENT_KEYS = ("U_L exponent", "U_M exponent", "U_t exponent", "U_I exponent", "U_T exponent")
 UNIT_KEYS = ("UnitLength_in_cm", "UnitMass_in_g", "UnitVelocity_in_cm_per_s", "UnitTime_in_s",
              "UnitCurrent_in_cgs", "UnitTemp_in_cgs")
+#: /Units and /InternalCodeUnits hold exactly SWIFT's five names (swiftsimio refuses others);
+#: GADGET's names are in /Parameters.
+SWIFT_UNIT_KEYS = {"UnitMass_in_g": "Unit mass in cgs (U_M)", "UnitLength_in_cm": "Unit length in cgs (U_L)",
+                   "UnitTime_in_s": "Unit time in cgs (U_t)", "UnitCurrent_in_cgs": "Unit current in cgs (U_I)",
+                   "UnitTemp_in_cgs": "Unit temperature in cgs (U_T)"}
+#: The mean molecular weight of the Temperatures dataset (asph's temperatures: PHYSICS.md §1.6).
+MEAN_MOLECULAR_WEIGHT = 1.0
+
 #: Gamma for the pressure's scale-factor exponent when the scene does not say.
 DEFAULT_GAMMA = 5.0 / 3.0
 
@@ -56,6 +64,12 @@ class Field:
     a_exp: float | None
     description: str
     required: bool = False
+    #: a second name for the same dataset (an HDF5 hard link): SWIFT's plural names for the
+    #: GADGET names asph has always used, so that both families of readers find it
+    alias: str = ""
+    #: computed by the writer from the other datasets (both writers, the same operations);
+    #: a value given to the writer is ignored
+    derived: bool = False
 
 
 L, M, T = (1, 0, 0, 0, 0), (0, 1, 0, 0, 0), (0, 0, 1, 0, 0)
@@ -75,15 +89,25 @@ GAS_FIELDS: dict[str, Field] = {
     "ParticleIDs": Field("ids", NONE, 0.0, "Unique particle identifiers", required=True),
     "InternalEnergy": Field("scalar", (2, 0, -2, 0, 0), -2.0,
                             "Specific internal energy u (comoving runs: a^2 times the proper value)",
-                            required=True),
+                            required=True, alias="InternalEnergies"),
     "Density": Field("scalar", (-3, 1, 0, 0, 0), -3.0,
-                     "SPH density by kernel summation (comoving runs: a^3 times the proper value)"),
+                     "SPH density by kernel summation (comoving runs: a^3 times the proper value)",
+                     alias="Densities"),
     "SmoothingLength": Field("scalar", (1, 0, 0, 0, 0), 1.0,
-                             "Smoothing length h of the Gaussian kernel exp(-r^2/h^2), truncated at 3h "
-                             "(ASPH: geometric mean of the axes)", required=True),
+                             "asph's smoothing length h of the Gaussian kernel exp(-r^2/h^2), truncated at 3h "
+                             "(ASPH: geometric mean of the axes); not GADGET's support radius",
+                             required=True),
+    "SmoothingLengths": Field("scalar", (1, 0, 0, 0, 0), 1.0,
+                              "SWIFT's smoothing length: twice the kernel's standard deviation per axis, "
+                              "sqrt(2) SmoothingLength for asph's Gaussian (any SWIFT kernel with this h has "
+                              "the same width)", derived=True),
+    "Temperatures": Field("scalar", (0, 0, 0, 0, 1), 0.0,
+                          "Gas temperature T = mu (gamma - 1) u m_p/k_B, physical, with mu = 1 "
+                          "(HydroScheme/Mean molecular weight); in a static box (gamma - 1) u",
+                          derived=True),
     "Pressure": Field("scalar", (-1, 1, -2, 0, 0), None,
                       "Pressure (gamma - 1) rho u of the last force evaluation "
-                      "(comoving runs: a^(3 gamma) times the proper value)"),
+                      "(comoving runs: a^(3 gamma) times the proper value)", alias="Pressures"),
     "ViscosityOn": Field("scalar", NONE, 0.0, "Shock-tracking viscosity switch: 1 on, 0 off"),
     "SmoothingTensor": Field("tensor", (1, 0, 0, 0, 0), 1.0,
                              "ASPH smoothing tensor H (length units, ndim x ndim per particle)"),
@@ -129,13 +153,15 @@ def _set(obj: Any, name: str, value: Any, dtype: Any | None = None) -> None:
         obj.attrs.create(name, _attr_value(value))
 
 
-def _from_attr(value: Any) -> Any:
+def _from_attr(value: Any, unwrap: bool = True) -> Any:
     """An attribute as read by h5py, as plain Python (strings decoded, scalars unwrapped)."""
     if isinstance(value, (bytes, np.bytes_)):
         return bytes(value).decode("utf-8", errors="replace")
     if isinstance(value, np.ndarray):
         if value.dtype.kind == "S":
             return [bytes(s).decode("utf-8", errors="replace") for s in value.ravel()]
+        if value.shape == (1,) and unwrap:   # SWIFT's one-element "scalars"
+            return value[0].item()
         return value
     if isinstance(value, np.generic):
         return value.item()
@@ -192,6 +218,7 @@ def active_physics_text(scene_attrs: Mapping[str, Any]) -> str:
 # ------------------------------------------------------------------------------ writing
 def _prepare(part: str, data: Mapping[str, Any], table: Mapping[str, Field], ndim: int) -> dict[str, np.ndarray]:
     """Check one particle type's arrays and put them into the stored shapes and dtypes."""
+    data = {k: v for k, v in data.items() if not (k in table and table[k].derived)}
     unknown = sorted(set(data) - set(table))
     if unknown:
         raise ValueError(f"{part}: unknown dataset(s) {unknown}; known: {sorted(table)}")
@@ -203,7 +230,7 @@ def _prepare(part: str, data: Mapping[str, Any], table: Mapping[str, Field], ndi
         raise ValueError(f"{part}: {n} particles do not fit the uint32 NumPart_ThisFile of one file")
     out: dict[str, np.ndarray] = {}
     for name in table:
-        if name not in data:
+        if name not in data or table[name].derived:
             continue
         spec = table[name]
         arr = np.asarray(data[name])
@@ -259,21 +286,131 @@ def _cgs_factor(dims: tuple[int, ...], u: Mapping[str, float]) -> float:
     return float(factor)
 
 
+def _one(value: Any, dtype: Any) -> np.ndarray:
+    """A scalar as SWIFT stores it: a one-element array (swiftsimio and pynbody index [0])."""
+    return np.asarray([value], dtype=dtype)
+
+
+def cosmic_time(a: float) -> float:
+    """EdS cosmic time t = (2/3) a^(3/2) in units of 1/H0 (PHYSICS.md §1.6): SWIFT's
+    Header/Time.  asphpm (asph_snapshot.f90) computes it with the same operations."""
+    return (2.0 / 3.0) * a * math.sqrt(a)
+
+
+def _derived(arrays: Mapping[str, np.ndarray], gamma: float, t_unit_k: float, a: float) -> dict[str, np.ndarray]:
+    """The writer-computed gas datasets (Field.derived), the same operations as asphpm's."""
+    h = arrays["SmoothingLength"]
+    u = arrays["InternalEnergy"]
+    # SWIFT's h is twice the kernel's per-axis standard deviation (Dehnen & Aly 2012); for
+    # exp(-r^2/h^2) that is sqrt(2) h (the 3h truncation changes it by 1e-4)
+    out = {"SmoothingLengths": h * math.sqrt(2.0),
+           "Temperatures": MEAN_MOLECULAR_WEIGHT * (gamma - 1.0) * u * t_unit_k / (a * a)}
+    return out
+
+
 def _write_part(f: Any, group: str, arrays: Mapping[str, np.ndarray], table: Mapping[str, Field],
                 u: Mapping[str, float], comoving: bool, gamma: float) -> None:
     g = f.create_group(group)
-    for name, arr in arrays.items():
-        spec = table[name]
-        d = g.create_dataset(name, data=arr)
+    for name, spec in table.items():
+        if name not in arrays:
+            continue
+        d = g.create_dataset(name, data=arrays[name])
         a_exp = 0.0
         if comoving:
             a_exp = -3.0 * gamma if spec.a_exp is None else spec.a_exp
-        _set(d, "a-scale exponent", float(a_exp))
-        _set(d, "h-scale exponent", 0.0)
-        _set(d, CGS_KEY, _cgs_factor(spec.dims, u))
+        d.attrs.create("a-scale exponent", _one(a_exp, np.float64))
+        d.attrs.create("h-scale exponent", _one(0.0, np.float64))
+        d.attrs.create(CGS_KEY, _one(_cgs_factor(spec.dims, u), np.float64))
         for key, e in zip(UNIT_EXPONENT_KEYS, spec.dims):
-            _set(d, key, float(e))
+            d.attrs.create(key, _one(float(e), np.float64))
+        d.attrs.create("Value stored as physical", _one(0, np.int32))
+        d.attrs.create("Property can be converted to comoving", _one(1, np.int32))
         _set(d, "Description", spec.description)
+        if spec.alias:
+            g[spec.alias] = d   # a hard link: one dataset, two names
+
+
+F64, I32, U32, STR = np.float64, np.int32, np.uint32, None
+
+
+def layout(*, ndim: int, box3: np.ndarray, periodic: bool, time: float, redshift: float, counts: np.ndarray,
+           units: Mapping[str, float], cosmo: Mapping[str, float] | None,
+           gamma: float) -> dict[str, dict[str, tuple[Any, Any]]]:
+    """Every metadata group but /Scene and /Code: group -> attribute -> (value, dtype).
+
+    One table (docs/snapshot-format.md) that asphpm's writer (asph_snapshot.f90) repeats in
+    the same order; a new attribute is one line here and one there.  SWIFT's keys are
+    one-element arrays (swiftsimio and pynbody read them with [0]); GADGET's are scalars.
+    ``time`` is the state's time (the scale factor with expansion).
+    """
+    comoving = cosmo is not None
+    c = dict(cosmo or {})
+    a = time if comoving else 1.0
+    swift_units = {name: (_one(units[key], F64), None) for key, name in SWIFT_UNIT_KEYS.items()}
+    header: dict[str, tuple[Any, Any]] = {
+        "BoxSize": (box3, F64),
+        "Time": (_one(cosmic_time(a) if comoving else time, F64), None),   # SWIFT: cosmic time
+        "Scale-factor": (_one(a, F64), None),
+        "Redshift": (_one(redshift, F64), None),
+        "NumPart_ThisFile": (counts, U32),
+        "NumPart_Total": (counts % 2**32, U32),
+        "NumPart_Total_HighWord": (counts // 2**32, U32),
+        "MassTable": (np.zeros(N_TYPES), F64),
+        "NumFilesPerSnapshot": (_one(1, I32), None),
+        "Dimension": (_one(ndim, I32), None),
+        "Flag_Entropy_ICs": (0, I32),
+        "Flag_Cooling": (0, I32),
+        "Flag_Sfr": (0, I32),
+        "Flag_Feedback": (0, I32),
+        "Flag_DoublePrecision": (1, I32),
+        "Omega0": (c.get("Omega0", 0.0), F64),
+        "OmegaLambda": (c.get("OmegaLambda", 0.0), F64),
+        "HubbleParam": (c.get("HubbleParam", 1.0), F64),
+        "Periodic": (int(bool(periodic)), I32),
+    }
+    parameters: dict[str, tuple[Any, Any]] = {
+        "ComovingIntegrationOn": (int(comoving), I32),
+        "Omega0": (c.get("Omega0", 0.0), F64),
+        "OmegaLambda": (c.get("OmegaLambda", 0.0), F64),
+        "OmegaBaryon": (c.get("OmegaBaryon", 0.0), F64),
+        "HubbleParam": (c.get("HubbleParam", 1.0), F64),
+        "Hubble": (c.get("Hubble", 0.0), F64),
+        **{key: (units[key], F64) for key in UNIT_KEYS[:3]},
+        "InitialConditions:periodic": (int(bool(periodic)), I32),
+    }
+    cosmology: dict[str, tuple[Any, Any]] = {"Cosmological run": (_one(int(comoving), I32), None)}
+    if comoving:
+        parameters.update({"Cosmology:Omega_m": (c["Omega0"], F64), "Cosmology:Omega_lambda": (c["OmegaLambda"], F64),
+                           "Cosmology:Omega_b": (c["OmegaBaryon"], F64),
+                           "Cosmology:Omega_cdm": (c["Omega0"] - c["OmegaBaryon"], F64),
+                           "Cosmology:h": (c["HubbleParam"], F64)})
+        cosmology.update({
+            "Omega_m": (_one(c["Omega0"], F64), None), "Omega_lambda": (_one(c["OmegaLambda"], F64), None),
+            "Omega_b": (_one(c["OmegaBaryon"], F64), None),
+            "Omega_cdm": (_one(c["Omega0"] - c["OmegaBaryon"], F64), None),
+            "Omega_r": (_one(0.0, F64), None), "Omega_nu_0": (_one(0.0, F64), None),
+            "w_0": (_one(-1.0, F64), None), "w_a": (_one(0.0, F64), None),
+            "h": (_one(c["HubbleParam"], F64), None), "H0 [internal units]": (_one(c["Hubble"], F64), None),
+            "Scale-factor": (_one(a, F64), None), "Redshift": (_one(redshift, F64), None),
+            "Time [internal units]": (_one(cosmic_time(a), F64), None),
+        })
+        for key, value in c.items():   # asph's own: Omega_dm, Box size [Mpc], Temperature unit [K]
+            if key not in ("Omega0", "OmegaLambda", "OmegaBaryon", "HubbleParam", "Hubble"):
+                cosmology[key] = (_one(value, F64), None)
+    return {
+        "Header": header,
+        "Units": swift_units,
+        "InternalCodeUnits": dict(swift_units),   # pynbody's SWIFT reader reads this copy
+        "Parameters": parameters,
+        "Policy": {"cosmological integration": (_one(int(comoving), I32), None),
+                   "hydrodynamics": (_one(int(counts[0] > 0), I32), None)},
+        "HydroScheme": {"Adiabatic index": (_one(gamma, F64), None),
+                        "Dimension": (_one(ndim, I32), None),
+                        "Kernel function": ("Gaussian exp(-r^2/h^2) truncated at 3h", STR),
+                        "Mean molecular weight": (_one(MEAN_MOLECULAR_WEIGHT, F64), None)},
+        "Cosmology": cosmology,
+        "SubgridScheme": {},   # empty: no subgrid physics (SWIFT's readers open it)
+    }
 
 
 def write_snapshot(path: str | os.PathLike, *, ndim: int, box_size: Any, periodic: bool, time: float,
@@ -343,54 +480,23 @@ def write_snapshot(path: str | os.PathLike, *, ndim: int, box_size: Any, periodi
         else:
             code_attrs[key] = value
 
+    scale_factor = float(time) if comoving else 1.0
+    if gas is not None:
+        t_unit = float(cosmo.get("Temperature unit [K]", 1.0)) if comoving else 1.0
+        gas_arrays.update(_derived(gas_arrays, gamma, t_unit, scale_factor))
+    groups = layout(ndim=ndim, box3=box3, periodic=periodic, time=float(time), redshift=float(redshift),
+                    counts=counts, units=u, cosmo=cosmo if comoving else None, gamma=gamma)
+
     tmp = Path(str(path) + TMP_SUFFIX)
     try:
         with h5py.File(tmp, "w") as f:
-            h = f.create_group("Header")
-            _set(h, "BoxSize", box3, np.float64)
-            _set(h, "Time", float(time), np.float64)
-            _set(h, "Redshift", float(redshift), np.float64)
-            _set(h, "NumPart_ThisFile", counts, np.uint32)
-            _set(h, "NumPart_Total", counts % 2**32, np.uint32)
-            _set(h, "NumPart_Total_HighWord", counts // 2**32, np.uint32)
-            _set(h, "MassTable", np.zeros(N_TYPES), np.float64)
-            _set(h, "NumFilesPerSnapshot", 1, np.int32)
-            _set(h, "Dimension", ndim, np.int32)
-            for flag in ("Flag_Entropy_ICs", "Flag_Cooling", "Flag_Sfr", "Flag_Feedback"):
-                _set(h, flag, 0, np.int32)
-            _set(h, "Flag_DoublePrecision", 1, np.int32)
-            _set(h, "Omega0", cosmo.get("Omega0", 0.0), np.float64)
-            _set(h, "OmegaLambda", cosmo.get("OmegaLambda", 0.0), np.float64)
-            _set(h, "HubbleParam", cosmo.get("HubbleParam", 1.0), np.float64)
-            _set(h, "Periodic", int(bool(periodic)), np.int32)
-
-            g = f.create_group("Units")
-            for key in UNIT_KEYS:
-                _set(g, key, u[key], np.float64)
-
-            g = f.create_group("Parameters")
-            _set(g, "ComovingIntegrationOn", int(comoving), np.int32)
-            _set(g, "Omega0", cosmo.get("Omega0", 0.0), np.float64)
-            _set(g, "OmegaLambda", cosmo.get("OmegaLambda", 0.0), np.float64)
-            _set(g, "OmegaBaryon", cosmo.get("OmegaBaryon", 0.0), np.float64)
-            _set(g, "HubbleParam", cosmo.get("HubbleParam", 1.0), np.float64)
-            _set(g, "Hubble", cosmo.get("Hubble", 0.0), np.float64)
-            for key in UNIT_KEYS[:3]:
-                _set(g, key, u[key], np.float64)
-
-            if comoving:
-                g = f.create_group("Cosmology")
-                _set(g, "Cosmological run", 1, np.int32)
-                _set(g, "Omega_m", cosmo["Omega0"], np.float64)
-                _set(g, "Omega_lambda", cosmo["OmegaLambda"], np.float64)
-                _set(g, "Omega_b", cosmo["OmegaBaryon"], np.float64)
-                _set(g, "h", cosmo["HubbleParam"], np.float64)
-                _set(g, "H0 [internal units]", cosmo["Hubble"], np.float64)
-                _set(g, "Scale-factor", float(time), np.float64)
-                _set(g, "Redshift", float(redshift), np.float64)
-                for key, value in cosmo.items():
-                    if key not in ("Omega0", "OmegaLambda", "OmegaBaryon", "HubbleParam", "Hubble"):
-                        _set(g, key, value)
+            for name, attrs_of_group in groups.items():
+                g = f.create_group(name)
+                for key, (value, dtype) in attrs_of_group.items():
+                    if isinstance(value, np.ndarray) and dtype is None:
+                        g.attrs.create(key, value)      # a one-element array, dtype as made
+                    else:
+                        _set(g, key, value, dtype)
 
             g = f.create_group("Scene")
             _set(g, "namelist", scene_text)
@@ -440,6 +546,10 @@ class Snapshot:
 
     @property
     def time(self) -> float:
+        """The state's time as the scene counts it: the scale factor with expansion (SWIFT's
+        Header/Time is then the cosmic time), else t."""
+        if self.cosmology is not None:
+            return float(self.header["Scale-factor"])
         return float(self.header["Time"])
 
     @property
@@ -456,8 +566,12 @@ class Snapshot:
 
 
 def _read_part(group: Any, ndim: int) -> dict[str, np.ndarray]:
+    """Every dataset of one particle type, once: the SWIFT aliases (hard links) are left out."""
+    aliases = {f.alias for f in GAS_FIELDS.values() if f.alias}
     out: dict[str, np.ndarray] = {}
     for name, dset in group.items():
+        if name in aliases:
+            continue
         arr = dset[()]
         if name in ("Coordinates", "Velocities") and arr.ndim == 2:
             arr = np.ascontiguousarray(arr[:, :ndim])
@@ -477,14 +591,22 @@ def read_snapshot(path: str | os.PathLike) -> Snapshot:
         if "Dimension" not in header:
             raise ValueError(f"{path}: no /Header/Dimension; not an asph snapshot")
         ndim = int(header["Dimension"])
-        scene = attrs("Scene")
+        scene = {k: _from_attr(v, unwrap=False) for k, v in f["Scene"].attrs.items()} if "Scene" in f else {}
         scene_text = scene.pop("namelist", "")
+        cosmology = attrs("Cosmology") if "Cosmology" in f else None
+        if cosmology is not None and not cosmology.get("Cosmological run", 0):
+            cosmology = None
+        units = attrs("Units")
+        # GADGET's unit names too (from /Parameters and SWIFT's names in /Units)
+        params = attrs("Parameters")
+        units.update({key: params[key] for key in UNIT_KEYS if key in params})
+        units.update({key: units[name] for key, name in SWIFT_UNIT_KEYS.items() if name in units})
         return Snapshot(
             path=path, header=header,
             gas=_read_part(f["PartType0"], ndim) if "PartType0" in f else {},
             dm=_read_part(f["PartType1"], ndim) if "PartType1" in f else {},
-            scene_text=scene_text, scene=scene, code=attrs("Code"), units=attrs("Units"),
-            parameters=attrs("Parameters"), cosmology=attrs("Cosmology") if "Cosmology" in f else None)
+            scene_text=scene_text, scene=scene, code=attrs("Code"), units=units,
+            parameters=params, cosmology=cosmology)
 
 
 def summarise(path: str | os.PathLike) -> str:
