@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Install asph on a fresh Debian 12 machine: the Debian packages it builds against, a
-# virtual environment in ./.venv, and the package itself (with its test extras).
+# virtual environment in ./.venv, and the package itself (with its test and readers extras:
+# yt, pynbody and swiftsimio, which tests/test_readers.py opens snapshots with).
 # Run as root (or with sudo available). Safe to run again.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -20,5 +21,5 @@ fi
 
 [ -x .venv/bin/python ] || python3 -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
-.venv/bin/python -m pip install -q '.[test]'
+.venv/bin/python -m pip install -q '.[test,readers]'
 echo "install.sh: installed $(.venv/bin/asph --version) into .venv (commands: .venv/bin/asph, .venv/bin/asphpm)"

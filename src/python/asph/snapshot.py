@@ -28,7 +28,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ["Snapshot", "write_snapshot", "write_ic", "read_snapshot", "summarise",
+__all__ = ["Snapshot", "Physical", "write_snapshot", "write_ic", "read_snapshot", "read", "summarise",
            "scene_attributes", "active_physics_text", "GAS_FIELDS", "DM_FIELDS"]
 
 N_TYPES = 6
@@ -649,3 +649,93 @@ def summarise(path: str | os.PathLike) -> str:
     if timers:
         lines.append("timers (s): " + "  ".join(f"{k} {v:.3g}" for k, v in timers.items()))
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------ physical values
+@dataclass
+class Physical:
+    """A snapshot in physical CGS units, as plain numpy arrays (:func:`read`).
+
+    Every particle array is the stored value times its dataset's ``Conversion factor to
+    CGS`` and ``a^(a-scale exponent)``: proper positions (a x in comoving runs), peculiar
+    velocities, proper densities, specific energies, temperatures in K.  ``units[name]`` is
+    the CGS unit of ``gas[name]`` / ``dm[name]`` (e.g. ``'g cm^-3'``).  In a static box the
+    run is dimensionless: every factor is 1 and ``dimensionless`` is true (the units are
+    then the scene's own).  Only what the file says is used (its attributes), not the engine.
+    """
+
+    path: Path
+    ndim: int
+    box_size: np.ndarray        #: proper side lengths [cm], ndim values
+    periodic: bool
+    time: float                 #: cosmic time [s] (static box: t)
+    scale_factor: float
+    redshift: float
+    dimensionless: bool
+    gas: dict[str, np.ndarray] = field(default_factory=dict)
+    dm: dict[str, np.ndarray] = field(default_factory=dict)
+    units: dict[str, str] = field(default_factory=dict)
+    cosmology: dict[str, float] | None = None
+    #: the 3 proper extents of the stored box (beyond ndim: the file's unit extent)
+    box_size3: np.ndarray = field(default_factory=lambda: np.ones(3))
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return {"gas": len(self.gas.get("Masses", ())), "dm": len(self.dm.get("Masses", ()))}
+
+
+def _unit_text(exponents: tuple[float, ...]) -> str:
+    parts = []
+    order = (1, 0, 2, 3, 4)   # g cm s A K
+    for name, e in ((("cm", "g", "s", "A", "K")[k], exponents[k]) for k in order):
+        if e == 1:
+            parts.append(name)
+        elif e != 0:
+            parts.append(f"{name}^{e:g}")
+    return " ".join(parts) or "1"
+
+
+def read(path: str | os.PathLike) -> Physical:
+    """A snapshot or IC file of either writer as physical CGS numpy arrays (:class:`Physical`).
+
+    Positions and velocities keep the stored 3 columns trimmed to ``ndim``; ids are uint64.
+    """
+    import h5py
+
+    path = Path(path)
+    with h5py.File(path, "r") as f:
+        if "Header" not in f or "Dimension" not in f["Header"].attrs:
+            raise ValueError(f"{path}: no /Header/Dimension; not an asph snapshot")
+        hdr = {k: _from_attr(v) for k, v in f["Header"].attrs.items()}
+        cosmo = {k: _from_attr(v) for k, v in f["Cosmology"].attrs.items()} if "Cosmology" in f else {}
+        comoving = bool(cosmo.get("Cosmological run", 0))
+        units = {k: _from_attr(v) for k, v in f["Units"].attrs.items()}
+        ndim = int(hdr["Dimension"])
+        a = float(hdr.get("Scale-factor", 1.0)) if comoving else 1.0
+        length = float(units[SWIFT_UNIT_KEYS["UnitLength_in_cm"]])
+        box3 = np.asarray(hdr["BoxSize"], dtype=np.float64) * length * a
+        out = Physical(path=path, ndim=ndim, box_size=box3[:ndim].copy(), box_size3=box3,
+                       periodic=bool(hdr["Periodic"]),
+                       time=float(hdr["Time"]) * float(units[SWIFT_UNIT_KEYS["UnitTime_in_s"]]),
+                       scale_factor=a, redshift=float(hdr["Redshift"]),
+                       dimensionless=all(float(v) == 1.0 for v in units.values()),
+                       cosmology=cosmo if comoving else None)
+        aliases = {spec.alias for spec in GAS_FIELDS.values() if spec.alias}
+        for part, target in (("PartType0", out.gas), ("PartType1", out.dm)):
+            if part not in f:
+                continue
+            for name, dset in f[part].items():
+                if name in aliases:
+                    continue
+                arr = dset[()]
+                if name == "ParticleIDs":
+                    target[name] = arr
+                    out.units[name] = "1"
+                    continue
+                if name in ("Coordinates", "Velocities"):
+                    arr = arr[:, :ndim]
+                at = dset.attrs
+                factor = float(np.ravel(at[CGS_KEY])[0]) * a ** float(np.ravel(at["a-scale exponent"])[0])
+                target[name] = np.ascontiguousarray(arr, dtype=np.float64) * factor
+                out.units[name] = _unit_text(tuple(float(np.ravel(at[k])[0]) for k in UNIT_EXPONENT_KEYS))
+    return out
