@@ -41,8 +41,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "name": Key("str", "unnamed", "name of the run; the default output directory is out/<name>"),
         "ndim": Key("int", 1, "number of space dimensions: 1, 2 or 3"),
         "ic": Key("str", "shocktube", "initial-condition generator: 'shocktube' (&shocktube), 'zeldovich' "
-                  "(plane-wave pancake, &zeldovich), 'linear_mode' (small single mode, &linear_mode)",
-                  choices=("shocktube", "zeldovich", "linear_mode")),
+                  "(plane-wave pancake, &zeldovich), 'linear_mode' (small single mode, &linear_mode), "
+                  "'file' (your own HDF5 file: asph, SWIFT or GADGET-4 layout, &ic_file)",
+                  choices=("shocktube", "zeldovich", "linear_mode", "file")),
         "ic_file": Key("str", "ic.h5", "IC file inside the output directory (written by `asph ic`, read by asphpm)"),
     },
     "box": {
@@ -137,6 +138,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "sizes": Key("ints", [], "and once per particle number: the IC's resolution key (zeldovich: n_side, "
                      "shocktube: n_left); empty: the scene's own", engine=False),
     },
+    "ic_file": {
+        "path": Key("str", "", "ic = 'file': the HDF5 initial-condition file (relative paths from the scene "
+                    "file's directory): a snapshot or IC file of asph (`asph ic`), or a SWIFT or GADGET-4 IC "
+                    "file (docs/snapshot-format.md)", engine=False),
+    },
     "shocktube": {
         "x0": Key("float", 0.5, "position of the interface along x", engine=False),
         "rho_l": Key("float", 1.0, "density left of x0", engine=False),
@@ -179,7 +185,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
 }
 
 #: Groups that exist only for one initial-condition generator.
-IC_GROUPS = {"shocktube": "shocktube", "zeldovich": "zeldovich", "linear_mode": "linear_mode"}
+IC_GROUPS = {"shocktube": "shocktube", "zeldovich": "zeldovich", "linear_mode": "linear_mode", "ic_file": "file"}
 
 
 def _parse(text: str, what: str) -> Any:
@@ -279,6 +285,9 @@ class Scene:
         scene = cls.from_namelist(nml, path=path, check=False)
         for item in overrides or []:
             scene = scene.with_override(item, check=False)
+        ic_file = scene.values["ic_file"]["path"]
+        if ic_file and not Path(ic_file).is_absolute():   # relative to the scene file, kept absolute
+            scene.values["ic_file"]["path"] = str((path.parent / ic_file).resolve())
         scene.check()
         return scene
 
@@ -369,6 +378,8 @@ class Scene:
                 raise SceneError("&shocktube n_left must be >= 1")
         if ic in ("zeldovich", "linear_mode"):
             self._check_plane_wave(ic)
+        if ic == "file" and not v["ic_file"]["path"]:
+            raise SceneError("ic = 'file' needs &ic_file path = '...' (the HDF5 initial-condition file)")
 
     def _check_plane_wave(self, ic: str) -> None:
         v = self.values

@@ -19,6 +19,9 @@ def make_particles(scene: Scene) -> InitialParticles:
     if ic in ("zeldovich", "linear_mode"):
         from .cosmological import plane_wave
         return plane_wave(scene)
+    if ic == "file":
+        from .file import read_ic_file
+        return read_ic_file(scene)
     raise AssertionError(f"scene.py admitted an unknown ic '{ic}'")
 
 
