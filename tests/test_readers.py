@@ -41,6 +41,9 @@ CASES = {
     "sod3d": ("sod3d.nml", ["shocktube.n_left=16", "box.size=2.0, 1.0, 1.0", "time.t_end=0.01",
                             "time.outputs=0.01"]),
 }
+#: and a 3D EdS dark-matter run, which pynbody's own SWIFT reader opens
+DM3D = ("zeldovich_dm2d_tilted.nml", ["scene.ndim=3", "zeldovich.n_side=16", "pm.n_mesh=32", "time.t_end=0.04",
+                                      "time.outputs=0.04"])
 RTOL = 1e-6
 #: swiftsimio's 5-significant-figure base units (see the module doc)
 SWIFTSIMIO_UNIT_RTOL = 5e-5
@@ -50,7 +53,7 @@ SWIFTSIMIO_UNIT_RTOL = 5e-5
 def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Any]]:
     root = tmp_path_factory.mktemp("readers")
     out: dict[str, dict[str, Any]] = {}
-    for name, (scene_file, overrides) in CASES.items():
+    for name, (scene_file, overrides) in {**CASES, "dm3d": DM3D}.items():
         sets = [arg for item in overrides for arg in ("--set", item)]
         proc = asph_cli("run", str(RUNS / scene_file), "--out", str(root / name), "--no-figure", "--no-progress",
                         *sets)
@@ -72,7 +75,8 @@ def engine_values(path: Path, scene: Scene) -> dict[str, Any]:
         a = s.time
         L, V, M, t_unit = cu.length_cm, cu.velocity_cm_s, cu.mass_g, cu.time_s
         time = 2.0 / 3.0 * a**1.5 * t_unit            # EdS cosmic time
-        temperature = cu.temperature_k(s.gas["InternalEnergy"], a, gamma)
+        u = s.gas.get("InternalEnergy")
+        temperature = cu.temperature_k(u, a, gamma) if u is not None else None
     else:
         a, L, V, M, time = 1.0, 1.0, 1.0, 1.0, s.time
         temperature = (gamma - 1.0) * s.gas["InternalEnergy"]   # mu = 1, m_p/k_B = 1
@@ -80,14 +84,16 @@ def engine_values(path: Path, scene: Scene) -> dict[str, Any]:
     truth: dict[str, Any] = {
         "ndim": ndim, "a": a, "z": 1.0 / a - 1.0, "time": time, "periodic": bool(scene["box"]["periodic"]),
         "box": np.asarray(scene["box"]["size"][:ndim]) * L * a,
-        "n_gas": len(g["Masses"]), "n_dm": len(s.dm.get("Masses", [])),
-        "pos": g["Coordinates"] * L * a, "vel": g["Velocities"] / a * V,
-        "rho": g["Density"] * M / L**3 / a**3, "u": g["InternalEnergy"] * V**2 / a**2,
-        "temp": temperature, "sigma": g["SmoothingLength"] / math.sqrt(2.0) * L * a,
+        "n_gas": len(g.get("Masses", [])), "n_dm": len(s.dm.get("Masses", [])),
     }
+    if g:
+        truth.update({"pos": g["Coordinates"] * L * a, "vel": g["Velocities"] / a * V,
+                      "rho": g["Density"] * M / L**3 / a**3, "u": g["InternalEnergy"] * V**2 / a**2,
+                      "temp": temperature, "sigma": g["SmoothingLength"] / math.sqrt(2.0) * L * a})
     if s.dm:
         truth["dm_pos"] = s.dm["Coordinates"] * L * a
         truth["dm_vel"] = s.dm["Velocities"] / a * V
+        truth["dm_mass"] = s.dm["Masses"] * M
     return truth
 
 
@@ -150,6 +156,34 @@ def check_pynbody(sim: Any, t: dict[str, Any], smooth: np.ndarray) -> None:
     close(sim.gas["u"].in_units("cm**2 s**-2"), t["u"], RTOL, "internal energy")
     close(sim.gas["temp"].in_units("K"), t["temp"], RTOL, "temperature")
     close(sim.gas["smooth"].in_units("cm"), smooth, RTOL, "smoothing length")
+
+
+def test_pynbody_reads_a_3d_cosmological_snapshot(runs: dict[str, Any]) -> None:
+    import pynbody
+
+    t = runs["dm3d"]["truth"]
+    sim = pynbody.load(str(runs["dm3d"]["path"]))
+    assert len(sim.dm) == t["n_dm"] and len(sim.gas) == 0
+    close(sim.properties["a"], t["a"], RTOL, "a")
+    assert (sim.properties["omegaM0"], sim.properties["omegaL0"], sim.properties["h"]) == (1.0, 0.0, 0.5)
+    close(sim.properties["boxsize"].in_units("cm", a=t["a"]), t["box"][0], RTOL, "box")
+    close(sim.properties["time"].in_units("s"), t["time"], RTOL, "time")
+    close(sim.dm["pos"].in_units("cm"), t["dm_pos"], RTOL, "positions")          # proper
+    close(sim.dm["vel"].in_units("cm s**-1"), t["dm_vel"], RTOL, "velocities")   # peculiar
+    close(sim.dm["mass"].in_units("g"), t["dm_mass"], RTOL, "masses")
+
+
+def test_swiftsimio_reads_a_3d_cosmological_snapshot(runs: dict[str, Any]) -> None:
+    import swiftsimio
+
+    t = runs["dm3d"]["truth"]
+    data = swiftsimio.load(runs["dm3d"]["path"])
+    assert data.metadata.n_dark_matter == t["n_dm"] and data.metadata.n_gas == 0
+    close(data.metadata.z, t["z"], RTOL, "z")
+    dm = data.dark_matter
+    close(dm.coordinates.to_physical().to("cm").value, t["dm_pos"], SWIFTSIMIO_UNIT_RTOL, "positions")
+    close(dm.velocities.to_physical().to("cm/s").value, t["dm_vel"], SWIFTSIMIO_UNIT_RTOL, "velocities")
+    close(dm.masses.to("g").value, t["dm_mass"], SWIFTSIMIO_UNIT_RTOL, "masses")
 
 
 def test_pynbody_reads_3d_snapshots(runs: dict[str, Any]) -> None:
