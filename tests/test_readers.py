@@ -308,3 +308,28 @@ def test_projected_column_density_yt(runs: dict[str, Any], side: str) -> None:
     proj = ds.proj(("gas", "density"), "z")
     frb = proj.to_frb(width=(x1 - x0, "cm"), resolution=PIXELS, center=[(x0 + x1) / 2, (y0 + y1) / 2, 0.5])
     column_ok(frb["gas", "density"].to("g/cm**2").value, rho * 1.0)
+
+
+# ------------------------------------------------------------------------------ plain numpy
+@pytest.mark.parametrize("case", list(CASES))
+def test_asph_snapshot_read_gives_physical_cgs_arrays(runs: dict[str, Any], case: str) -> None:
+    run = runs[case]
+    t = run["truth"]
+    snap = snapshot.read(run["path"])
+    assert snap.ndim == t["ndim"] and snap.periodic == t["periodic"]
+    assert snap.counts == {"gas": t["n_gas"], "dm": t["n_dm"]}
+    assert snap.dimensionless is not run["scene"].comoving
+    close(snap.box_size, t["box"], RTOL, "box")
+    close(snap.time, t["time"], RTOL, "time")
+    close(snap.scale_factor, t["a"], RTOL, "a")
+    close(snap.redshift, t["z"] if run["scene"].comoving else 0.0, RTOL, "z")
+    g = snap.gas
+    for name, key in (("Coordinates", "pos"), ("Velocities", "vel"), ("Density", "rho"), ("InternalEnergy", "u"),
+                      ("Temperatures", "temp")):
+        close(g[name], t[key], RTOL, name)
+    close(g["SmoothingLengths"], 2.0 * t["sigma"], RTOL, "SmoothingLengths")
+    assert snap.units["Density"] == "g cm^-3" and snap.units["Velocities"] == "cm s^-1"
+    assert snap.units["Temperatures"] == "K" and snap.units["InternalEnergy"] == "cm^2 s^-2"
+    if t["n_dm"]:
+        close(snap.dm["Coordinates"], t["dm_pos"], RTOL, "dm positions")
+        close(snap.dm["Velocities"], t["dm_vel"], RTOL, "dm velocities")
