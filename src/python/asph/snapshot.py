@@ -1,22 +1,26 @@
-"""Snapshots and initial-condition files: HDF5 in the layout GADGET-4 and SWIFT write.
+"""Snapshots and initial-condition files: HDF5 in SWIFT's layout, with GADGET's names beside.
 
 One layout for both drivers (docs/snapshot-format.md lists every group, dataset and
-attribute): the Python driver writes it here with h5py, the standalone program ``asphpm``
-with the HDF5 Fortran API (src/fortran/asph_snapshot.f90), and a test
-(tests/unit/test_snapshot.py) checks that the two files agree in groups, datasets,
-dtypes, shapes and attributes.
+attribute, and why SWIFT's conventions): the Python driver writes it here with h5py, the
+standalone program ``asphpm`` with the HDF5 Fortran API (src/fortran/asph_snapshot.f90),
+and a test (tests/unit/test_snapshot.py) checks that the two files agree in groups,
+datasets, dtypes, shapes and attributes.
 
-* ``/Header``: GADGET's header attributes (``BoxSize`` always 3 values, ``NumPart_*``
-  uint32 as GADGET-2/3 and SWIFT, ``Flag_*`` int32) plus ``Periodic``.
-* ``/Units``, ``/Parameters`` (GADGET-4's parameter attributes), ``/Cosmology`` (only in
-  cosmological runs), ``/Scene`` (the resolved scene), ``/Code`` (provenance and timers).
-* ``/PartType0`` (gas) and ``/PartType1`` (dark matter): float64 datasets, positions and
-  velocities always with 3 columns (zeros beyond ``Dimension``), ids uint64; each dataset
-  carries SWIFT's unit attributes.
+* The metadata groups are one table, :func:`layout` (group -> attribute -> value, dtype),
+  that asphpm repeats: ``/Header`` (GADGET's scalars, SWIFT's one-element ``Time`` = cosmic
+  time, ``Scale-factor``, ``Redshift``, ``Dimension``), ``/Units`` and
+  ``/InternalCodeUnits`` (SWIFT's five names), ``/Parameters`` (GADGET-4's and SWIFT's
+  keys), ``/Policy``, ``/HydroScheme``, ``/Cosmology`` (always), ``/SubgridScheme``;
+  then ``/Scene`` (the resolved scene) and ``/Code`` (provenance and timers).
+* The particle datasets are one table per type, :data:`GAS_FIELDS` and :data:`DM_FIELDS`:
+  float64, positions and velocities always with 3 columns (zeros beyond ``Dimension``), ids
+  uint64, SWIFT's unit attributes on each; SWIFT's plural names as hard links; two datasets
+  the writer derives (``SmoothingLengths``, ``Temperatures``).
 
 Strings are fixed-length ASCII, null-padded (what h5py writes for ``numpy.bytes_`` and what
 the Fortran writer can write too); booleans in ``/Scene`` are h5py's enum bool.
 A file is written under ``path + '.tmp'`` and renamed over ``path`` at the very end.
+:func:`read_snapshot` gives the stored values, :func:`read` physical CGS arrays.
 """
 from __future__ import annotations
 
@@ -427,8 +431,8 @@ def write_snapshot(path: str | os.PathLike, *, ndim: int, box_size: Any, periodi
     ``scene_text`` by :func:`scene_attributes`.  ``code``: ``Version``, ``GitRevision``,
     ``ActivePhysics``, ``Driver`` (defaults: the package version, 'unknown', the scene's
     physics, 'python'), timers as ``Timer_<phase>`` keys or a ``timers`` mapping, and any
-    further key written as it is.  ``units``: the ``Unit*`` values of /Units (default 1.0,
-    a dimensionless run).  ``cosmology``: ``Omega0``, ``OmegaLambda``, ``HubbleParam``
+    further key written as it is.  ``units``: GADGET's ``Unit*`` values (default 1.0, a
+    dimensionless run), written under SWIFT's names in /Units and GADGET's in /Parameters.  ``cosmology``: ``Omega0``, ``OmegaLambda``, ``HubbleParam``
     (required), ``OmegaBaryon``, ``Hubble`` (H0 in code units; default 0); None: a static box.
     """
     import h5py
