@@ -1,8 +1,10 @@
 !> HDF5 snapshots and IC files for the standalone program asphpm (the f2py extension does
 !> not link HDF5; the Python driver writes the same layout with h5py, asph/snapshot.py).
 !>
-!> The layout is docs/snapshot-format.md: /Header (GADGET), /Units, /Parameters, /Scene,
-!> /Code, /PartType0 (gas), /PartType1 (dark matter).  Attribute types follow what h5py
+!> The layout is docs/snapshot-format.md (SWIFT's, with GADGET's names beside): /Header,
+!> /Units, /InternalCodeUnits, /Parameters, /Policy, /HydroScheme, /Cosmology,
+!> /SubgridScheme, /Scene, /Code, /PartType0 (gas), /PartType1 (dark matter), in the order
+!> and with the values of asph/snapshot.py's `layout` table and GAS_FIELDS.  Attribute types follow what h5py
 !> writes for the Python writer's values (asph_h5), and tests/unit/test_snapshot.py checks
 !> that the two writers agree.  A snapshot is written as `path.tmp` and renamed to `path`
 !> only when complete.

@@ -1,9 +1,9 @@
 """Tests of the snapshot layout (docs/snapshot-format.md): the h5py writer asph.snapshot and
 the HDF5 Fortran writer of the standalone program asphpm (src/fortran/asph_snapshot.f90).
 
-The Fortran tests run ``asphpm`` (found on PATH, else ``<repo>/builddir/asphpm``) on a
-tiny 1D shock tube for a few steps and compare its snapshot, object by object, with one
-the h5py writer makes from the same arrays.
+The Fortran tests run ``asphpm`` (where conftest.asphpm_path finds it: beside Python, on
+PATH, or in a build directory) on a tiny 1D shock tube for a few steps and compare its
+snapshot, object by object, with one the h5py writer makes from the same arrays.
 """
 from __future__ import annotations
 
@@ -259,7 +259,7 @@ def run_asphpm(exe: Path, *args: str | Path, cwd: Path) -> subprocess.CompletedP
 def asphpm() -> Path:
     exe = find_asphpm()
     if exe is None:
-        pytest.skip("asphpm not found on PATH nor at builddir/asphpm (build it: ninja -C builddir)")
+        pytest.skip("asphpm not found (beside Python, on PATH, builddir/ or build/cp311/)")
     return exe
 
 
