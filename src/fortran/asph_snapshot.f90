@@ -3,10 +3,10 @@
 !>
 !> The layout is docs/snapshot-format.md (SWIFT's, with GADGET's names beside): /Header,
 !> /Units, /InternalCodeUnits, /Parameters, /Policy, /HydroScheme, /Cosmology,
-!> /SubgridScheme, /Scene, /Code, /PartType0 (gas), /PartType1 (dark matter), in the order
-!> and with the values of asph/snapshot.py's `layout` table and GAS_FIELDS.  Attribute types follow what h5py
-!> writes for the Python writer's values (asph_h5), and tests/unit/test_snapshot.py checks
-!> that the two writers agree.  A snapshot is written as `path.tmp` and renamed to `path`
+!> /SubgridScheme, /Scene, /Code, /PartType0 (gas), /PartType1 (dark matter), with the
+!> values of asph/snapshot.py's `layout` table and GAS_FIELDS.  Attribute types follow what
+!> h5py writes for the Python writer's values (asph_h5), and tests/unit/test_snapshot.py
+!> checks that the two writers agree.  A snapshot is written as `path.tmp` and renamed to `path`
 !> only when complete.
 !>
 !> Library code: errors are returned in `ierr` with a message (asph_errors), never stop.
