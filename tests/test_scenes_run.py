@@ -23,11 +23,8 @@ def test_scene_runs_a_few_steps(scene: Path, tmp_path: Path) -> None:
     proc = asph_cli("run", str(scene), "--out", str(out), "--no-progress",
                     "--set", f"time.outputs={t!r}", "--set", f"time.t_end={t!r}", "--set", "time.max_steps=50")
     assert proc.returncode == 0, proc.stderr
-    # one run, or (a scene with &study) one run per method and size, each in its directory
     runs = sorted(p.parent for p in out.rglob("scene.nml"))
-    assert runs, "no run wrote its resolved scene"
-    expected = max(1, len(Scene.read(scene)["study"]["methods"]) or 1) * max(1, len(Scene.read(scene)["study"]["sizes"]))
-    assert len(runs) == expected
+    assert runs == [out], "the run did not write its resolved scene"
     for run in runs:
         assert (run / "ic.h5").is_file()
         snaps = sorted(run.glob("snap_*.h5"))

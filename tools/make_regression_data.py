@@ -24,8 +24,7 @@ A_END = "0.21428571428571427"
 
 def run(method: str, n: int = 64):
     scene = Scene.read(ROOT / "runs" / "pancake1d.nml",
-                       method_overrides(method, 1) + [f"zeldovich.n_side={n}", f"time.outputs={A_END}",
-                                                      "study.methods=", "study.sizes="])
+                       method_overrides(method, 1) + [f"zeldovich.n_side={n}", f"time.outputs={A_END}"])
     r = Run(scene)
     result = r.evolve(None, progress=False, figure=False)
     gas = result.final_gas

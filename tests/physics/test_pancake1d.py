@@ -23,7 +23,7 @@ A_C = 1.0 / 7.0
 def run(method: str, n: int, a_over_ac: float = 1.5, extra: tuple[str, ...] = ()):
     a = a_over_ac * A_C
     scene = Scene.read(RUNS / "pancake1d.nml", method_overrides(method, 1) + list(extra) + [
-        f"zeldovich.n_side={n}", f"time.outputs={a!r}", f"time.t_end={a!r}", "study.methods=", "study.sizes="])
+        f"zeldovich.n_side={n}", f"time.outputs={a!r}", f"time.t_end={a!r}"])
     r = Run(scene)
     result = r.evolve(None, progress=False, figure=False)
     gas = result.final_gas

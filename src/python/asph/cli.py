@@ -7,14 +7,17 @@
     asph compare SNAPSHOT --reference [FILE]
     asph plot --ellipses SNAPSHOT [--region X0 X1 Y0 Y1] [--scale 0.15]
     asph bench [--quick] [--pm] [--pancake2d]
+    asph study STUDY [--out DIR] [--cache DIR] [--jobs N] [--repeat N] [--predict SIZE] [--list]
 
 Exit codes: 0 success; 2 bad input (scene, initial conditions, output directory), with
 one line `asph: error: ...` on stderr and nothing written; 3 the run failed (the state
-went bad: the message names the step, the particle and the quantity); 1 anything else.
+went bad: the message names the step, the particle and the quantity; `asph study`: a run
+failed, recorded in the study's table); 1 anything else.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -26,6 +29,7 @@ EXAMPLES = """examples:
   asph run runs/sod2d.nml --out /tmp/s2 --set time.t_end=0.05
   asph ic runs/sod3d.nml && mpirun -np 2 asphpm runs/sod3d.nml
   asph info out/sod1d/snap_000.h5
+  asph study runs/studies/sod1d.nml             error against wall time of SPH and ASPH
 """
 
 
@@ -110,19 +114,77 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pancake2d", action="store_true",
                    help="the 2D tilted pancake (runs/pancake2d_tilted.nml) to a/a_c = 1.5 with SPH and ASPH: steps, "
                         "wall time, shares of hydro, neighbour search and PM, errors (docs/pancake2d.md)")
+
+    p = sub.add_parser("study", help="error against wall time of every method: runs, table, frontier figure, fits",
+                       description="Run a study (a namelist in runs/studies/, docs/study.md): every combination of "
+                                   "the varied scene keys, each run in its own process, judged against the study's "
+                                   "reference. Writes <out>/study.csv, study.md, study.json and frontier.png (error "
+                                   "against engine wall time, Pareto front marked) and prints the fits error ∝ N^-p, "
+                                   "time ∝ N^q and what each halving of the error costs. Runs whose resolved scene "
+                                   "and code version the cache holds are not repeated.")
+    p.add_argument("study", type=Path, help="study file (e.g. runs/studies/pancake1d.nml)")
+    p.add_argument("--out", type=Path, default=None, help="the study's folder (default: out/studies/<name>)")
+    p.add_argument("--cache", type=Path, default=None, help="the run cache (default: <out>/cache)")
+    p.add_argument("--jobs", type=int, default=1, help="runs at once, each in its own process (default 1)")
+    p.add_argument("--repeat", type=int, default=1,
+                   help="run each this many times; timings are the minimum (default 1)")
+    p.add_argument("--timeout", type=float, default=0.0,
+                   help="record a run that takes longer than this many seconds as failed (default: no limit)")
+    p.add_argument("--predict", type=float, default=None, metavar="SIZE",
+                   help="run nothing: estimate error and wall time of a run at this value of the size key "
+                        "(e.g. zeldovich.n_side) from the fits of the study's last results, with the fit's error bar")
+    p.add_argument("--list", action="store_true", help="run nothing: list the runs and which are cached")
+    p.add_argument("--force", action="store_true", help="write into an existing folder that is not this study's")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="GROUP.KEY=VALUE",
+                   help="override one scene key in every run (repeatable; part of each run's cache key)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
+
+
+def _study(args: argparse.Namespace) -> int:
+    from . import study as st
+    if args.jobs < 1 or args.repeat < 1:
+        raise AsphError("--jobs and --repeat must be >= 1")
+    study = st.read_study(args.study, args.overrides)        # every check of the study and its runs' scenes
+    out = args.out or Path("out") / "studies" / study.name
+    cache = args.cache or out / "cache"
+    if args.list:
+        print(st.list_runs(study, cache), end="")
+        return 0
+    if args.predict is not None:
+        table = st.load_results(out, study)
+        fitted = st.fits(table, study.metric, study.fit_from)
+        if not fitted:
+            raise AsphError(f"study '{study.name}': no variant has successful runs at two sizes to fit")
+        name = st.METRIC_NAMES.get(study.metric, study.metric)
+        print(f"asph: study {study.name}: predicted at {study.size_key or 'size'} = {args.predict:g} "
+              f"(fits of {out / 'study.json'}; x/ is the fit's 1-sigma error bar as a factor)")
+        for p in st.predict(fitted, args.predict):
+            bar = lambda f: f" (x/ {f:.2f})" if f == f else " (no error bar: two points)"  # noqa: E731
+            note = ", extrapolated" if p["extrapolated"] else ""
+            print(f"  {p['variant']:24} N = {p['n_gas']:.0f}: {name} = {p['error']:.3g}{bar(p['error_factor'])}, "
+                  f"wall {p['wall_s']:.3g} s{bar(p['wall_factor'])}{note}")
+        return 0
+    table = st.run_study(study, out, cache, jobs=args.jobs, repeat=args.repeat, timeout=args.timeout,
+                         progress=not args.no_progress, force=args.force)
+    paths = st.write_outputs(study, table, out, cache)
+    done = sum(1 for r in table if not r.get("cached"))
+    failed = [r for r in table if r.get("status") != "ok"]
+    print(f"asph: study {study.name}: {len(table)} runs ({done} run now, {len(table) - done} from the cache, "
+          f"{len(failed)} failed) against {study.reference_label}")
+    print(json.loads(paths["json"].read_text())["sentence"][0].upper()
+          + json.loads(paths["json"].read_text())["sentence"][1:] + ".")
+    for label, path in paths.items():
+        print(f"asph: {label}: {path}")
+    return 3 if failed else 0
 
 
 def _run(args: argparse.Namespace, write_only_inputs: bool) -> int:
     from .driver import Run, check_out_dir, default_out
     from .scene import Scene
-    from .study import members
     scene = Scene.read(args.scene, args.overrides)
     out = args.out or default_out(scene)
     check_out_dir(out, args.force)
-    runs = members(scene, out)
-    if len(runs) > 1 or runs[0].method != "scene":
-        return _run_study(args, scene, out, runs, write_only_inputs)
     run = Run(scene)
     run.write_inputs(out)
     if write_only_inputs:
@@ -141,36 +203,6 @@ def _run(args: argparse.Namespace, write_only_inputs: bool) -> int:
         if result.figure is not None:
             print(f"asph: figure: {result.figure}")
     run.close()
-    return 0
-
-
-def _run_study(args: argparse.Namespace, scene, out: Path, runs, write_only_inputs: bool) -> int:
-    """A scene with `&study`: every (method, size) into out/<method>_<size>/, one figure."""
-    from .driver import Run
-    from .figures import study_figure
-    # every member's scene and particles are checked before anything is written
-    for member in runs:
-        Run(member.scene).close()
-    done = []
-    for member in runs:
-        run = Run(member.scene)
-        run.write_inputs(member.out)
-        if write_only_inputs:
-            run.close()
-            continue
-        result = run.evolve(member.out, progress=not args.no_progress, figure=False)
-        if run.rank == 0:
-            print(f"asph: {member.label}: {result.steps} steps in {result.wall:.2f} s -> {member.out}")
-        done.append((member, result))
-        run.close()
-    if write_only_inputs:
-        print(f"asph: wrote the inputs of {len(runs)} runs under {out}")
-        return 0
-    from mpi4py import MPI
-    if MPI.COMM_WORLD.Get_rank() == 0 and not args.no_figure and scene["output"]["figure"]:
-        path = study_figure(scene, done, out)
-        if path is not None:
-            print(f"asph: figure: {path}")
     return 0
 
 
@@ -235,6 +267,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise AsphError(str(exc)) from None
             print(f"asph: figure: {path}")
             return 0
+        if args.command == "study":
+            return _study(args)
         if args.command == "compare":
             return _compare(args)
         if args.command == "info":

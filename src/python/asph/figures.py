@@ -1,12 +1,11 @@
-"""Figures over several runs: the `&study` scenes (Paper I's Fig. 1 for the 1D pancake).
+"""Figures over several runs of the 1D pancake (Paper I's Fig. 1; `asph study` draws it
+for a study of runs/pancake1d.nml), its reference and its error table.
 
-The 1D pancake's figure needs the reference solution at the runs' final a/a_c: it is
-computed with asph.reference.pancake1d (independent of the engine) and cached next to the
-runs as reference_a<a/a_c>.npz, or read from there on the next run.
+The reference solution at a/a_c is computed with asph.reference.pancake1d (independent of
+the engine) and cached as reference_a<a/a_c>_n<zones>.npz, or read from there next time.
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +15,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .analysis import pancake_errors  # noqa: E402
 from .scene import Scene  # noqa: E402
 
 #: Paper I's 1D pancake (PHYSICS.md §5.1), which the reference solver integrates.
@@ -46,41 +44,26 @@ def pancake_reference(a_over_ac: float, cache_dir: Path, n_gas: int = 1000):
     return profile
 
 
-def pancake1d_figure(scene: Scene, runs: list[tuple[Any, Any]], out: Path) -> Path:
+def pancake1d_figure(scene: Scene, curves: list[dict[str, Any]], a: float, path: Path, ref: Any = None) -> Path:
     """Paper I's Fig. 1: gas temperature and density against distance from the central
-    plane at the final output, every run of the study against the reference; the error
-    metric of each run is written to <out>/errors.json and printed."""
-    from .snapshot import read_snapshot
-    final = [(m, read_snapshot(res.snapshots[-1])) for m, res in runs if res.snapshots]
-    a = final[0][1].time
+    plane at scale factor a, one curve per run (dicts with label, method, shade in (0, 1],
+    and the gas arrays x (first coordinate), u, rho), against the reference Profile."""
     a_c = float(scene["zeldovich"]["a_c"])
-    ref = pancake_reference(round(a / a_c, 6), out) if is_paper_pancake(scene) else None
     fig, (ax_t, ax_r) = plt.subplots(2, 1, figsize=(7.5, 9), sharex=True)
     xc = float(scene["zeldovich"]["centre"][0])
-    errors = {}
-    colours = {"asph": "C0", "sph": "C3", "scene": "C2"}
-    sizes = sorted({m.size or 0 for m, _ in final})
-    for m, snap in final:
-        gas = snap.gas
-        x = np.asarray(gas["Coordinates"])[:, 0]
-        d = np.abs(x - xc)
+    colours = {"asph": "C0", "sph": "C3"}
+    for k, c in enumerate(curves):
+        d = np.abs(np.asarray(c["x"]) - xc)
         d = np.minimum(d, 1.0 - d)
-        temp = (scene["hydro"]["gamma"] - 1.0) * np.asarray(gas["InternalEnergy"])
-        rho = np.asarray(gas["Density"]) / float(scene["cosmology"]["omega_b"])
+        temp = (scene["hydro"]["gamma"] - 1.0) * np.asarray(c["u"])
+        rho = np.asarray(c["rho"]) / float(scene["cosmology"]["omega_b"])
         order = np.argsort(d)
-        shade = 0.35 + 0.65 * (sizes.index(m.size or 0) + 1) / len(sizes)
-        style = dict(color=colours.get(m.method, "k"), alpha=shade, ms=3, lw=0.8)
-        label = f"{m.method.upper()}, N = {m.size}" if m.size else m.label
-        ax_t.loglog(d[order], temp[order], ".-", label=label, **style)
+        style = dict(color=colours.get(c["method"], f"C{k % 10}"), alpha=c.get("shade", 1.0), ms=3, lw=0.8)
+        ax_t.loglog(d[order], temp[order], ".-", label=c["label"], **style)
         ax_r.loglog(d[order], rho[order], ".-", **style)
-        if ref is not None:
-            err = pancake_errors(m.scene, x, np.asarray(gas["Velocities"])[:, 0], np.asarray(gas["ParticleIDs"]),
-                                 np.asarray(gas["Density"]), np.asarray(gas["InternalEnergy"]),
-                                 np.asarray(gas["SmoothingLength"]), ref)
-            errors[m.label] = err.as_dict() | {"wall_s": float(sum(v for k, v in snap.code.items()
-                                                                  if k.startswith("Timer_")))}
     if ref is not None:
-        ax_t.loglog(ref.x, ref.T, "k-", lw=1.5, label="reference (Lagrangian, 1000 zones)")
+        zones = ref.meta.get("n_gas", "")
+        ax_t.loglog(ref.x, ref.T, "k-", lw=1.5, label=f"reference (Lagrangian{f', {zones} zones' if zones else ''})")
         ax_r.loglog(ref.x, ref.rho, "k-", lw=1.5)
         for ax in (ax_t, ax_r):
             ax.axvline(ref.shock_x, color="0.6", ls=":", lw=1)
@@ -89,15 +72,11 @@ def pancake1d_figure(scene: Scene, runs: list[tuple[Any, Any]], out: Path) -> Pa
     ax_r.set_xlabel("distance from the central plane  |x - x_c| / lambda")
     ax_t.set_xlim(1e-4, 0.5)
     ax_t.set_ylim(1e-9, 1e-2)
-    ax_t.legend(fontsize=8, loc="lower left")
+    ax_t.legend(fontsize=7, loc="lower left", ncol=2)
     ax_t.set_title(f"{scene.name}: gas at a/a_c = {a / a_c:.3g} (Paper I, Fig. 1)", fontsize=10)
     fig.tight_layout()
-    path = out / f"{scene.name}.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    if errors:
-        (out / "errors.json").write_text(json.dumps(errors, indent=2))
-        print_pancake_errors(errors)
     return path
 
 
@@ -108,10 +87,3 @@ def print_pancake_errors(errors: dict[str, dict[str, float]]) -> None:
     for label, e in errors.items():
         print(f"{label:12} {e['l1_logT_shocked']:8.3f} {e['l1_logrho_shocked']:9.3f} {e['l1_logT_preshock']:8.3f} "
               f"{e['shock_x']:8.4f} {e['shock_error_h']:+8.2f} {e['preheated']:9d} {e['wall_s']:8.2f}")
-
-
-def study_figure(scene: Scene, runs: list[tuple[Any, Any]], out: Path) -> Path | None:
-    """The figure of a `&study` scene, by its initial conditions."""
-    if scene["scene"]["ic"] == "zeldovich" and scene.ndim == 1 and scene["physics"]["hydro"] != "none":
-        return pancake1d_figure(scene, runs, out)
-    return None

@@ -128,14 +128,6 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "snapshot_prefix": Key("str", "snap", "snapshots are <out>/<prefix>_NNN.h5"),
         "figure": Key("bool", True, "draw the scene's figure (PNG) at the end of `asph run`"),
     },
-    "study": {
-        "methods": Key("strs", [], "run the scene once per method: 'asph' (hydro = 'asph', shock tracking, "
-                       "h_rule = 'density') and/or 'sph' (hydro = 'sph', Monaghan viscosity always on, "
-                       "h_rule = 'pseudo3d' in 1D as in Paper I); empty: the scene as written",
-                       choices=("asph", "sph"), engine=False),
-        "sizes": Key("ints", [], "and once per particle number: the IC's resolution key (zeldovich: n_side, "
-                     "shocktube: n_left); empty: the scene's own", engine=False),
-    },
     "shocktube": {
         "x0": Key("float", 0.5, "position of the interface along x", engine=False),
         "rho_l": Key("float", 1.0, "density left of x0", engine=False),
@@ -281,6 +273,9 @@ class Scene:
         where = f"scene '{path}'" if path else "scene"
         for group, body in nml.items():
             group = group.lower()
+            if group == "study":   # the old way of running a scene as a set
+                raise SceneError(f"{where}: &study is a study file's group now: put the methods and sizes in "
+                                 "a study file and run `asph study` (docs/study.md, runs/studies/)")
             if group not in SCHEMA:
                 raise SceneError(f"{where}: unknown group &{group}{_nearest(group, list(SCHEMA))}")
             if isinstance(body, list):
