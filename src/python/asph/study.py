@@ -532,7 +532,6 @@ def run_study(study: Study, out: Path, cache: Path, jobs: int = 1, repeat: int =
               progress: bool = True, force: bool = False, say: Any = print) -> list[dict[str, Any]]:
     """Run every run of the study that the cache does not hold; return one row per run."""
     check_out(out, study.name, force)
-    preflight(study)
     version = code_version()
     cache.mkdir(parents=True, exist_ok=True)
     rows: dict[int, dict[str, Any]] = {}
@@ -546,6 +545,7 @@ def run_study(study: Study, out: Path, cache: Path, jobs: int = 1, repeat: int =
                 rows[i] = row | {"cached": True, "cache_key": key}
                 continue
         todo.append((i, key))
+    preflight(study, [study.members[i] for i, _ in todo])
     from tqdm import tqdm
     bar = tqdm(total=len(study.members), initial=len(rows), desc=f"study {study.name}", unit="run",
                disable=not progress, leave=True)
@@ -600,27 +600,22 @@ def run_study(study: Study, out: Path, cache: Path, jobs: int = 1, repeat: int =
     return table
 
 
-def preflight(study: Study) -> None:
-    """Before any run: the engine reads every run's scene (value ranges), and a pancake
-    reference that has to be computed is computed once (and cached) here."""
-    from . import ic as ic_makers
-    from .engine import Simulation
-    for m in study.members:
+def preflight(study: Study, members: Sequence[Member]) -> None:
+    """Before any run: every run to be made is set up as it will be (the engine reads its
+    scene, its initial conditions are made and checked, the first forces computed), and a
+    pancake reference that has to be computed is computed once (and cached) here."""
+    from .driver import Run
+    for m in members:
         where = f"study '{study.path}': run '{m.label}'"
         try:
-            Simulation(m.scene).close()
-            particles = ic_makers.make_particles(m.scene)
-            box = m.scene["box"]
-            for part in (particles.gas, particles.dm):
-                if part is not None:
-                    part.check(box["size"], box["periodic"])
+            Run(m.scene).close()
         except FortranError as exc:
             raise FortranError(f"{where}: {exc}", code=exc.code) from None
         except AsphError as exc:
             raise SceneError(f"{where}: {exc}") from None
-    if study.reference in ("pancake1d", "pancake2d"):
-        for t in sorted({m.scene["time"]["t_end"] for m in study.members}):
-            reference_profile(next(m.scene for m in study.members if m.scene["time"]["t_end"] == t))
+    if study.reference in ("pancake1d", "pancake2d") and members:
+        for t in sorted({m.scene["time"]["t_end"] for m in members}):
+            reference_profile(next(m.scene for m in members if m.scene["time"]["t_end"] == t))
 
 
 def finish_row(study: Study, m: Member, row: dict[str, Any]) -> dict[str, Any]:
