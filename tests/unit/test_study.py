@@ -170,3 +170,20 @@ def test_shipped_studies_read() -> None:
     for path in sorted((RUNS / "studies").glob("*.nml")):
         s = st.read_study(path)
         assert len(s.members) >= 4, path
+
+
+def test_with_ties_a_key_to_the_size_and_listed_pairs_values(tmp_path: Path) -> None:
+    s = st.read_study(RUNS / "studies" / "pancake2d.nml")
+    assert [(m.variant, m.size, m.scene["pm"]["n_mesh"]) for m in s.members] == [
+        ("sph", 32, 64), ("sph", 64, 128), ("asph", 32, 64), ("asph", 64, 128)]
+    text = GOOD.replace("'riemann' /", "'riemann', combine = 'listed' /").replace("'sph', 'asph'", "'sph', 'asph'")
+    s = st.read_study(write(tmp_path, text))
+    assert [m.label for m in s.members] == ["sph N=16", "asph N=24"]
+    # a varied key after the method overrides the method's own setting; the variant names it
+    text = GOOD.replace("/ &vary key = 'shocktube", "/ &vary key = 'physics.viscosity', values = 'none' / "
+                        "&vary key = 'shocktube")
+    s = st.read_study(write(tmp_path, text))
+    assert s.members[0].variant == "sph, viscosity=none" and s.members[0].scene["physics"]["viscosity"] == "none"
+    bad = GOOD.replace("values = 16, 24 /", "values = 16, 24 / &vary key = 'time.cfl', values = 0.2, with = 'x.y' /")
+    with pytest.raises(SceneError, match="with = 'x.y': that must be another"):
+        st.read_study(write(tmp_path, bad))

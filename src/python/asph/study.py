@@ -425,8 +425,8 @@ def _coordinate(scene: Scene, x: np.ndarray, v: np.ndarray, ids: np.ndarray) -> 
     from .pancake2d import lagrangian_normal
     if ic == "zeldovich":
         return np.abs(lagrangian_normal(scene, ids))
-    from .analysis import lattice_positions
-    return (lattice_positions(scene, ids) @ np.ones(scene.ndim)) / scene.ndim
+    from .analysis import lattice_positions, plane_wave_reference
+    return np.mod(plane_wave_reference(scene).phase(lattice_positions(scene, ids)), 2.0 * np.pi)
 
 
 def run_one(scene: Scene, reference: str, repeat: int) -> dict[str, Any]:
