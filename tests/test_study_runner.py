@@ -89,3 +89,24 @@ def test_too_few_particles_is_refused_before_any_run(tmp_path: Path) -> None:
         st.run_study(study, tmp_path / "out", tmp_path / "cache", progress=False)
     assert exc.value.is_input_error
     assert not list((tmp_path / "cache").glob("*.json")) and not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow
+def test_finest_reference_is_the_finest_run_and_says_so(tmp_path: Path) -> None:
+    # SPH at n_left = 64 against SPH at 128: the same code judging itself, labelled as such
+    text = TINY.replace("'riemann',", "'finest',").replace("values = 'sph', 'asph' /", "values = 'sph' /")
+    study = st.read_study(study_file(tmp_path, text))
+    table = st.run_study(study, tmp_path / "out", tmp_path / "cache", progress=False)
+    paths = st.write_outputs(study, table, tmp_path / "out", tmp_path / "cache")
+    coarse, fine = table
+    assert fine["error"] == "the reference (finest run)" and np.isnan(fine["L1_logrho"])
+    assert "finest run of the study, sph N=128" in coarse["reference"] and "NOT an independent" in coarse["reference"]
+    # the direct comparison: log rho of the coarse run against the fine one's at the same x
+    with np.load(tmp_path / "cache" / f"{coarse['cache_key']}.npz") as c, \
+            np.load(tmp_path / "cache" / f"{fine['cache_key']}.npz") as f:
+        order = np.argsort(f["coord"])
+        direct = np.mean(np.abs(np.log10(c["rho"]) - np.interp(c["coord"], f["coord"][order],
+                                                                np.log10(f["rho"][order]))))
+    assert coarse["L1_logrho"] == pytest.approx(direct, rel=1e-12)
+    assert 0.0 < coarse["L1_logrho"] < 0.2
+    assert "NOT an independent truth" in paths["markdown"].read_text()

@@ -387,10 +387,15 @@ def reference_profile(scene: Scene) -> Any:
 
 # ------------------------------------------------------------------------------ code version
 def code_version() -> str:
-    """The package version, git revision and a digest of what decides a run's result (the
-    compiled engine and the Python that makes initial conditions and measures errors): a
-    change to any of them changes the cache key."""
+    """The package version, git revision and code digest (code_digest), as outputs show it."""
     from .driver import git_revision
+    return f"{__version__}+{git_revision()}.{code_digest()}"
+
+
+def code_digest() -> str:
+    """A digest of what decides a run's result: the compiled engine and the Python that makes
+    initial conditions and measures errors.  The cache key holds it (and not the git
+    revision, so that a commit of documentation or of the study's own outputs reruns nothing)."""
     here = Path(__file__).resolve().parent
     files = sorted(here.glob("_engine*.so")) + sorted((here.parent.parent.parent / "build").glob("*/_engine*.so"))
     files = [f for f in files if f.is_file()][:1]
@@ -406,11 +411,12 @@ def code_version() -> str:
     for f in files:
         digest.update(f.name.encode())
         digest.update(f.read_bytes())
-    return f"{__version__}+{git_revision()}.{digest.hexdigest()[:10]}"
+    return digest.hexdigest()[:10]
 
 
-def cache_key(member: Member, reference: str, version: str) -> str:
-    text = member.scene.to_text() + f"\nreference={reference}\ncode={version}\n"
+def cache_key(member: Member, reference: str, digest: str) -> str:
+    """The run's cache entry: its resolved scene, the reference and the code digest."""
+    text = member.scene.to_text() + f"\nreference={reference}\ncode={__version__}.{digest}\n"
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
@@ -482,14 +488,16 @@ def _errors(scene: Scene, reference: str, run: Any, gas: Any) -> dict[str, float
 
 
 def _worker(job_path: Path) -> int:
-    """`python -m asph.study --worker JOB.json`: one run, its row to JOB's result file."""
+    """`python -m asph.study --worker JOB.json`: one run, its row to JOB's result file (JSON)
+    and its final gas to JOB's profile file (.npz)."""
     job = json.loads(job_path.read_text())
     out = Path(job["result"])
+    job.setdefault("profile", str(out).replace(".run.json", ".npz"))
     try:
         scene = Scene.from_text(job["scene_text"])
         row = run_one(scene, job["reference"], job["repeat"])
         profile = row.pop("profile")
-        np.savez_compressed(out.with_suffix(".npz"), **profile)
+        np.savez_compressed(job["profile"], **profile)
         row["status"] = "ok"
     except Exception as exc:  # recorded; the study goes on
         row = {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
@@ -532,12 +540,12 @@ def run_study(study: Study, out: Path, cache: Path, jobs: int = 1, repeat: int =
               progress: bool = True, force: bool = False, say: Any = print) -> list[dict[str, Any]]:
     """Run every run of the study that the cache does not hold; return one row per run."""
     check_out(out, study.name, force)
-    version = code_version()
+    version, digest = code_version(), code_digest()
     cache.mkdir(parents=True, exist_ok=True)
     rows: dict[int, dict[str, Any]] = {}
     todo = []
     for i, m in enumerate(study.members):
-        key = cache_key(m, study.reference, version)
+        key = cache_key(m, study.reference, digest)
         hit = cache / f"{key}.json"
         if hit.is_file():
             row = json.loads(hit.read_text())
@@ -559,7 +567,8 @@ def run_study(study: Study, out: Path, cache: Path, jobs: int = 1, repeat: int =
             result = cache / f"{key}.run.json"
             result.unlink(missing_ok=True)
             job.write_text(json.dumps({"scene_text": m.scene.to_text(), "reference": study.reference,
-                                       "repeat": repeat, "result": str(result)}))
+                                       "repeat": repeat, "result": str(result),
+                                       "profile": str(cache / f"{key}.npz")}))
             log = open(cache / f"{key}.log", "w")
             proc = subprocess.Popen([sys.executable, "-m", "asph.study", "--worker", str(job)], stdout=log,
                                     stderr=subprocess.STDOUT, env=_child_env())
@@ -583,8 +592,9 @@ def run_study(study: Study, out: Path, cache: Path, jobs: int = 1, repeat: int =
                 row = {"status": "failed", "error": f"the run's process exited with {proc.returncode}: "
                                                     + " | ".join(tail)}
             row.update(machine(), code_version=version, scene_hash=study.members[i].scene_hash, cache_key=key)
-            if row["status"] == "ok":
+            if row["status"] == "ok":           # the log of a failed run stays, for its traceback
                 (cache / f"{key}.json").write_text(json.dumps(row, default=float))
+                (cache / f"{key}.log").unlink(missing_ok=True)
             (cache / f"{key}.job").unlink(missing_ok=True)
             result.unlink(missing_ok=True)
             rows[i] = row | {"cached": False}
@@ -802,7 +812,11 @@ def summary_sentence(fitted: list[Fit], metric: str, target: float) -> str:
         else:
             lo, hi = f.error.x_range
             note = "" if lo <= n <= hi else "extrapolated: "
-            needs.append(f"{f.variant} needs {_fmt_s(t)} ({note}N = {n:.3g})")
+            if n > 10.0 * hi:
+                needs.append(f"{f.variant} does not get there (the fit needs N = {n:.2g}, {n / hi:.2g}x its "
+                             "largest run)")
+            else:
+                needs.append(f"{f.variant} needs {_fmt_s(t)} ({note}N = {n:.3g})")
         costs.append(f"{f.variant} {f.halving_cost:.3g}x")
 
     def join(items: list[str]) -> str:
@@ -996,11 +1010,11 @@ def load_results(out: Path, study: Study) -> list[dict[str, Any]]:
 
 def list_runs(study: Study, cache: Path) -> str:
     """The runs a study makes and whether the cache holds them (`asph study --list`)."""
-    version = code_version()
+    digest = code_digest()
     buf = io.StringIO()
     buf.write(f"study {study.name}: {len(study.members)} runs against {study.reference_label}\n")
     for m in study.members:
-        key = cache_key(m, study.reference, version)
+        key = cache_key(m, study.reference, digest)
         buf.write(f"  {m.label:40} {'cached' if (cache / f'{key}.json').is_file() else 'to run'}\n")
     return buf.getvalue()
 
