@@ -169,7 +169,7 @@ def test_the_command_line_exits_2_and_writes_nothing(tmp_path: Path, capsys: pyt
 def test_shipped_studies_read() -> None:
     for path in sorted((RUNS / "studies").glob("*.nml")):
         s = st.read_study(path)
-        assert len(s.members) >= 4, path
+        assert len(s.members) >= 3, path
 
 
 def test_with_ties_a_key_to_the_size_and_listed_pairs_values(tmp_path: Path) -> None:

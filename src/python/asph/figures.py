@@ -47,7 +47,8 @@ def pancake_reference(a_over_ac: float, cache_dir: Path, n_gas: int = 1000):
 def pancake1d_figure(scene: Scene, curves: list[dict[str, Any]], a: float, path: Path, ref: Any = None) -> Path:
     """Paper I's Fig. 1: gas temperature and density against distance from the central
     plane at scale factor a, one curve per run (dicts with label, method, shade in (0, 1],
-    and the gas arrays x (first coordinate), u, rho), against the reference Profile."""
+    optionally colour, and the gas arrays x (first coordinate), u, rho), against the
+    reference Profile."""
     a_c = float(scene["zeldovich"]["a_c"])
     fig, (ax_t, ax_r) = plt.subplots(2, 1, figsize=(7.5, 9), sharex=True)
     xc = float(scene["zeldovich"]["centre"][0])
@@ -58,7 +59,8 @@ def pancake1d_figure(scene: Scene, curves: list[dict[str, Any]], a: float, path:
         temp = (scene["hydro"]["gamma"] - 1.0) * np.asarray(c["u"])
         rho = np.asarray(c["rho"]) / float(scene["cosmology"]["omega_b"])
         order = np.argsort(d)
-        style = dict(color=colours.get(c["method"], f"C{k % 10}"), alpha=c.get("shade", 1.0), ms=3, lw=0.8)
+        colour = c.get("colour") or colours.get(c["method"], f"C{k % 10}")
+        style = dict(color=colour, alpha=c.get("shade", 1.0), ms=3, lw=0.8)
         ax_t.loglog(d[order], temp[order], ".-", label=c["label"], **style)
         ax_r.loglog(d[order], rho[order], ".-", **style)
     if ref is not None:

@@ -882,6 +882,7 @@ def profiles_figure(study: Study, table: list[dict[str, Any]], cache: Path, path
     from .figures import pancake1d_figure
     curves = []
     sizes = sorted({r["size"] for r in table if r.get("size") is not None})
+    variants = list(dict.fromkeys(m.variant for m in study.members))   # the frontier's colours
     for r, m in zip(table, study.members):
         npz = cache / f"{r.get('cache_key')}.npz"
         if r.get("status") != "ok" or not npz.is_file():
@@ -889,7 +890,7 @@ def profiles_figure(study: Study, table: list[dict[str, Any]], cache: Path, path
         with np.load(npz) as f:
             shade = 0.3 + 0.7 * (sizes.index(m.size) + 1) / len(sizes) if m.size in sizes else 1.0
             method = str(m.values.get("method", ""))
-            curves.append({"label": m.label, "method": method if method in ("asph", "sph") else "",
+            curves.append({"label": m.label, "method": method, "colour": f"C{variants.index(m.variant) % 10}",
                            "shade": shade, "x": f["x"], "u": f["u"], "rho": f["rho"]})
     scene = study.members[0].scene
     return pancake1d_figure(scene, curves, scene["time"]["t_end"], path, reference_profile(scene))
@@ -968,7 +969,7 @@ def frontier_figure(study: Study, table: list[dict[str, Any]], fitted: list[Fit]
             continue
         t = [r["wall_s"] for r in rows]
         e = [r[metric] for r in rows]
-        line, = ax.loglog(t, e, "-", marker=markers[k % len(markers)], ms=5, lw=1.3, label=v)
+        line, = ax.loglog(t, e, "-", marker=markers[k % len(markers)], ms=5, lw=1.3, label=v, color=f"C{k % 10}")
         for r in rows:
             ax.annotate(str(r["size"]), (r["wall_s"], r[metric]), textcoords="offset points", xytext=(4, 4),
                         fontsize=7, color=line.get_color())
