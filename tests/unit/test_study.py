@@ -130,6 +130,7 @@ def test_a_good_study_reads(tmp_path: Path) -> None:
     (GOOD.replace("'riemann' /", "'riemann', combine = 'listed' /").replace("16, 24", "16, 24, 32"),
      "needs the same number of values"),
     (GOOD.replace("SCENE", "missing.nml"), "does not exist"),
+    (GOOD.replace("name = 't'", "name = '../t'"), "letters, digits"),
 ])
 def test_bad_studies_are_refused_before_any_run(tmp_path: Path, text: str, message: str) -> None:
     with pytest.raises(SceneError) as exc:

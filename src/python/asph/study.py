@@ -197,6 +197,9 @@ def read_study(path: str | Path, overrides: Sequence[str] = ()) -> Study:
     if not groups.get("vary"):
         raise SceneError(f"{where}: needs at least one &vary group (key = 'group.key', values = ...)")
     s = groups["study"][0]
+    if not all(c.isalnum() or c in "_.-" for c in s["name"]):
+        raise SceneError(f"{where}: &study name = '{s['name']}': letters, digits, '_', '.' and '-' only "
+                         "(it names the study's folder)")
     reference = s["reference"].lower()
     if reference not in REFERENCES:
         raise SceneError(f"{where}: &study reference = '{reference}' is not one of{_nearest(reference, REFERENCES)}")
