@@ -48,6 +48,7 @@ def test_asphpm_matches_the_python_driver(tmp_path: Path, scene: str, ranks: int
         a = read_snapshot(py_out / f"snap_{k:03d}.h5")
         b = read_snapshot(pm_out / f"snap_{k:03d}.h5")
         assert a.time == b.time
+        assert a.steps == b.steps > 0          # /Header StepCount from both writers
         assert a.scene_text == b.scene_text
         assert set(a.gas) == set(b.gas)
         for name in sorted(a.gas):

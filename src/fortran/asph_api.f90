@@ -5,7 +5,7 @@ module asph_api
   implicit none
   private
   public :: api_init, api_load_gas, api_evolve, api_counts, api_get_gas, api_clock, &
-            api_timers, api_phase_names, api_error_message, api_write_resolved, api_pairs, &
+            api_timers, api_phase_names, api_error_message, api_error_facts, api_write_resolved, api_pairs, &
             api_physics, api_release, api_kernel, api_find_pairs, &
             api_load_tensors, api_get_tensors, api_kernel_aniso, api_evolve_metric, api_inverts_within, &
             api_decomposition
@@ -183,6 +183,22 @@ contains
     character(len=512), intent(out) :: message
     message = last_error_message()
   end subroutine api_error_message
+
+  !> The facts of the last state error: step, particle id (-1: none), the step dt, the
+  !> criterion that limited it and the failing quantity (asph_errors' error_facts_t).
+  subroutine api_error_facts(step, particle, dt, criterion, quantity)
+    use asph_errors, only: last_error_facts, error_facts_t
+    integer(8), intent(out) :: step, particle
+    real(c_double), intent(out) :: dt
+    character(len=32), intent(out) :: criterion, quantity
+    type(error_facts_t) :: f
+    f = last_error_facts()
+    step = f%step
+    particle = f%particle
+    dt = f%dt
+    criterion = f%criterion
+    quantity = f%quantity
+  end subroutine api_error_facts
 
   !> Write the configuration the engine uses, every value resolved (tests compare it
   !> with the Python driver's defaults).

@@ -5,11 +5,20 @@
 module asph_checks
   use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
   use asph_kinds, only: dp, i8, msg_len
-  use asph_errors, only: ERR_STATE, ERR_INPUT, raise_error
+  use asph_errors, only: ERR_STATE, ERR_INPUT, raise_error, error_facts_t, set_error_facts
   use asph_state, only: state_t
+  use asph_kernel, only: kernel_norm
   implicit none
   private
-  public :: check_gas, check_dm
+  public :: check_gas, check_dm, check_neighbours, check_clamps, is_pinned, step_context, state_error
+
+  !> A particle whose own kernel centre gives more than this share of its summed density
+  !> has, in effect, no neighbours (on a lattice at the default h_factor = 1.2 the share is
+  !> 0.47 in 1D, 0.22 in 2D, 0.10 in 3D: C_D / h_factor^D).
+  real(dp), parameter :: isolated_self_share = 0.9_dp
+  !> More than this fraction of the gas with a principal length at h_min or h_max: the
+  !> clamps, not the density, set the kernels (the answer is the clamp's, not the physics').
+  real(dp), parameter :: pinned_fraction_max = 0.5_dp
 
 contains
 
@@ -110,7 +119,8 @@ contains
   end subroutine check_motion
 
   !> One line: where (initial conditions, or the step and time), which particle, what.
-  subroutine report(s, kind, i, id, quantity, value, what, initial, ierr)
+  !> `during`: inside a step (its number is s%step + 1), else after it.
+  subroutine report(s, kind, i, id, quantity, value, what, initial, ierr, during)
     type(state_t), intent(in) :: s
     character(len=*), intent(in) :: kind, quantity, what
     integer, intent(in) :: i
@@ -118,19 +128,115 @@ contains
     real(dp), intent(in) :: value
     logical, intent(in) :: initial
     integer, intent(out) :: ierr
+    logical, intent(in), optional :: during
     character(len=msg_len) :: text
     integer(i8) :: place
+    logical :: inside
+    inside = .false.
+    if (present(during)) inside = during
     place = i                      ! the particle's place in the loaded set (1-based)
     if (kind == 'gas' .and. allocated(s%gas%seq)) place = s%gas%seq(i)
     if (kind /= 'gas' .and. allocated(s%dm%seq)) place = s%dm%seq(i)
     if (initial) then
-      write(text, '(a,i0,a,i0,a,es12.4,1x,a)') 'initial conditions: '//kind//' particle ', place, ' (id ', id, &
+      write(text, '(a,i0,a,i0,a,es12.4e3,1x,a)') 'initial conditions: '//kind//' particle ', place, ' (id ', id, &
         '): '//quantity//' = ', value, what
       call raise_error(ERR_INPUT, trim(text), ierr)
     else
-      write(text, '(a,i0,a,es12.5,a,i0,a,i0,a,es12.4,1x,a)') 'step ', s%step, ' (t = ', s%t, '): '//kind// &
+      write(text, '(a,i0,a,i0,a,es12.4e3,1x,a)') step_context(s, inside)//': '//kind// &
         ' particle ', place, ' (id ', id, '): '//quantity//' = ', value, what
-      call raise_error(ERR_STATE, trim(text), ierr)
+      call state_error(s, trim(text), id, quantity, ierr, inside)
     end if
   end subroutine report
+
+  !> 'step N (t = ..., dt = ... limited by <criterion> at particle id K)': where a state
+  !> error happened and what set the step that led to it.
+  function step_context(s, during) result(text)
+    type(state_t), intent(in) :: s
+    logical, intent(in) :: during        !< inside a step (number s%step + 1) rather than after
+    character(len=:), allocatable :: text
+    character(len=msg_len) :: buf
+    write(buf, '(a,i0,a,es12.5e3,a,es11.4e3)') 'step ', s%step + merge(1, 0, during), ' (t = ', s%t, &
+      ', dt = ', s%dt_try
+    text = trim(buf)
+    if (len_trim(s%dt_criterion) > 0) then
+      write(buf, '(a,i0)') ' limited by the '//trim(s%dt_criterion)//' criterion of particle id ', s%dt_particle
+      if (s%dt_particle < 0) buf = ' limited by the '//trim(s%dt_criterion)
+      text = text//trim(buf)
+    end if
+    text = text//')'
+  end function step_context
+
+  !> Raise a state error (exit code 3) with its facts: the step, the particle, dt, what
+  !> limited dt, the quantity.  Before the first step (initial conditions) it is an input
+  !> error (exit code 2).
+  subroutine state_error(s, text, id, quantity, ierr, during)
+    type(state_t), intent(in) :: s
+    character(len=*), intent(in) :: text, quantity
+    integer(i8), intent(in) :: id
+    integer, intent(out) :: ierr
+    logical, intent(in) :: during
+    call raise_error(ERR_STATE, text, ierr)
+    call set_error_facts(error_facts_t(s%step + merge(1, 0, during), id, s%dt_try, s%dt_criterion, quantity))
+  end subroutine state_error
+
+  !> After a density sum, before h follows from it: a particle whose own kernel centre
+  !> makes up more than isolated_self_share of its density has too few neighbours for its
+  !> kernel (an isolated particle, or h collapsing toward 0).  The self term is
+  !> m C_D / h^D (ASPH: C_D sqrt(det M) = C_D / h_mean^D), PHYSICS.md §2.1.
+  subroutine check_neighbours(s, initial, ierr)
+    type(state_t), intent(in) :: s
+    logical, intent(in) :: initial
+    integer, intent(out) :: ierr
+    integer :: i, n, nd
+    real(dp) :: share, cnorm
+    character(len=msg_len) :: text
+    ierr = 0
+    n = s%gas%n
+    nd = s%cfg%ndim
+    cnorm = kernel_norm(nd)
+    do i = 1, n
+      share = s%gas%m(i)*cnorm/(s%gas%h(i)**nd*s%gas%rho(i))
+      if (share > isolated_self_share) exit
+    end do
+    if (i > n) return
+    write(text, '(a,f6.3,a,f4.2,a,es11.4e3,a)') 'is too small: its own kernel centre gives ', share, &
+      ' of its density (more than ', isolated_self_share, ' means no neighbours within its kernel, h = ', &
+      s%gas%h(i), '): too few particles for the kernel (raise h_factor or the particle number)'
+    call report(s, 'gas', i, s%gas%id(i), 'neighbour share of density', 1.0_dp - share, trim(text), &
+                initial, ierr, .true.)
+  end subroutine check_neighbours
+
+  !> ASPH, after the principal lengths were clamped to [h_min, h_max]: if more than
+  !> pinned_fraction_max of the gas (on all ranks: n_pinned_all of n_all) sits at a clamp
+  !> the clamps set the answer; name one such particle.
+  subroutine check_clamps(s, n_pinned_all, initial, ierr)
+    type(state_t), intent(in) :: s
+    integer, intent(in) :: n_pinned_all
+    logical, intent(in) :: initial
+    integer, intent(out) :: ierr
+    integer :: i
+    character(len=msg_len) :: text
+    ierr = 0
+    if (real(n_pinned_all, dp) <= pinned_fraction_max*real(max(1, s%n_gas_total), dp)) return
+    do i = 1, s%gas%n
+      if (is_pinned(s, i)) exit
+    end do
+    if (i > s%gas%n) then             ! the pinned particles live on other ranks
+      i = 1
+    end if
+    write(text, '(a,i0,a,i0,a,es11.4e3,a,es11.4e3,a)') 'sits at a clamp, as do ', n_pinned_all, ' of ', &
+      s%n_gas_total, ' gas particles (&asph h_min = ', s%cfg%asph%h_min, ', h_max = ', s%cfg%asph%h_max, &
+      '): the clamps, not the density, set the kernels (widen the limits or change h_factor)'
+    call report(s, 'gas', i, s%gas%id(i), 'shortest smoothing axis', s%gas%h_lo(i), trim(text), initial, ierr, &
+                .true.)
+  end subroutine check_clamps
+
+
+  !> A principal length at h_min or h_max (to round-off).
+  logical function is_pinned(s, i)
+    type(state_t), intent(in) :: s
+    integer, intent(in) :: i
+    is_pinned = s%gas%h_lo(i) <= s%cfg%asph%h_min*(1.0_dp + 1e-9_dp) .or. &
+                s%gas%h_hi(i) >= s%cfg%asph%h_max*(1.0_dp - 1e-9_dp)
+  end function is_pinned
 end module asph_checks

@@ -17,6 +17,9 @@ module asph_clock
     real(dp) :: force_coeff = 0.25_dp          !< C_f of dt = C_f sqrt(h / |a|)
     integer :: max_steps = 10000000            !< give up (an error) after this many steps
     real(dp) :: a_start = 0.0_dp               !< scale factor of the initial conditions (expansion only)
+    !> The run stops (a state error) when a step falls below this fraction of the output
+    !> interval being integrated (a collapsing timestep); 0: no floor.
+    real(dp) :: dt_min_fraction = 1e-6_dp
   end type time_params_t
 
 contains
@@ -25,16 +28,17 @@ contains
     integer, intent(in) :: unit
     type(time_params_t), intent(inout) :: p
     integer, intent(out) :: ierr
-    real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff, a_start
+    real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff, a_start, dt_min_fraction
     integer :: max_steps, ios, k, nout
     character(len=msg_len) :: iom
-    namelist /time/ t_end, outputs, cfl, force_coeff, max_steps, a_start
+    namelist /time/ t_end, outputs, cfl, force_coeff, max_steps, a_start, dt_min_fraction
     t_end = p%t_end
     outputs = p%outputs
     cfl = p%cfl
     force_coeff = p%force_coeff
     max_steps = p%max_steps
     a_start = p%a_start
+    dt_min_fraction = p%dt_min_fraction
     ierr = 0
     rewind(unit)
     read(unit, nml=time, iostat=ios, iomsg=iom)
@@ -47,7 +51,13 @@ contains
       return
     end if
     if (.not. (cfl > 0.0_dp .and. cfl <= 1.0_dp) .or. .not. (force_coeff > 0.0_dp .and. force_coeff <= 1.0_dp)) then
-      call raise_error(ERR_INPUT, 'scene group &time: cfl and force_coeff must lie in (0, 1]', ierr)
+      write(iom, '(a,es11.4e3,a,es11.4e3,a)') 'scene group &time: cfl = ', cfl, ' and force_coeff = ', &
+        force_coeff, ': both must lie in (0, 1]'
+      call raise_error(ERR_INPUT, trim(iom), ierr)
+      return
+    end if
+    if (.not. (dt_min_fraction >= 0.0_dp .and. dt_min_fraction < 1.0_dp)) then
+      call raise_error(ERR_INPUT, 'scene group &time: dt_min_fraction must lie in [0, 1)', ierr)
       return
     end if
     if (max_steps < 1) then
@@ -71,21 +81,22 @@ contains
       call raise_error(ERR_INPUT, 'scene group &time: a_start must lie in [0, t_end)', ierr)
       return
     end if
-    p = time_params_t(t_end, outputs, cfl, force_coeff, max_steps, a_start)
+    p = time_params_t(t_end, outputs, cfl, force_coeff, max_steps, a_start, dt_min_fraction)
   end subroutine read_time_nml
 
   subroutine write_time_nml(unit, p)
     integer, intent(in) :: unit
     type(time_params_t), intent(in) :: p
-    real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff, a_start
+    real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff, a_start, dt_min_fraction
     integer :: max_steps
-    namelist /time/ t_end, outputs, cfl, force_coeff, max_steps, a_start
+    namelist /time/ t_end, outputs, cfl, force_coeff, max_steps, a_start, dt_min_fraction
     t_end = p%t_end
     outputs = p%outputs
     cfl = p%cfl
     force_coeff = p%force_coeff
     max_steps = p%max_steps
     a_start = p%a_start
+    dt_min_fraction = p%dt_min_fraction
     write(unit, nml=time)
   end subroutine write_time_nml
 

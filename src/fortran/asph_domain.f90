@@ -10,7 +10,8 @@
 module asph_domain
   use mpi_f08
   use asph_kinds, only: dp, msg_len
-  use asph_errors, only: ERR_INTERNAL, raise_error, last_error_message, last_error_code
+  use asph_errors, only: ERR_INTERNAL, raise_error, last_error_message, last_error_code, &
+                         error_facts_t, last_error_facts, set_error_facts
   implicit none
   private
   public :: domain_t, domain_init, min_across, max_across, &
@@ -116,6 +117,7 @@ contains
     integer :: first, mine, e, code, dummy
     character(len=msg_len) :: text
     character(len=16) :: prefix
+    type(error_facts_t) :: f
     if (dom%nranks == 1) return
     mine = huge(1)
     if (ierr /= 0) mine = dom%rank
@@ -129,8 +131,15 @@ contains
     end if
     call MPI_Bcast(code, 1, MPI_INTEGER, first, dom%comm, e)
     call MPI_Bcast(text, msg_len, MPI_CHARACTER, first, dom%comm, e)
+    if (dom%rank == first) f = last_error_facts()
+    call MPI_Bcast(f%step, 1, MPI_INTEGER8, first, dom%comm, e)
+    call MPI_Bcast(f%particle, 1, MPI_INTEGER8, first, dom%comm, e)
+    call MPI_Bcast(f%dt, 1, MPI_DOUBLE_PRECISION, first, dom%comm, e)
+    call MPI_Bcast(f%criterion, len(f%criterion), MPI_CHARACTER, first, dom%comm, e)
+    call MPI_Bcast(f%quantity, len(f%quantity), MPI_CHARACTER, first, dom%comm, e)
     write(prefix, '(a,i0,a)') 'rank ', first, ': '
     call raise_error(code, trim(prefix)//trim(text), dummy)
+    call set_error_facts(f)
     ierr = code
   end subroutine agree_on_error
 

@@ -27,11 +27,14 @@ module asph_integrator
                           impose_volume_and_limits, ideal_h_blend, max_strain_rate
   use asph_viscosity, only: inverts_within
   use asph_particles, only: allocate_gas_extras
-  use asph_domain, only: min_across, max_across, all_across, agree_on_error, set_slabs
+  use asph_domain, only: max_across, all_across, agree_on_error, set_slabs
   use asph_exchange, only: migrate_gas, migrate_dm, build_halo, refresh_halo, keep_owned_gas, keep_owned_dm, &
                            dm_outside_slab
-  use mpi_f08, only: MPI_Allreduce, MPI_DOUBLE_PRECISION, MPI_MIN, MPI_MAX
-  use asph_checks, only: check_gas, check_dm
+  use mpi_f08, only: MPI_Allreduce, MPI_Bcast, MPI_DOUBLE_PRECISION, MPI_MIN, MPI_MAX, MPI_SUM, MPI_INTEGER, &
+                     MPI_INTEGER8, MPI_CHARACTER, MPI_2DOUBLE_PRECISION, MPI_MINLOC
+  use asph_kinds, only: name_len
+  use asph_checks, only: check_gas, check_dm, check_neighbours, check_clamps, is_pinned, step_context, &
+                         state_error
   use asph_timers, only: timer_start, timer_stop, PH_NEIGHBOURS, PH_DENSITY, PH_FORCES, &
                          PH_INTEGRATE, PH_CHECKS, PH_TIMESTEP, PH_SMOOTHING, PH_GRAVITY
   use asph_cosmology, only: eds_tau, eds_a, eds_kick, eds_hubble_tau
@@ -68,6 +71,8 @@ contains
                                s%cfg%phys%gravity /= 'none')
       if (aniso(s)) then
         call resolve_asph_limits(s%cfg%asph, s%cfg%box%size(1:s%cfg%ndim))
+        call check_asph_limits(s, ierr)
+        if (ierr /= 0) return
         if (fresh_tensors) then      ! no tensors given with the particles: start isotropic
           do it = 1, s%gas%n
             s%gas%metric(:, :, it) = metric_from_h(s%cfg%ndim, s%gas%h(it))
@@ -167,7 +172,7 @@ contains
     do k = 1, max_new_steps
       if (s%t >= t_target) exit
       if (s%step >= s%cfg%time%max_steps) then
-        write(text, '(a,i0,a,es12.5,a)') 'the run reached max_steps = ', s%cfg%time%max_steps, &
+        write(text, '(a,i0,a,es12.5e3,a)') 'the run reached max_steps = ', s%cfg%time%max_steps, &
           ' at t = ', s%t, ' (raise &time max_steps, or look for a collapsing timestep)'
         call raise_error(ERR_STATE, trim(text), ierr)
         return
@@ -179,12 +184,21 @@ contains
         w = s%tau
         w_target = eds_tau(t_target)
       end if
+      s%dt_try = dt
       landing = w + dt >= w_target
+      if (.not. landing .and. dt < dt_floor(s, t_target)) then   ! a collapsing timestep
+        write(text, '(a,es11.4e3,a,es9.2e3,a)') ': the timestep fell below its floor ', dt_floor(s, t_target), &
+          ' (&time dt_min_fraction = ', s%cfg%time%dt_min_fraction, ' of the output interval)'
+        call state_error(s, step_context(s, .true.)//trim(text), s%dt_particle, 'timestep', ierr, .true.)
+        return
+      end if
       if (landing) then
         dt = w_target - w
       else if (w + 2.0_dp*dt > w_target) then
         dt = 0.5_dp*(w_target - w)         ! two even steps rather than a sliver
       end if
+      if (dt < s%dt_try) s%dt_criterion = 'output time'
+      s%dt_try = dt
       call kdk_step(s, dt, ierr)
       if (ierr /= 0) return
       if (landing) then                    ! exactly, whatever the round-off of t + dt
@@ -458,9 +472,64 @@ contains
     if (ierr /= 0) return
     call timer_start(s%timers, PH_DENSITY)
     call density_sum(s%cfg%box, s%gas, s%pairs, aniso(s))
+    call check_neighbours(s, .not. s%forces_ready, ierr)
+    call agree_on_error(s%dom, ierr)
+    if (ierr /= 0) then
+      call timer_stop(s%timers, PH_DENSITY)
+      return
+    end if
     call smoothing_from_density(s)
+    if (aniso(s)) call check_pinned(s, ierr)
     call timer_stop(s%timers, PH_DENSITY)
   end subroutine density_pass
+
+  !> ASPH: most of the gas at h_min or h_max is an error (asph_checks' check_clamps).
+  !> Collective.
+  subroutine check_pinned(s, ierr)
+    type(state_t), intent(inout) :: s
+    integer, intent(out) :: ierr
+    integer :: i, mine, total, e
+    mine = 0
+    do i = 1, s%gas%n
+      if (is_pinned(s, i)) mine = mine + 1
+    end do
+    total = mine
+    if (s%dom%nranks > 1) call MPI_Allreduce(mine, total, 1, MPI_INTEGER, MPI_SUM, s%dom%comm, e)
+    call check_clamps(s, total, .not. s%forces_ready, ierr)
+    if (s%dom%nranks > 1 .and. ierr /= 0 .and. mine == 0) ierr = 0   ! a rank that holds one names it
+    call agree_on_error(s%dom, ierr)
+  end subroutine check_pinned
+
+  !> ASPH's limits once resolved from the box (input errors, before any step): h_min
+  !> below h_max, and h_max at least the smoothing length of the mean density,
+  !> h_factor (V/N)^(1/D); below it every kernel would be pinned at h_max.
+  subroutine check_asph_limits(s, ierr)
+    type(state_t), intent(in) :: s
+    integer, intent(out) :: ierr
+    real(dp) :: h_mean
+    character(len=msg_len) :: text
+    ierr = 0
+    if (s%cfg%asph%h_min > s%cfg%asph%h_max) then
+      write(text, '(a,es11.4e3,a,es11.4e3,a)') 'scene group &asph: h_min = ', s%cfg%asph%h_min, &
+        ' exceeds h_max = ', s%cfg%asph%h_max, ' (h_max = 0: the smallest box side / 8)'
+      call raise_error(ERR_INPUT, trim(text), ierr)
+      return
+    end if
+    h_mean = s%cfg%smoothing%h_factor*(box_volume(s%cfg%box)/max(1, s%n_gas_total))**(1.0_dp/s%cfg%ndim)
+    if (s%cfg%asph%h_max < h_mean) then
+      write(text, '(a,es11.4e3,a,es11.4e3,a)') 'scene group &asph: h_max = ', s%cfg%asph%h_max, &
+        ' is below the smoothing length at the mean density, h_factor (V/N)^(1/D) = ', h_mean, &
+        ': every kernel would be pinned at h_max'
+      call raise_error(ERR_INPUT, trim(text), ierr)
+      return
+    end if
+    if (s%cfg%asph%h_min > h_mean) then
+      write(text, '(a,es11.4e3,a,es11.4e3,a)') 'scene group &asph: h_min = ', s%cfg%asph%h_min, &
+        ' exceeds the smoothing length at the mean density, h_factor (V/N)^(1/D) = ', h_mean, &
+        ': every kernel would be pinned at h_min'
+      call raise_error(ERR_INPUT, trim(text), ierr)
+    end if
+  end subroutine check_asph_limits
 
   !> The halo takes its owners' values (densities, tensors, switches), the pair list is
   !> checked, and the forces of the own particles are summed.
@@ -583,20 +652,52 @@ contains
     do i = 1, s%gas%n
       if (.not. (s%gas%uf(i) > 0.0_dp)) exit
     end do
-    write(text, '(a,i0,a,i0,a,es12.4,a)') 'step ', s%step + 1, ': gas particle id ', &
+    write(text, '(a,i0,a,es12.4e3,a)') ': gas particle id ', &
       s%gas%id(i), ': predicted internal energy u = ', s%gas%uf(i), ' is not positive (timestep too long?)'
-    call raise_error(ERR_STATE, trim(text), ierr)
+    call state_error(s, step_context(s, .true.)//trim(text), s%gas%id(i), 'predicted internal energy', ierr, .true.)
   end subroutine report_bad_energy
+
+  !> The smallest step allowed on the way to t_target: dt_min_fraction of the output
+  !> interval that ends there (from the previous output time, or the start: 0, or a_start
+  !> with expansion), in the integration variable (t, or tau).  0: no floor.
+  real(dp) function dt_floor(s, t_target) result(floor)
+    type(state_t), intent(in) :: s
+    real(dp), intent(in) :: t_target
+    real(dp) :: t_prev
+    integer :: k
+    t_prev = 0.0_dp
+    if (expanding(s)) t_prev = s%cfg%time%a_start
+    do k = 1, size(s%cfg%time%outputs)
+      if (s%cfg%time%outputs(k) >= 0.0_dp .and. s%cfg%time%outputs(k) < t_target*(1.0_dp - 1e-12_dp)) &
+        t_prev = max(t_prev, s%cfg%time%outputs(k))
+    end do
+    t_prev = min(t_prev, s%t)
+    if (expanding(s)) then
+      floor = s%cfg%time%dt_min_fraction*(eds_tau(t_target) - eds_tau(t_prev))
+    else
+      floor = s%cfg%time%dt_min_fraction*(t_target - t_prev)
+    end if
+  end function dt_floor
 
   !> The global step: min over gas of the Courant step (with the viscous signal speed)
   !> and the force step, over dark matter of the force step with the PM cell size, and
   !> the expansion step Delta ln a <= dlna_max (PHYSICS.md §1.5).  With expansion the
-  !> step is in tau and the forces are |dp/dtau| = |A + a g~|.
+  !> step is in tau and the forces are |dp/dtau| = |A + a g~|.  With reflecting walls a
+  !> particle moving toward the wall of an axis at speed v_n at distance d also
+  !> limits the step to cfl max(d, h)/v_n: the wall is a boundary no signal speed sees,
+  !> and cold gas flowing into it must not cross the boundary layer in one step.
+  !> s%dt_criterion and s%dt_particle record what set the step (on every rank).
   real(dp) function compute_timestep(s) result(dt)
     type(state_t), intent(inout) :: s
-    integer :: i
-    real(dp) :: signal, amag, alpha, beta, dt_i, h, rate, a
+    integer :: i, d, crit, who
+    real(dp) :: signal, amag, alpha, beta, dt_i, h, rate, a, dist, vn, pair(2), best(2)
     logical :: gravity
+    integer, parameter :: C_COURANT = 1, C_FORCE = 2, C_TENSOR = 3, C_WALL = 4, C_DM_FORCE = 5, &
+                          C_EXPANSION = 6
+    character(len=name_len), parameter :: names(6) = [character(len=name_len) :: 'courant', 'force', &
+      'tensor', 'wall', 'dark-matter force', 'expansion']
+    integer(i8) :: id
+    integer :: e
     call timer_start(s%timers, PH_TIMESTEP)
     gravity = s%cfg%phys%gravity /= 'none'
     a = 1.0_dp
@@ -608,31 +709,61 @@ contains
       beta = s%cfg%visc%beta
     end if
     dt = huge(1.0_dp)
+    crit = 0
+    who = 0
     do i = 1, s%gas%n
       h = s%gas%h(i)
       if (aniso(s)) h = s%gas%h_lo(i)      ! the shortest axis sets the step
       signal = s%gas%cs(i) + 1.2_dp*(alpha*s%gas%cs(i) + beta*s%gas%mu_max(i))
-      dt_i = s%cfg%time%cfl*h/signal
+      call take(s%cfg%time%cfl*h/signal, C_COURANT, i)
       if (gravity) then
         amag = sqrt(sum((s%gas%acc(:, i) + a*s%gas%gacc(:, i))**2))
       else
         amag = sqrt(sum(s%gas%acc(:, i)**2))
       end if
-      if (amag > 0.0_dp) dt_i = min(dt_i, s%cfg%time%force_coeff*sqrt(h/amag))
+      if (amag > 0.0_dp) call take(s%cfg%time%force_coeff*sqrt(h/amag), C_FORCE, i)
       if (aniso(s)) then                  ! no axis changes by more than ~C_H per step
         rate = max_strain_rate(s%cfg%ndim, s%gas%sigma(:, :, i))
-        if (rate > 0.0_dp) dt_i = min(dt_i, s%cfg%asph%tensor_coeff/rate)
+        if (rate > 0.0_dp) call take(s%cfg%asph%tensor_coeff/rate, C_TENSOR, i)
       end if
-      dt = min(dt, dt_i)
+      if (.not. s%cfg%box%periodic) then
+        do d = 1, s%cfg%ndim              ! the wall it moves toward: x = 0 or x = L
+          vn = abs(s%gas%v(d, i))
+          dist = merge(s%gas%x(d, i), s%cfg%box%size(d) - s%gas%x(d, i), s%gas%v(d, i) < 0.0_dp)
+          if (vn > 0.0_dp) call take(s%cfg%time%cfl*max(dist, h)/vn, C_WALL, i)
+        end do
+      end if
     end do
     if (gravity) then
       do i = 1, s%dm%n
         amag = a*sqrt(sum(s%dm%acc(:, i)**2))
-        if (amag > 0.0_dp) dt = min(dt, s%cfg%time%force_coeff*sqrt(s%grav%cell/amag))
+        if (amag > 0.0_dp) call take(s%cfg%time%force_coeff*sqrt(s%grav%cell/amag), C_DM_FORCE, -i)
       end do
     end if
-    if (expanding(s)) dt = min(dt, s%cfg%cosmo%dlna_max/s%hubble_tau)
-    dt = min_across(s%dom, dt)
+    if (expanding(s)) call take(s%cfg%cosmo%dlna_max/s%hubble_tau, C_EXPANSION, 0)
+    id = -1
+    if (who > 0) id = s%gas%id(who)
+    if (who < 0) id = s%dm%id(-who)
+    if (s%dom%nranks > 1) then          ! the rank with the smallest step names what set it
+      pair = [dt, real(s%dom%rank, dp)]
+      call MPI_Allreduce(pair, best, 1, MPI_2DOUBLE_PRECISION, MPI_MINLOC, s%dom%comm, e)
+      dt = best(1)
+      call MPI_Bcast(crit, 1, MPI_INTEGER, nint(best(2)), s%dom%comm, e)
+      call MPI_Bcast(id, 1, MPI_INTEGER8, nint(best(2)), s%dom%comm, e)
+    end if
+    s%dt_criterion = ''
+    if (crit > 0) s%dt_criterion = names(crit)
+    s%dt_particle = id
     call timer_stop(s%timers, PH_TIMESTEP)
+  contains
+    subroutine take(dt_c, c, k)
+      real(dp), intent(in) :: dt_c
+      integer, intent(in) :: c, k
+      if (dt_c < dt) then
+        dt = dt_c
+        crit = c
+        who = k
+      end if
+    end subroutine take
   end function compute_timestep
 end module asph_integrator

@@ -13,6 +13,9 @@ module asph_smoothing
   public :: smoothing_params_t, read_smoothing_nml, write_smoothing_nml, h_from_density, &
             predict_h, h_exponent_dim
 
+  !> The smallest h_factor accepted (the neighbour-number criterion in read_smoothing_nml).
+  real(dp), parameter, public :: h_factor_min = 0.9_dp
+
   type :: smoothing_params_t
     real(dp) :: h_factor = 1.2_dp              !< h in units of the local spacing (m/rho)^(1/D)
     character(len=name_len) :: h_rule = 'density'  !< 'density' | 'pseudo3d'
@@ -39,8 +42,15 @@ contains
       call raise_error(ERR_INPUT, 'scene group &smoothing: '//trim(iom), ierr)
       return
     end if
-    if (.not. (h_factor >= 0.5_dp .and. h_factor <= 4.0_dp)) then
-      call raise_error(ERR_INPUT, 'scene group &smoothing: h_factor must lie in [0.5, 4]', ierr)
+    ! The Gaussian kernel needs h >= 0.9 particle spacings (N_2h = V_D (2 h_factor)^D >= 3.6,
+    ! 10.2, 24.4 neighbours within 2h in 1D, 2D, 3D at the mean density): below it the
+    ! density sum samples the lattice, Sod's errors grow to 2-4.5x (0.8), 4-18x (0.7) those
+    ! of h_factor = 1.2, and at 0.5 no h satisfies the rule (docs/stability.md).
+    if (.not. (h_factor >= h_factor_min .and. h_factor <= 4.0_dp)) then
+      write(iom, '(a,es11.4e3,a,f4.2,a)') 'scene group &smoothing: h_factor = ', h_factor, ' must lie in [', &
+        h_factor_min, ', 4]: below it the Gaussian kernel has too few neighbours (fewer than 3.6 / 10.2 / 24.4 '// &
+        'within 2h in 1D / 2D / 3D) and the density sum samples the particle lattice (docs/stability.md)'
+      call raise_error(ERR_INPUT, trim(iom), ierr)
       return
     end if
     h_rule = adjustl(h_rule)

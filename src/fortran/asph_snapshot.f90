@@ -12,7 +12,7 @@ module asph_snapshot
   use, intrinsic :: iso_fortran_env, only: int64, real64
   use hdf5, only: hid_t, hsize_t, h5fcreate_f, h5fopen_f, h5fclose_f, H5F_ACC_TRUNC_F, H5F_ACC_RDONLY_F
   use asph_kinds, only: dp, i8, msg_len
-  use asph_errors, only: ERR_INPUT, ERR_IO, raise_error
+  use asph_errors, only: ERR_INPUT, ERR_IO, raise_error, last_error_message, last_error_facts, error_facts_t
   use asph_state, only: state_t
   use asph_scene, only: config_t, write_resolved_scene
   use asph_particles, only: gas_t, dm_t, allocate_gas, allocate_dm
@@ -123,12 +123,15 @@ contains
   !> Write the state as a snapshot at `path` (on one rank: the caller is rank 0), with the
   !> particles `gas` and `dm` (all of them, gathered from the slabs in the loaded order).
   !> `scene_text` is the resolved scene; its /Scene attributes are derived from it.
-  subroutine write_snapshot(path, s, gas, dm, scene_text, version, git_revision, ierr)
+  !> `crash`: this is a crash dump after a state error (/Code CrashDump = 1 and the error's
+  !> message and facts, as the Python driver writes them).
+  subroutine write_snapshot(path, s, gas, dm, scene_text, version, git_revision, ierr, crash)
     character(len=*), intent(in) :: path, scene_text, version, git_revision
     type(state_t), intent(in) :: s
     type(gas_t), intent(in) :: gas
     type(dm_t), intent(in) :: dm
     integer, intent(out) :: ierr
+    logical, intent(in), optional :: crash
     type(nml_entry_t), allocatable :: entries(:)
     integer :: n_entries, err, e, status
     integer(hid_t) :: file
@@ -155,7 +158,7 @@ contains
     call write_units_parameters(file, s, err)
     if (s%cfg%phys%expansion == 'eds') call write_cosmology(file, s, err)
     call write_scene(file, scene_text, entries(1:n_entries), err)
-    call write_code(file, s, version, git_revision, err)
+    call write_code(file, s, version, git_revision, err, present(crash) .and. crash)
     if (gas%n > 0) call write_gas(file, s, gas, err)
     if (dm%n > 0) call write_dm(file, s, dm, err)
     call h5fclose_f(file, e)
@@ -220,6 +223,7 @@ contains
     call attr_real(g, 'OmegaLambda', 0.0_dp, err)
     call attr_real(g, 'HubbleParam', hubble_h, err)
     call attr_int32(g, 'Periodic', merge(1, 0, s%cfg%box%periodic), err)
+    call attr_int64(g, 'StepCount', s%step, err)      ! steps taken to reach Time
     call h5_close_group(g, err)
   end subroutine write_header
 
@@ -372,13 +376,15 @@ contains
     end subroutine put_strings
   end subroutine write_scene
 
-  subroutine write_code(file, s, version, git_revision, err)
+  subroutine write_code(file, s, version, git_revision, err, crash)
     integer(hid_t), intent(in) :: file
     type(state_t), intent(in) :: s
     character(len=*), intent(in) :: version, git_revision
     integer, intent(inout) :: err
+    logical, intent(in) :: crash
     integer(hid_t) :: g
     integer :: k
+    type(error_facts_t) :: f
     call h5_group(file, 'Code', g, err)
     call attr_string(g, 'Version', trim(version), err)
     call attr_string(g, 'GitRevision', trim(git_revision), err)
@@ -389,6 +395,18 @@ contains
     end do
     call attr_int64(g, 'NeighbourListBuilds', int(s%pairs%builds, int64), err)
     call attr_int64(g, 'NeighbourListReuses', int(s%pairs%total_reuses, int64), err)
+    if (crash) then
+      f = last_error_facts()
+      call attr_int32(g, 'CrashDump', 1, err)
+      call attr_string(g, 'CrashMessage', trim(last_error_message()), err)
+      call attr_int64(g, 'CrashStep', f%step, err)
+      call attr_int64(g, 'CrashParticle', f%particle, err)
+      call attr_real(g, 'CrashDt', f%dt, err)
+      if (len_trim(f%criterion) == 0) f%criterion = 'none'
+      if (len_trim(f%quantity) == 0) f%quantity = 'none'
+      call attr_string(g, 'CrashCriterion', trim(f%criterion), err)
+      call attr_string(g, 'CrashQuantity', trim(f%quantity), err)
+    end if
     call h5_close_group(g, err)
   end subroutine write_code
 

@@ -1,7 +1,7 @@
 !> All run state in one place: the configuration, the particles, the clock, the pair
 !> list, the counters and the timers.  Whatever a restart needs lives here.
 module asph_state
-  use asph_kinds, only: dp, i8
+  use asph_kinds, only: dp, i8, name_len
   use asph_scene, only: config_t
   use asph_domain, only: domain_t
   use asph_particles, only: gas_t, dm_t
@@ -29,6 +29,12 @@ module asph_state
     !> viscosity (Hdot x_ij, PHYSICS.md §2.5) and the switch's Hubble time use it.
     real(dp) :: hubble_tau = 0.0_dp
     integer(i8) :: step = 0           !< steps taken since the start of the run
+    !> What limited the last step dt (PHYSICS.md §1.5: 'courant', 'force', 'tensor', 'wall',
+    !> 'expansion', 'dark-matter force'; 'output time' when shortened to land on one) and
+    !> the particle (id) that set it: reported with every state error.
+    character(len=name_len) :: dt_criterion = ''
+    integer(i8) :: dt_particle = -1
+    real(dp) :: dt_try = 0.0_dp       !< the step being taken (what an error during it reports)
     real(dp) :: rho_bar_gas = 0.0_dp  !< mean gas density (total gas mass / box volume)
     logical :: forces_ready = .false. !< accelerations are those of the current state
     logical :: shared_out = .false.   !< the particles live on the ranks of their slabs

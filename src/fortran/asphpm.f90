@@ -11,7 +11,8 @@ program asphpm
   use, intrinsic :: iso_fortran_env, only: output_unit, error_unit
   use mpi_f08
   use asph_kinds, only: dp, path_len, msg_len
-  use asph_errors, only: ERR_INPUT, raise_error, last_error_message
+  use asph_errors, only: ERR_INPUT, ERR_STATE, raise_error, last_error_message, last_error_facts, &
+                         set_error_facts, error_facts_t
   use asph_state, only: state_t
   use asph_scene, only: read_scene
   use asph_domain, only: domain_init
@@ -122,6 +123,7 @@ contains
         call evolve(s, times(k), 100000, reached, ierr)
         if (ierr /= 0 .or. reached) exit
       end do
+      if (ierr == ERR_STATE) call write_crash_dump(out_dir, scene_text)   ! then check() exits with 3
       call check(ierr)
       call gather_gas(s%dom, s%cfg%ndim, s%gas, all_gas)     ! every particle, in the IC's order
       call gather_dm(s%dom, s%cfg%ndim, s%dm, all_dm)
@@ -145,6 +147,31 @@ contains
       flush(output_unit)
     end if
   end subroutine main
+
+  !> After a state error (every rank has it, agreed): the state as it is, gathered, as
+  !> DIR/<prefix>_crash.h5 (a name no good snapshot has), marked a crash dump; the error
+  !> (and so the exit code 3) stands whatever the write does.
+  subroutine write_crash_dump(out_dir, scene_text)
+    character(len=*), intent(in) :: out_dir, scene_text
+    type(gas_t) :: all_gas
+    type(dm_t) :: all_dm
+    character(len=path_len) :: path
+    character(len=msg_len) :: message
+    type(error_facts_t) :: facts
+    integer :: werr, dummy
+    message = last_error_message()
+    facts = last_error_facts()
+    path = trim(out_dir)//'/'//trim(s%cfg%snapshot_prefix)//'_crash.h5'
+    call gather_gas(s%dom, s%cfg%ndim, s%gas, all_gas)
+    call gather_dm(s%dom, s%cfg%ndim, s%dm, all_dm)
+    if (rank == 0) then
+      call write_snapshot(trim(path), s, all_gas, all_dm, scene_text, asph_version, asph_git_revision, &
+                          werr, crash=.true.)
+      if (werr == 0) write(error_unit, '(a)') 'asphpm: crash dump: '//trim(path)
+    end if
+    call raise_error(ERR_STATE, trim(message), dummy)    ! the state error stands
+    call set_error_facts(facts)
+  end subroutine write_crash_dump
 
   !> Seconds with three decimals and a leading zero.
   function seconds(x) result(text)

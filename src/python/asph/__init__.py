@@ -28,9 +28,34 @@ class FortranError(AsphError, RuntimeError):
     6 a file could not be read or written.
     """
 
-    def __init__(self, message: str, code: int = 5) -> None:
+    def __init__(self, message: str, code: int = 5, facts: dict | None = None) -> None:
         super().__init__(message)
         self.code = code
+        #: for a state error (code 3): the step, the particle id (-1: none), the step dt,
+        #: the criterion that limited dt, the failing quantity; and ``crash_dump``, the path
+        #: of the crash dump the driver wrote (None if none was written)
+        self.facts: dict = dict(facts or {})
+        self.crash_dump: object | None = None  # a pathlib.Path
+
+    @property
+    def step(self) -> int | None:
+        return self.facts.get("step")
+
+    @property
+    def particle(self) -> int | None:
+        return self.facts.get("particle")
+
+    @property
+    def dt(self) -> float | None:
+        return self.facts.get("dt")
+
+    @property
+    def criterion(self) -> str | None:
+        return self.facts.get("criterion")
+
+    @property
+    def quantity(self) -> str | None:
+        return self.facts.get("quantity")
 
     @property
     def is_input_error(self) -> bool:

@@ -3,6 +3,7 @@
     asph run SCENE [--out DIR] [--set group.key=value ...] [--force] [--no-figure]
     asph ic SCENE [--out DIR] [--set ...] [--force]
     asph check SCENE [--set ...]
+    asph check --stability [--quick]
     asph info SNAPSHOT
     asph compare SNAPSHOT --reference [FILE]
     asph plot --ellipses SNAPSHOT [--region X0 X1 Y0 Y1] [--scale 0.15]
@@ -65,8 +66,20 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scene_args(p)
     _add_out_args(p)
 
-    p = sub.add_parser("check", help="check a scene and print it resolved (every key, defaults filled in)")
-    _add_scene_args(p)
+    p = sub.add_parser("check", help="check a scene and print it resolved (every key, defaults filled in); "
+                                     "--stability: run the stability suite",
+                       description="Check SCENE and print it resolved (every key, defaults filled in). With "
+                                   "--stability (no SCENE) run the stability suite instead (docs/stability.md): "
+                                   "Noh in 1D/2D/3D with SPH and ASPH, the strong 1D shock tubes and stream "
+                                   "collisions, 1000x compression with ASPH, a collapsing timestep; print each "
+                                   "case's numbers against the exact answer and its bound; exit 3 if any case is "
+                                   "outside its bound.")
+    p.add_argument("scene", type=Path, nargs="?", default=None,
+                   help="scene file (a Fortran namelist, e.g. runs/sod1d.nml)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="GROUP.KEY=VALUE",
+                   help="override one scene key, value in namelist syntax (repeatable), e.g. time.t_end=0.1")
+    p.add_argument("--stability", action="store_true", help="run the stability suite and print its table")
+    p.add_argument("--quick", action="store_true", help="with --stability: four 1D cases only (a smoke test)")
 
     p = sub.add_parser("plot", help="draw a figure from a snapshot (ASPH smoothing ellipses)",
                        description="Draw the ASPH smoothing ellipses of a 2D snapshot's gas in a region "
@@ -218,8 +231,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _run(args, write_only_inputs=False)
         if args.command == "ic":
             return _run(args, write_only_inputs=True)
+        if args.command == "check" and args.stability:
+            if args.scene is not None:
+                raise AsphError("asph check --stability runs the built-in suite: give no SCENE")
+            from .stability import main as stability_main
+            return stability_main(quick=args.quick)
         if args.command == "check":
             from .scene import Scene
+            if args.scene is None:
+                raise AsphError("asph check needs a SCENE (or --stability)")
             scene = Scene.read(args.scene, args.overrides)
             print(scene.to_text(), end="")
             return 0
@@ -254,6 +274,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return bench_main(quick=args.quick, repeat=args.repeat)
     except FortranError as exc:
         print(f"asph: error: {exc}", file=sys.stderr)
+        if exc.crash_dump is not None:
+            print(f"asph: crash dump: {exc.crash_dump}", file=sys.stderr)
         return 2 if exc.is_input_error else 3
     except (SceneError, AsphError) as exc:
         print(f"asph: error: {exc}", file=sys.stderr)

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from . import AsphError, __version__
+from . import AsphError, FortranError, __version__
 from . import ic as ic_makers
 from .engine import DMState, GasState, Simulation
 from .ic.particles import DMParticles, GasParticles
@@ -115,13 +115,32 @@ class Run:
                dm: dict[str, np.ndarray] | None = None, code: dict[str, Any] | None = None) -> None:
         from . import snapshot
         from .units import snapshot_units
-        writer = snapshot.write_ic if ic else snapshot.write_snapshot
         box = self.scene["box"]
         units, cosmology = snapshot_units(self.scene)  # None, None in a static box
+        kwargs: dict[str, Any] = {} if ic else {"steps": self.sim.steps}
+        writer = snapshot.write_ic if ic else snapshot.write_snapshot
         writer(str(path), ndim=self.scene.ndim, box_size=box["size"][: self.scene.ndim],
                periodic=box["periodic"], time=t, gas=gas, dm=dm, scene_text=self.scene.to_text(),
                scene_attrs=None, code=code if code is not None else self._code(), units=units,
-               cosmology=cosmology)  # attributes from the text, as asphpm does
+               cosmology=cosmology, **kwargs)  # attributes from the text, as asphpm does
+
+    def write_crash_dump(self, out: Path, error: FortranError) -> Path:
+        """After a state error: the state the engine holds (the failing step's) as
+        <out>/<prefix>_crash.h5 (a name no good snapshot has), marked /Code CrashDump = 1
+        with the error's message and facts.  Collective; rank 0 writes."""
+        prefix = self.scene["output"]["snapshot_prefix"]
+        path = out / f"{prefix}_crash.h5"
+        data = self._datasets(self.sim.gas(), self.sim.dm())
+        code = self._code()
+        code.update({"CrashDump": np.int32(1), "CrashMessage": str(error),
+                     "CrashStep": np.int64(error.step if error.step is not None else -1),
+                     "CrashParticle": np.int64(error.particle if error.particle is not None else -1),
+                     "CrashDt": float(error.dt or 0.0), "CrashCriterion": error.criterion or "none",
+                     "CrashQuantity": error.quantity or "none"})
+        if self.rank == 0:
+            out.mkdir(parents=True, exist_ok=True)
+            self._write(path, t=self.sim.time, code=code, **data)
+        return path
 
     def _datasets(self, gas: GasState | GasParticles | None,
                   dm: DMState | DMParticles | None) -> dict[str, Any]:
@@ -153,10 +172,17 @@ class Run:
         start = time.perf_counter()
         t_last = self.sim.time
         for k, t_out in enumerate(self.scene.output_times()):
-            for t in self.sim.steps_to(t_out, chunk=20):
+            try:
+                for t in self.sim.steps_to(t_out, chunk=20):
+                    if bar is not None:
+                        bar.update(t - t_last)
+                    t_last = t
+            except FortranError as exc:
                 if bar is not None:
-                    bar.update(t - t_last)
-                t_last = t
+                    bar.close()
+                if exc.code == 3 and out is not None:   # the state went bad: keep it for a post-mortem
+                    exc.crash_dump = self.write_crash_dump(out, exc)
+                raise
             if out is not None:     # the engine gathers the particles on every rank (collective)
                 data = self._datasets(self.sim.gas(), self.sim.dm())
                 code = self._code()

@@ -105,7 +105,12 @@ class Simulation:
     def _raise(self, ierr: int, doing: str) -> None:
         if ierr != 0:
             message = _text(self.ext.asph_api.api_error_message())
-            raise FortranError(message or f"engine error {ierr} while {doing}", code=int(ierr))
+            facts = None
+            if int(ierr) == 3:   # a state error: its step, particle, dt, criterion, quantity
+                step, particle, dt, criterion, quantity = self.ext.asph_api.api_error_facts()
+                facts = {"step": int(step), "particle": int(particle), "dt": float(dt),
+                         "criterion": _text(criterion), "quantity": _text(quantity)}
+            raise FortranError(message or f"engine error {ierr} while {doing}", code=int(ierr), facts=facts)
 
     # -- particles -----------------------------------------------------------------
     def load_gas(self, gas: GasParticles) -> None:

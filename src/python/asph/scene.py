@@ -40,8 +40,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "name": Key("str", "unnamed", "name of the run; the default output directory is out/<name>"),
         "ndim": Key("int", 1, "number of space dimensions: 1, 2 or 3"),
         "ic": Key("str", "shocktube", "initial-condition generator: 'shocktube' (&shocktube), 'zeldovich' "
-                  "(plane-wave pancake, &zeldovich), 'linear_mode' (small single mode, &linear_mode)",
-                  choices=("shocktube", "zeldovich", "linear_mode")),
+                  "(plane-wave pancake, &zeldovich), 'linear_mode' (small single mode, &linear_mode), 'noh' "
+                  "(Noh's implosion, &noh)", choices=("shocktube", "zeldovich", "linear_mode", "noh")),
         "ic_file": Key("str", "ic.h5", "IC file inside the output directory (written by `asph ic`, read by asphpm)"),
     },
     "box": {
@@ -68,7 +68,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "gamma": Key("float", 5.0 / 3.0, "adiabatic index of the ideal gas"),
     },
     "smoothing": {
-        "h_factor": Key("float", 1.2, "h = h_factor (m/rho)^(1/D): smoothing length in units of the local spacing"),
+        "h_factor": Key("float", 1.2, "h = h_factor (m/rho)^(1/D): smoothing length in units of the local "
+                        "spacing, in [0.9, 4] (below 0.9 the Gaussian kernel has too few neighbours; "
+                        "docs/stability.md)"),
         "h_rule": Key("str", "density", "'density' (h ∝ rho^(-1/D)) or 'pseudo3d' (1D only, h ∝ rho^(-1/3))",
                       choices=("density", "pseudo3d")),
     },
@@ -105,6 +107,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "cfl": Key("float", 0.3, "Courant number of dt = cfl h / (c + 1.2 (alpha c + beta mu_max))"),
         "force_coeff": Key("float", 0.25, "C_f of the force criterion dt = C_f sqrt(h/|a|)"),
         "max_steps": Key("int", 10_000_000, "the run stops with an error after this many steps"),
+        "dt_min_fraction": Key("float", 1e-6, "the run stops (exit 3, a crash dump) when a step falls below "
+                               "this fraction of the output interval being integrated (a collapsing "
+                               "timestep); 0: no floor"),
         "a_start": Key("float", 0.0, "expansion = 'eds' only (required there): the scale factor of the initial "
                        "conditions; snapshots' Time is a, Redshift 1/a - 1"),
     },
@@ -175,10 +180,22 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "n_side": Key("int", 32, "lattice particles per dimension", engine=False),
         "u_start": Key("float", 1e-8, "cold gas: u~ = u_start (rho/rho_bar)^(2/3)", engine=False),
     },
+    "noh": {
+        "geometry": Key("str", "planar", "'planar' (flow along -x toward a plane) or 'radial' (toward a point: "
+                        "cylindrical in 2D, spherical in 3D)", choices=("planar", "radial"), engine=False),
+        "n_side": Key("int", 64, "lattice particles per unit length along every axis", engine=False),
+        "v_in": Key("float", 1.0, "inflow speed", engine=False),
+        "rho0": Key("float", 1.0, "initial density", engine=False),
+        "u0": Key("float", 1e-6, "initial specific internal energy (cold: Mach v_in / sqrt(gamma (gamma-1) u0))",
+                  engine=False),
+        "centre": Key("floats", [0.5, 0.5, 0.5], "periodic box: the point (radial) or plane x = centre(1) "
+                      "(planar) the gas converges on; with reflecting walls the gas flows into the wall x = 0 "
+                      "or the corner at the origin instead", length=3, engine=False),
+    },
 }
 
 #: Groups that exist only for one initial-condition generator.
-IC_GROUPS = {"shocktube": "shocktube", "zeldovich": "zeldovich", "linear_mode": "linear_mode"}
+IC_GROUPS = {"shocktube": "shocktube", "zeldovich": "zeldovich", "linear_mode": "linear_mode", "noh": "noh"}
 
 
 def _nearest(word: str, candidates: list[str]) -> str:
@@ -346,6 +363,15 @@ class Scene:
                 raise SceneError("&shocktube n_left must be >= 1")
         if ic in ("zeldovich", "linear_mode"):
             self._check_plane_wave(ic)
+        if ic == "noh":
+            g = v["noh"]
+            if g["geometry"] == "radial" and ndim == 1:
+                raise SceneError("&noh geometry = 'radial' needs ndim = 2 (cylindrical) or 3 (spherical)")
+            if g["n_side"] < 2 or not g["v_in"] > 0.0 or not g["rho0"] > 0.0 or not g["u0"] > 0.0:
+                raise SceneError("&noh needs n_side >= 2 and positive v_in, rho0, u0")
+            size = v["box"]["size"][:ndim]
+            if v["box"]["periodic"] and not all(0.0 < c < s for c, s in zip(g["centre"][:ndim], size)):
+                raise SceneError(f"&noh centre = {g['centre'][:ndim]} must lie inside the box {size}")
 
     def _check_plane_wave(self, ic: str) -> None:
         v = self.values

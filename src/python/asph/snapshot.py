@@ -281,7 +281,7 @@ def write_snapshot(path: str | os.PathLike, *, ndim: int, box_size: Any, periodi
                    dm: Mapping[str, Any] | None = None, scene_text: str = "",
                    scene_attrs: Mapping[str, Any] | None = None, code: Mapping[str, Any] | None = None,
                    units: Mapping[str, float] | None = None,
-                   cosmology: Mapping[str, float] | None = None) -> Path:
+                   cosmology: Mapping[str, float] | None = None, steps: int = 0) -> Path:
     """Write one snapshot (or IC file) with h5py; returns the path written.
 
     ``gas`` / ``dm`` map dataset names (:data:`GAS_FIELDS`, :data:`DM_FIELDS`) to arrays,
@@ -293,6 +293,7 @@ def write_snapshot(path: str | os.PathLike, *, ndim: int, box_size: Any, periodi
     further key written as it is.  ``units``: the ``Unit*`` values of /Units (default 1.0,
     a dimensionless run).  ``cosmology``: ``Omega0``, ``OmegaLambda``, ``HubbleParam``
     (required), ``OmegaBaryon``, ``Hubble`` (H0 in code units; default 0); None: a static box.
+    ``steps``: the steps the engine took to reach ``time`` (/Header StepCount; 0 for an IC file).
     """
     import h5py
 
@@ -363,6 +364,7 @@ def write_snapshot(path: str | os.PathLike, *, ndim: int, box_size: Any, periodi
             _set(h, "OmegaLambda", cosmo.get("OmegaLambda", 0.0), np.float64)
             _set(h, "HubbleParam", cosmo.get("HubbleParam", 1.0), np.float64)
             _set(h, "Periodic", int(bool(periodic)), np.int32)
+            _set(h, "StepCount", int(steps), np.int64)
 
             g = f.create_group("Units")
             for key in UNIT_KEYS:
@@ -449,6 +451,11 @@ class Snapshot:
     @property
     def periodic(self) -> bool:
         return bool(self.header["Periodic"])
+
+    @property
+    def steps(self) -> int:
+        """The steps the engine took to reach this snapshot (0 in an IC file)."""
+        return int(self.header.get("StepCount", 0))
 
     @property
     def timers(self) -> dict[str, float]:

@@ -4,6 +4,7 @@
   (Toro's exact solver; PHYSICS.md §8.3 shock tubes).
 * :mod:`asph.reference.zeldovich` — exact Zel'dovich plane-wave pancake before shell crossing
   (PHYSICS.md §5.2, §5.5).
+* :mod:`asph.reference.noh` — Noh's implosion, planar / cylindrical / spherical (stability suite).
 * :mod:`asph.reference.eds` — Einstein–de Sitter superconformal time and leapfrog factors
   (PHYSICS.md §1.1, §1.4).
 
