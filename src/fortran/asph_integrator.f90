@@ -15,8 +15,8 @@
 !> tau).  With gravity = 'pm' gas and dark matter feel g~ from asph_gravity, kicked with
 !> F_kick,g (dt/2 in a static box).
 module asph_integrator
-  use asph_kinds, only: dp, i8, msg_len
-  use asph_errors, only: ERR_INPUT, ERR_STATE, raise_error
+  use asph_kinds, only: dp, i8, msg_len, name_len
+  use asph_errors, only: ERR_INPUT, raise_error
   use asph_state, only: state_t
   use asph_box, only: wrap_or_reflect, box_volume
   use asph_kernel, only: eta_max
@@ -31,8 +31,7 @@ module asph_integrator
   use asph_exchange, only: migrate_gas, migrate_dm, build_halo, refresh_halo, keep_owned_gas, keep_owned_dm, &
                            dm_outside_slab
   use mpi_f08, only: MPI_Allreduce, MPI_Bcast, MPI_DOUBLE_PRECISION, MPI_MIN, MPI_MAX, MPI_SUM, MPI_INTEGER, &
-                     MPI_INTEGER8, MPI_CHARACTER, MPI_2DOUBLE_PRECISION, MPI_MINLOC
-  use asph_kinds, only: name_len
+                     MPI_INTEGER8, MPI_2DOUBLE_PRECISION, MPI_MINLOC
   use asph_checks, only: check_gas, check_dm, check_neighbours, check_clamps, is_pinned, step_context, &
                          state_error
   use asph_timers, only: timer_start, timer_stop, PH_NEIGHBOURS, PH_DENSITY, PH_FORCES, &
@@ -172,9 +171,9 @@ contains
     do k = 1, max_new_steps
       if (s%t >= t_target) exit
       if (s%step >= s%cfg%time%max_steps) then
-        write(text, '(a,i0,a,es12.5e3,a)') 'the run reached max_steps = ', s%cfg%time%max_steps, &
-          ' at t = ', s%t, ' (raise &time max_steps, or look for a collapsing timestep)'
-        call raise_error(ERR_STATE, trim(text), ierr)
+        write(text, '(a,i0,a)') ': the run reached max_steps = ', s%cfg%time%max_steps, &
+          ' (raise &time max_steps, or look for a collapsing timestep)'
+        call state_error(s, step_context(s, .true.)//trim(text), s%dt_particle, 'steps', ierr, .true.)
         return
       end if
       dt = compute_timestep(s)

@@ -29,3 +29,12 @@ def test_every_case_has_a_bound_that_can_fail() -> None:
     for case in CASES.values():
         bounded = [m for m in case.metrics if m.lo != -math.inf or m.hi != math.inf]
         assert bounded, case.name
+
+
+def test_the_command_prints_the_table() -> None:
+    from conftest import asph_cli
+    proc = asph_cli("check", "--stability", "--quick")
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    assert "noh1d_wall" in proc.stdout and "post-shock density" in proc.stdout
+    assert "4 of 4 cases within their bounds" in proc.stdout
+    assert "sedov2d / sedov3d" in proc.stdout       # the place kept for the Sedov cases

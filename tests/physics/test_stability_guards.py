@@ -136,3 +136,24 @@ def test_an_isolated_particle_in_the_initial_conditions_is_bad_input() -> None:
         sim.start()
     assert info.value.code == 2 and "initial conditions: gas particle 101" in str(info.value)
     sim.close()
+
+
+def test_asphpm_writes_the_same_crash_dump(tmp_path: Path) -> None:
+    import subprocess
+
+    from conftest import asphpm_path, clean_mpi_env
+    exe = asphpm_path()
+    if exe is None:
+        pytest.skip("asphpm is not built")
+    out = tmp_path / "pm"
+    sets = ["--set", "time.dt_min_fraction=0.01"]
+    assert asph_cli("ic", str(RUNS / "sod1d.nml"), "--out", str(out), *sets).returncode == 0
+    proc = subprocess.run([exe, str(out / "scene.nml"), "--out", str(out)], capture_output=True, text=True,
+                          timeout=300, env=clean_mpi_env())
+    assert proc.returncode == 3, proc.stderr
+    assert "asphpm: error: step 1 (t = 0.00000E+000, dt = 1.5025E-004 limited by the courant" in proc.stderr
+    snap = read_snapshot(out / "snap_crash.h5")
+    assert snap.code["CrashDump"] == 1 and snap.code["Driver"] == "asphpm"
+    assert (snap.code["CrashStep"], snap.code["CrashParticle"], snap.code["CrashCriterion"],
+            snap.code["CrashQuantity"]) == (1, 3, "courant", "timestep")
+    assert snap.steps == 0

@@ -222,6 +222,8 @@ class Run:
                 region = (centre[0] - half, centre[0] + half, centre[1] - half, centre[1] + half)
                 plots.ellipses_figure(snapshots[-1], out / f"{self.scene.name}_ellipses.png", region)
             return figure
+        if ic == "noh":
+            return plots.noh_figure(self.scene, gas_datasets(gas, self.scene, h_tensor), self.sim.time, path)
         if ic == "zeldovich" and self.scene.ndim == 2 and self.scene["physics"]["hydro"] != "none":
             from . import figures_pancake2d   # the 2D gas pancake: profile along the normal, particles
             return figures_pancake2d.figures(self.scene, snapshots or [], out)

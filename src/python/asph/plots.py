@@ -54,6 +54,42 @@ def shocktube_figure(scene: Scene, gas: dict[str, np.ndarray], t: float, path: s
     return path
 
 
+def noh_figure(scene: Scene, gas: dict[str, np.ndarray], t: float, path: str | Path) -> Path:
+    """Density and radial velocity against the distance from the plane or point the Noh flow
+    converges on, with the exact solution (asph.reference.noh)."""
+    from .reference.noh import NohSolution
+    from .stability import noh_distance
+    g = scene["noh"]
+    ndim = scene.ndim
+    planar = g["geometry"] == "planar"
+    exact = NohSolution(d=1 if planar else ndim, gamma=scene["hydro"]["gamma"], v_in=g["v_in"], rho0=g["rho0"])
+    x = np.asarray(gas["Coordinates"])[:, :ndim]
+    r = noh_distance(scene, x)
+    rs = np.linspace(1e-6, max(float(r.max()), 1e-6), 2000)
+    ex = exact.profile(rs, t)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    size = 4 if r.size < 2000 else 1
+    axes[0].plot(r, gas["Density"], ".", ms=size, rasterized=True,
+                 label=f"{scene['physics']['hydro'].upper()}, {r.size} particles")
+    axes[0].plot(rs, ex["rho"], "-", color="k", lw=1, label="exact (Noh 1987)")
+    axes[0].set_ylabel("density")
+    axes[0].set_ylim(0.0, 1.3 * exact.rho_post)
+    axes[0].legend(loc="upper right", fontsize=8)
+    u = np.asarray(gas["InternalEnergy"])
+    axes[1].plot(r, u, ".", ms=size, rasterized=True)
+    axes[1].plot(rs, ex["u"], "-", color="k", lw=1)
+    axes[1].set_ylabel("internal energy")
+    for ax in axes:
+        ax.set_xlabel("distance from the " + ("plane" if planar else "centre"))
+        ax.set_xlim(0.0, min(float(r.max()), 3.0 * exact.shock_radius(t) + 1e-6))
+    fig.suptitle(f"{scene.name}: Noh's implosion at t = {t:g}", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _read_all(snapshots: list[Path]) -> list:
     from .snapshot import read_snapshot
     return [read_snapshot(p) for p in snapshots]
