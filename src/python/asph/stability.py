@@ -333,7 +333,7 @@ def cases(quick: bool = False) -> list[Case]:
     out.append(Case("noh1d_asph", "planar Noh, ASPH, 200 particles, t = 0.6",
                     noh_scene("noh1d_asph", 1, "asph", "planar", 100, 2.0, t),
                     noh_metrics(1, t, 0.01, 0.01), noh_measure))
-    # the wall has no mirror particles: its wall-heating zone is ~14x deeper and pushes the
+    # the wall has no mirror particles: its wall-heating zone is ~15x deeper and pushes the
     # shock out (docs/stability.md), hence the wider bounds
     out.append(Case("noh1d_wall", "planar Noh into a reflecting wall, one output at t = 0.6, 200 particles",
                     noh_scene("noh1d_wall", 1, "sph", "planar", 200, 1.0, t, periodic=False),
