@@ -182,7 +182,10 @@ contains
   !> After a density sum, before h follows from it: a particle whose own kernel centre
   !> makes up more than isolated_self_share of its density has too few neighbours for its
   !> kernel (an isolated particle, or h collapsing toward 0).  The self term is
-  !> m C_D / h^D (ASPH: C_D sqrt(det M) = C_D / h_mean^D), PHYSICS.md §2.1.
+  !> m C_D / h^D (ASPH: C_D sqrt(det M) = C_D / h_mean^D), PHYSICS.md §2.1.  Only where h
+  !> follows the spacing: not with h_rule = 'pseudo3d' (h ∝ rho^(-1/3) in 1D spans ever
+  !> fewer neighbours in voids, by design: Paper I's 1D SPH), nor for an ASPH kernel held
+  !> at h_min or h_max (check_clamps counts those).
   subroutine check_neighbours(s, initial, ierr)
     type(state_t), intent(in) :: s
     logical, intent(in) :: initial
@@ -191,12 +194,16 @@ contains
     real(dp) :: share, cnorm
     character(len=msg_len) :: text
     ierr = 0
+    if (s%cfg%smoothing%h_rule == 'pseudo3d') return
     n = s%gas%n
     nd = s%cfg%ndim
     cnorm = kernel_norm(nd)
     do i = 1, n
       share = s%gas%m(i)*cnorm/(s%gas%h(i)**nd*s%gas%rho(i))
-      if (share > isolated_self_share) exit
+      if (share > isolated_self_share) then
+        if (.not. allocated(s%gas%h_lo)) exit
+        if (.not. is_pinned(s, i)) exit
+      end if
     end do
     if (i > n) return
     write(text, '(a,f6.3,a,f4.2,a,es11.4e3,a)') 'is too small: its own kernel centre gives ', share, &

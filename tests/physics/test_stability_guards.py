@@ -157,3 +157,18 @@ def test_asphpm_writes_the_same_crash_dump(tmp_path: Path) -> None:
     assert (snap.code["CrashStep"], snap.code["CrashParticle"], snap.code["CrashCriterion"],
             snap.code["CrashQuantity"]) == (1, 3, "courant", "timestep")
     assert snap.steps == 0
+
+
+def test_the_neighbour_check_leaves_paper_one_sph_voids_alone() -> None:
+    # h_rule = 'pseudo3d' (h ∝ rho^(-1/3) in 1D) spans ever fewer neighbours in the voids by
+    # design: at 1.8 a_c a void particle's own kernel centre gives 0.901 of its density.
+    # The check skips that rule (and ASPH kernels held at a clamp); the run reaches 2 a_c.
+    a_c = 1.0 / 7.0
+    scene = Scene.read(RUNS / "pancake1d.nml", [
+        "study.methods=", "study.sizes=", "zeldovich.n_side=128", "physics.hydro='sph'",
+        "physics.viscosity='monaghan'", "smoothing.h_rule='pseudo3d'", f"time.t_end={2 * a_c!r}",
+        f"time.outputs={2 * a_c!r}"])
+    run = Run(scene)
+    run.sim.evolve_to(2 * a_c)
+    assert run.sim.time == pytest.approx(2 * a_c) and run.sim.steps > 300
+    run.close()
