@@ -396,7 +396,7 @@ def cases(quick: bool = False) -> list[Case]:
 
 #: Cases of issue 14 that belong to another part of the code; their rows are kept here.
 PENDING = [("sedov2d / sedov3d", "ic = 'sedov' and its self-similar reference come with the Sedov work"),
-           ("pancake1d to 10 a_c", "not run by this suite (19,234 ASPH steps): docs/stability.md"),
+           ("pancake1d to 10 a_c", "measured, not fixed: 6 (ASPH) / 19 (SPH) sheets cross; docs/stability.md"),
            ("pancake2d tilted to 5 a_c", "not run by this suite (needs the time bins): docs/stability.md")]
 
 
@@ -472,6 +472,35 @@ def planar_noh(overrides: tuple[str, ...] = (), times: tuple[float, ...] = (0.3,
             rows.append({"t": t, "steps": run.sim.steps, "vy_rms": float(np.sqrt(np.mean(g.v[shocked, 1] ** 2))),
                          "rho_min": float(g.rho[shocked].min()), "rho_median": float(np.median(g.rho[shocked])),
                          "rho_max": float(g.rho[shocked].max()), "wall_s": time.perf_counter() - start})
+    finally:
+        run.close()
+    return rows
+
+
+# --------------------------------------------------------------------------------- caustics
+def pancake1d_crossings(method: str = "asph", n_side: int = 128,
+                        stops: tuple[float, ...] = (2.0, 5.0, 10.0)) -> list[dict[str, float]]:
+    """Paper I's 1D pancake (runs/pancake1d.nml; method 'asph': ASPH + shock tracking, 'sph':
+    SPH + Monaghan + pseudo3d h) to the given a/a_c: per stop the steps and the number of
+    neighbouring gas sheets out of Lagrangian order (a crossing; the periodic seam aside)."""
+    from .driver import Run
+    a_c = 1.0 / 7.0
+    sets = ["study.methods=", "study.sizes=", f"zeldovich.n_side={n_side}", f"time.t_end={max(stops) * a_c!r}",
+            "time.outputs=" + ", ".join(repr(s * a_c) for s in stops)]
+    if method == "sph":
+        sets += ["physics.hydro='sph'", "physics.viscosity='monaghan'", "smoothing.h_rule='pseudo3d'"]
+    from pathlib import Path
+    scene = Scene.read(Path(__file__).resolve().parents[3] / "runs" / "pancake1d.nml", sets)
+    run = Run(scene)
+    rows = []
+    try:
+        for s in stops:
+            run.sim.evolve_to(s * a_c)
+            g = run.sim.gas()
+            x = g.x[np.argsort(g.ids), 0]             # ids follow the lattice (Lagrangian) order
+            d = np.diff(x)
+            rows.append({"a_over_ac": s, "steps": run.sim.steps,
+                         "crossings": int(np.sum(d < 0.0) - np.sum(d < -0.5))})
     finally:
         run.close()
     return rows
