@@ -132,7 +132,7 @@ contains
     end if
     do k = 1, size(cfg%time%outputs)
       if (cfg%time%outputs(k) >= 0.0_dp .and. cfg%time%outputs(k) < cfg%time%a_start) then
-        write(text, '(a,es12.5,a,es12.5,a)') 'scene: &time outputs: scale factor ', cfg%time%outputs(k), &
+        write(text, '(a,es12.5e3,a,es12.5e3,a)') 'scene: &time outputs: scale factor ', cfg%time%outputs(k), &
           ' precedes a_start = ', cfg%time%a_start, ' (with expansion = ''eds'' outputs are scale factors)'
         call raise_error(ERR_INPUT, trim(text), ierr)
         return

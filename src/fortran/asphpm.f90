@@ -97,7 +97,7 @@ contains
     call read_ic(trim(ic_path), s, ierr)
     call check(ierr)
     if (times(1) < s%t) then
-      write(text, '(a,es12.5,a,es12.5)') 'scene '''//trim(scene_path)//''': the first output time ', times(1), &
+      write(text, '(a,es12.5e3,a,es12.5e3)') 'scene '''//trim(scene_path)//''': the first output time ', times(1), &
         ' precedes the IC file''s time ', s%t
       call raise_error(ERR_INPUT, trim(text), ierr)
     end if
@@ -110,7 +110,7 @@ contains
     if (rank == 0) then
       write(output_unit, '(a,i0,a,i0,a)') 'asphpm '//asph_version//' (git '//asph_git_revision//'): scene '''// &
         trim(s%cfg%name)//''' (', s%cfg%ndim, 'D) on ', nranks, ' rank(s); '//trim(describe_physics(s%cfg%phys))
-      write(output_unit, '(a,i0,a,i0,a,es12.5)') 'asphpm: IC '''//trim(ic_path)//''': ', s%gas%n, ' gas, ', &
+      write(output_unit, '(a,i0,a,i0,a,es12.5e3)') 'asphpm: IC '''//trim(ic_path)//''': ', s%gas%n, ' gas, ', &
         s%dm%n, ' dark-matter particles at '//clock//' = ', s%t
       flush(output_unit)
     end if
@@ -131,7 +131,7 @@ contains
                                          asph_git_revision, ierr)
       call check(ierr)
       if (rank == 0) then
-        write(output_unit, '(a,es14.7,a,i0,a,i0,a)') 'asphpm: '//clock//' = ', s%t, '  steps ', s%step - steps0, &
+        write(output_unit, '(a,es14.7e3,a,i0,a,i0,a)') 'asphpm: '//clock//' = ', s%t, '  steps ', s%step - steps0, &
           ' (total ', s%step, ')  wall '//seconds(MPI_Wtime() - wall0)//' s  -> '//trim(targets(k))
         flush(output_unit)
       end if

@@ -172,3 +172,26 @@ def test_the_neighbour_check_leaves_paper_one_sph_voids_alone() -> None:
     run.sim.evolve_to(2 * a_c)
     assert run.sim.time == pytest.approx(2 * a_c) and run.sim.steps > 300
     run.close()
+
+
+def test_the_cfl_error_echoes_the_values(tmp_path: Path) -> None:
+    proc = cli_run(tmp_path, "sod1d.nml", "time.cfl=1.5")
+    assert proc.returncode == 2
+    assert "cfl = 1.5000E+000 and force_coeff = 2.5000E-001: both must lie in (0, 1]" in proc.stderr
+
+
+def test_times_below_1e_99_keep_their_exponent_letter() -> None:
+    # Fortran's esw.d edit drops the 'E' of a three-digit exponent (1.0-100); the messages
+    # use esw.de3.  One landing step to t = 1e-120 (exempt from the floor), then the next
+    # interval's floor (0.9 of it) stops the run at t = 1e-120.
+    scene = Scene.read(RUNS / "sod1d.nml", ["time.t_end=0.2", "time.outputs=1e-120, 0.2",
+                                            "time.dt_min_fraction=0.9"])
+    sim = Simulation(scene)
+    from asph import ic
+    sim.load_gas(ic.make(scene))
+    sim.evolve_to(1e-120)
+    assert sim.time == 1e-120 and sim.steps == 1
+    with pytest.raises(FortranError) as info:
+        sim.evolve_to(0.2)
+    assert "(t = 1.00000E-120, dt = " in str(info.value) and info.value.step == 2
+    sim.close()
