@@ -397,7 +397,7 @@ def cases(quick: bool = False) -> list[Case]:
 #: Cases of issue 14 that belong to another part of the code; their rows are kept here.
 PENDING = [("sedov2d / sedov3d", "ic = 'sedov' and its self-similar reference come with the Sedov work"),
            ("pancake1d to 10 a_c", "measured, not fixed: 6 (ASPH) / 19 (SPH) sheets cross; docs/stability.md"),
-           ("pancake2d tilted to 5 a_c", "not run by this suite (needs the time bins): docs/stability.md")]
+           ("pancake2d tilted to 5 a_c", "measured, not met: along-plane v 0.22 of normal at 5 a_c; docs/stability.md")]
 
 
 def main(quick: bool = False) -> int:
