@@ -320,7 +320,7 @@ def test_asphpm_layout_equals_h5py_writer(fortran_run: dict[str, Any]) -> None:
     # The same arrays, header and scene text (the engine's resolved scene, which asphpm
     # stores); the scene attributes and the active physics are derived by the Python side.
     snapshot.write_snapshot(python, ndim=s.ndim, box_size=s.box_size, periodic=s.periodic, time=s.time,
-                            gas=s.gas, dm=None, scene_text=s.scene_text, scene_attrs=None,
+                            gas=s.gas, dm=None, scene_text=s.scene_text, scene_attrs=None, steps=s.steps,
                             code={"Version": __version__, "GitRevision": revision,
                                   "timers": {k: 0.0 for k in s.timers},
                                   "NeighbourListBuilds": s.code["NeighbourListBuilds"],

@@ -339,7 +339,7 @@ F64, I32, U32, STR = np.float64, np.int32, np.uint32, None
 
 def layout(*, ndim: int, box3: np.ndarray, periodic: bool, time: float, redshift: float, counts: np.ndarray,
            units: Mapping[str, float], cosmo: Mapping[str, float] | None,
-           gamma: float) -> dict[str, dict[str, tuple[Any, Any]]]:
+           gamma: float, steps: int = 0) -> dict[str, dict[str, tuple[Any, Any]]]:
     """Every metadata group but /Scene and /Code: group -> attribute -> (value, dtype).
 
     One table (docs/snapshot-format.md) that asphpm's writer (asph_snapshot.f90) repeats in
@@ -371,6 +371,7 @@ def layout(*, ndim: int, box3: np.ndarray, periodic: bool, time: float, redshift
         "OmegaLambda": (c.get("OmegaLambda", 0.0), F64),
         "HubbleParam": (c.get("HubbleParam", 1.0), F64),
         "Periodic": (int(bool(periodic)), I32),
+        "StepCount": (int(steps), np.int64),          # steps the engine took to reach Time
     }
     parameters: dict[str, tuple[Any, Any]] = {
         "ComovingIntegrationOn": (int(comoving), I32),
@@ -422,7 +423,7 @@ def write_snapshot(path: str | os.PathLike, *, ndim: int, box_size: Any, periodi
                    dm: Mapping[str, Any] | None = None, scene_text: str = "",
                    scene_attrs: Mapping[str, Any] | None = None, code: Mapping[str, Any] | None = None,
                    units: Mapping[str, float] | None = None,
-                   cosmology: Mapping[str, float] | None = None) -> Path:
+                   cosmology: Mapping[str, float] | None = None, steps: int = 0) -> Path:
     """Write one snapshot (or IC file) with h5py; returns the path written.
 
     ``gas`` / ``dm`` map dataset names (:data:`GAS_FIELDS`, :data:`DM_FIELDS`) to arrays,
@@ -434,6 +435,7 @@ def write_snapshot(path: str | os.PathLike, *, ndim: int, box_size: Any, periodi
     further key written as it is.  ``units``: GADGET's ``Unit*`` values (default 1.0, a
     dimensionless run), written under SWIFT's names in /Units and GADGET's in /Parameters.  ``cosmology``: ``Omega0``, ``OmegaLambda``, ``HubbleParam``
     (required), ``OmegaBaryon``, ``Hubble`` (H0 in code units; default 0); None: a static box.
+    ``steps``: the steps the engine took to reach ``time`` (/Header StepCount; 0 for an IC file).
     """
     import h5py
 
@@ -489,7 +491,8 @@ def write_snapshot(path: str | os.PathLike, *, ndim: int, box_size: Any, periodi
         t_unit = float(cosmo.get("Temperature unit [K]", 1.0)) if comoving else 1.0
         gas_arrays.update(_derived(gas_arrays, gamma, t_unit, scale_factor))
     groups = layout(ndim=ndim, box3=box3, periodic=periodic, time=float(time), redshift=float(redshift),
-                    counts=counts, units=u, cosmo=cosmo if comoving else None, gamma=gamma)
+                    counts=counts, units=u, cosmo=cosmo if comoving else None, gamma=gamma,
+                    steps=steps)
 
     tmp = Path(str(path) + TMP_SUFFIX)
     try:
@@ -563,6 +566,11 @@ class Snapshot:
     @property
     def periodic(self) -> bool:
         return bool(self.header["Periodic"])
+
+    @property
+    def steps(self) -> int:
+        """The steps the engine took to reach this snapshot (0 in an IC file)."""
+        return int(self.header.get("StepCount", 0))
 
     @property
     def timers(self) -> dict[str, float]:

@@ -22,6 +22,9 @@ def make_particles(scene: Scene) -> InitialParticles:
     if ic == "file":
         from .file import read_ic_file
         return read_ic_file(scene)
+    if ic == "noh":
+        from .noh import noh
+        return InitialParticles(gas=noh(scene))
     raise AssertionError(f"scene.py admitted an unknown ic '{ic}'")
 
 
