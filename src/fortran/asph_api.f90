@@ -8,7 +8,7 @@ module asph_api
             api_timers, api_phase_names, api_error_message, api_write_resolved, api_pairs, &
             api_physics, api_release, api_kernel, api_find_pairs, &
             api_load_tensors, api_get_tensors, api_kernel_aniso, api_evolve_metric, api_inverts_within, &
-            api_decomposition
+            api_decomposition, api_bins, api_get_bins
 
 contains
 
@@ -197,6 +197,48 @@ contains
   end subroutine api_write_resolved
 
   !> Pairs in this rank's list, list builds and reuses so far, distance tests of the
+  !> Time bins (timestep = 'bins'): the run's counters (steps of the smallest active bin,
+  !> gas and dark-matter particle updates, limiter wake-ups) and the occupation of bins
+  !> 0..50 by the gas and the dark matter on all ranks.  Collective.
+  subroutine api_bins(counters, gas_hist, dm_hist)
+    use asph_session, only: sim
+    use asph_timebins, only: bin_histogram
+    use mpi_f08, only: MPI_Allreduce, MPI_INTEGER, MPI_SUM
+    integer(8), intent(out) :: counters(4)
+    integer(c_int), intent(out) :: gas_hist(0:50), dm_hist(0:50)
+    integer :: mine(0:50, 2), total(0:50, 2), e
+    counters = [sim%tl%syncs, sim%tl%gas_updates, sim%tl%dm_updates, sim%tl%wakes]
+    mine = 0
+    if (allocated(sim%gas%tbin)) mine(:, 1) = bin_histogram(50, sim%gas%tbin(1:sim%gas%n))
+    if (allocated(sim%dm%tbin)) mine(:, 2) = bin_histogram(50, sim%dm%tbin(1:sim%dm%n))
+    total = mine
+    if (sim%dom%nranks > 1 .and. sim%shared_out) &
+      call MPI_Allreduce(mine, total, size(mine), MPI_INTEGER, MPI_SUM, sim%dom%comm, e)
+    gas_hist = total(:, 1)
+    dm_hist = total(:, 2)
+  end subroutine api_bins
+
+  !> Each particle's time bin in the loaded order (-1: no bins, timestep = 'global' or not
+  !> started).  Collective once the run has started.
+  subroutine api_get_bins(ngas, ndm, gas_bins, dm_bins)
+    use asph_session, only: session_gas, session_dm
+    use asph_particles, only: gas_t, dm_t
+    integer(c_int), intent(in) :: ngas, ndm
+    integer(c_int), intent(out) :: gas_bins(ngas), dm_bins(ndm)
+    type(gas_t) :: g
+    type(dm_t) :: d
+    gas_bins = -1
+    dm_bins = -1
+    if (ngas > 0) then
+      call session_gas(g)
+      if (allocated(g%tbin)) gas_bins = g%tbin(1:ngas)
+    end if
+    if (ndm > 0) then
+      call session_dm(d)
+      if (allocated(d%tbin)) dm_bins = d%tbin(1:ndm)
+    end if
+  end subroutine api_get_bins
+
   !> last build.
   subroutine api_pairs(npairs, builds, reuses, candidates)
     use asph_session, only: sim

@@ -17,6 +17,11 @@ module asph_clock
     real(dp) :: force_coeff = 0.25_dp          !< C_f of dt = C_f sqrt(h / |a|)
     integer :: max_steps = 10000000            !< give up (an error) after this many steps
     real(dp) :: a_start = 0.0_dp               !< scale factor of the initial conditions (expansion only)
+    !> 'global': one step for all (the minimum of every criterion); 'bins': each particle on
+    !> its own power-of-two bin dt_k = dt_max / 2^k (asph_timebins, docs/timebins.md)
+    character(len=8) :: timestep = 'global'
+    integer :: max_bins = 30                   !< bins: the deepest bin (the timeline's resolution)
+    real(dp) :: dt_max = 0.0_dp                !< bins: the longest step (t, or tau with expansion); 0: to the next output
   end type time_params_t
 
 contains
@@ -25,11 +30,15 @@ contains
     integer, intent(in) :: unit
     type(time_params_t), intent(inout) :: p
     integer, intent(out) :: ierr
-    real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff, a_start
-    integer :: max_steps, ios, k, nout
+    real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff, a_start, dt_max
+    integer :: max_steps, ios, k, nout, max_bins
+    character(len=8) :: timestep
     character(len=msg_len) :: iom
-    namelist /time/ t_end, outputs, cfl, force_coeff, max_steps, a_start
+    namelist /time/ t_end, outputs, cfl, force_coeff, max_steps, a_start, timestep, max_bins, dt_max
     t_end = p%t_end
+    timestep = p%timestep
+    max_bins = p%max_bins
+    dt_max = p%dt_max
     outputs = p%outputs
     cfl = p%cfl
     force_coeff = p%force_coeff
@@ -71,16 +80,28 @@ contains
       call raise_error(ERR_INPUT, 'scene group &time: a_start must lie in [0, t_end)', ierr)
       return
     end if
-    p = time_params_t(t_end, outputs, cfl, force_coeff, max_steps, a_start)
+    if (timestep /= 'global' .and. timestep /= 'bins') then
+      call raise_error(ERR_INPUT, 'scene group &time: timestep must be ''global'' or ''bins''', ierr)
+      return
+    end if
+    if (max_bins < 1 .or. max_bins > 50 .or. dt_max < 0.0_dp) then
+      call raise_error(ERR_INPUT, 'scene group &time: max_bins must lie in [1, 50] and dt_max >= 0', ierr)
+      return
+    end if
+    p = time_params_t(t_end, outputs, cfl, force_coeff, max_steps, a_start, timestep, max_bins, dt_max)
   end subroutine read_time_nml
 
   subroutine write_time_nml(unit, p)
     integer, intent(in) :: unit
     type(time_params_t), intent(in) :: p
-    real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff, a_start
-    integer :: max_steps
-    namelist /time/ t_end, outputs, cfl, force_coeff, max_steps, a_start
+    real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff, a_start, dt_max
+    integer :: max_steps, max_bins
+    character(len=8) :: timestep
+    namelist /time/ t_end, outputs, cfl, force_coeff, max_steps, a_start, timestep, max_bins, dt_max
     t_end = p%t_end
+    timestep = p%timestep
+    max_bins = p%max_bins
+    dt_max = p%dt_max
     outputs = p%outputs
     cfl = p%cfl
     force_coeff = p%force_coeff

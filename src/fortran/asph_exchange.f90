@@ -16,12 +16,12 @@ module asph_exchange
   use mpi_f08
   use asph_kinds, only: dp, i8
   use asph_domain, only: domain_t, owner_of, slab_distance
-  use asph_particles, only: gas_t, dm_t, resize_gas, resize_dm, allocate_gas_like, allocate_dm
+  use asph_particles, only: gas_t, dm_t, resize_gas, resize_dm, allocate_gas_like, allocate_dm, allocate_bins
   use asph_sort, only: sort_by_keys
   implicit none
   private
   public :: halo_t, migrate_gas, migrate_dm, build_halo, refresh_halo, gather_gas, gather_dm, &
-            keep_owned_gas, keep_owned_dm, dm_outside_slab
+            keep_owned_gas, keep_owned_dm, dm_outside_slab, refresh_halo_ints
 
   !> Which of this rank's particles go to which rank as halo copies, and where the copies
   !> from the other ranks land (in doubles: counts and displacements times the record size).
@@ -45,6 +45,7 @@ contains
     if (allocated(gas%sigma)) k = k + nd*nd
     if (allocated(gas%visc_hold)) k = k + 2
     if (allocated(gas%psi)) k = k + nd*nd
+    if (allocated(gas%tbin)) k = k + 3
   end function gas_record_size
 
   subroutine pack_gas(gas, nd, i, rec)
@@ -69,6 +70,8 @@ contains
     if (allocated(gas%sigma)) call put(reshape(gas%sigma(:, :, i), [nd*nd]))
     if (allocated(gas%visc_hold)) call put([real(gas%visc_hold(i), dp), gas%approach(i)])
     if (allocated(gas%psi)) call put(reshape(gas%psi(:, :, i), [nd*nd]))
+    if (allocated(gas%tbin)) call put([real(gas%tbin(i), dp), transfer(gas%ti_beg(i), 1.0_dp), &
+                                       transfer(gas%ti_end(i), 1.0_dp)])
   contains
     subroutine put(vals)
       real(dp), intent(in) :: vals(:)
@@ -116,6 +119,12 @@ contains
       p = p + 2
     end if
     if (allocated(gas%psi)) gas%psi(:, :, i) = reshape(take(nd*nd), [nd, nd])
+    if (allocated(gas%tbin)) then
+      gas%tbin(i) = nint(rec(p + 1))
+      gas%ti_beg(i) = transfer(rec(p + 2), 1_i8)
+      gas%ti_end(i) = transfer(rec(p + 3), 1_i8)
+      p = p + 3
+    end if
   contains
     function take(k) result(vals)
       integer, intent(in) :: k
@@ -125,9 +134,11 @@ contains
     end function take
   end subroutine unpack_gas
 
-  integer pure function dm_record_size(nd) result(k)
+  integer pure function dm_record_size(dm, nd) result(k)
+    type(dm_t), intent(in) :: dm
     integer, intent(in) :: nd
     k = 3 + 3*nd
+    if (allocated(dm%tbin)) k = k + 3
   end function dm_record_size
 
   subroutine pack_dm(dm, nd, i, rec)
@@ -140,6 +151,8 @@ contains
     rec(4:3 + nd) = dm%x(:, i)
     rec(4 + nd:3 + 2*nd) = dm%v(:, i)
     rec(4 + 2*nd:3 + 3*nd) = dm%acc(:, i)
+    if (allocated(dm%tbin)) rec(4 + 3*nd:6 + 3*nd) = [real(dm%tbin(i), dp), transfer(dm%ti_beg(i), 1.0_dp), &
+                                                      transfer(dm%ti_end(i), 1.0_dp)]
   end subroutine pack_dm
 
   subroutine unpack_dm(dm, nd, i, rec)
@@ -152,6 +165,11 @@ contains
     dm%x(:, i) = rec(4:3 + nd)
     dm%v(:, i) = rec(4 + nd:3 + 2*nd)
     dm%acc(:, i) = rec(4 + 2*nd:3 + 3*nd)
+    if (allocated(dm%tbin)) then
+      dm%tbin(i) = nint(rec(4 + 3*nd))
+      dm%ti_beg(i) = transfer(rec(5 + 3*nd), 1_i8)
+      dm%ti_end(i) = transfer(rec(6 + 3*nd), 1_i8)
+    end if
   end subroutine unpack_dm
 
   ! ------------------------------------------------------------------ migration
@@ -192,7 +210,7 @@ contains
     real(dp), allocatable :: sbuf(:, :), rbuf(:, :)
     integer, allocatable :: dest(:), order(:)
     integer :: nrec, nrecv, i
-    nrec = dm_record_size(nd)
+    nrec = dm_record_size(dm, nd)
     allocate(dest(dm%n), sbuf(nrec, dm%n))
     do i = 1, dm%n
       dest(i) = owner_of(dom, dm%x(dom%axis, i))
@@ -253,7 +271,7 @@ contains
     real(dp), allocatable :: rec(:, :)
     integer :: i, k
     if (dom%nranks == 1) return
-    allocate(rec(dm_record_size(nd), dm%n))
+    allocate(rec(dm_record_size(dm, nd), dm%n))
     k = 0
     do i = 1, dm%n
       if (owner_of(dom, dm%x(dom%axis, i)) /= dom%rank) cycle
@@ -409,6 +427,23 @@ contains
     end do
   end subroutine refresh_halo
 
+  !> The halo copies' entries of a per-particle integer (1..n own, n+1.. halo) take their
+  !> owners' values: a light refresh of one quantity (the time bins).  Collective.
+  subroutine refresh_halo_ints(dom, n, halo, a)
+    type(domain_t), intent(in) :: dom
+    integer, intent(in) :: n
+    type(halo_t), intent(in) :: halo
+    integer, intent(inout) :: a(:)
+    integer, allocatable :: sbuf(:), rbuf(:)
+    integer :: e
+    if (dom%nranks == 1 .or. .not. allocated(halo%scnt)) return
+    allocate(rbuf(halo%nrecv))
+    sbuf = a(halo%send_idx(1:halo%nsend))
+    call MPI_Alltoallv(sbuf, halo%scnt, halo%sdsp, MPI_INTEGER, rbuf, halo%rcnt, halo%rdsp, MPI_INTEGER, &
+                       dom%comm, e)
+    a(n + 1:n + halo%nrecv) = rbuf
+  end subroutine refresh_halo_ints
+
   ! ------------------------------------------------------------------ gathering
 
   !> Every rank's own gas, on every rank, in the loaded order (all%seq = 1..N).  Collective.
@@ -438,12 +473,13 @@ contains
     type(dm_t), intent(inout) :: all
     real(dp), allocatable :: sbuf(:, :), rbuf(:, :)
     integer :: i
-    allocate(sbuf(dm_record_size(nd), dm%n))
+    allocate(sbuf(dm_record_size(dm, nd), dm%n))
     do i = 1, dm%n
       call pack_dm(dm, nd, i, sbuf(:, i))
     end do
     call gather_records(dom, sbuf, rbuf)
     call allocate_dm(all, nd, size(rbuf, 2))
+    if (allocated(dm%tbin)) call allocate_bins(size(rbuf, 2), all%tbin, all%ti_beg, all%ti_end)
     do i = 1, size(rbuf, 2)
       call unpack_dm(all, nd, int(transfer(rbuf(1, i), 1_i8)), rbuf(:, i))
     end do

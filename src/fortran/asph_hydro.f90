@@ -77,23 +77,30 @@ contains
     write(unit, nml=hydro)
   end subroutine write_hydro_nml
 
-  !> rho_i = sum_j m_j W_ij, self term included (eq. 2.3).
-  subroutine density_sum(box, gas, pairs, aniso)
+  !> rho_i = sum_j m_j W_ij, self term included (eq. 2.3).  With `active` (time bins) only
+  !> the active particles' densities are summed (the pairs with an active particle); the
+  !> others keep theirs (predicted by the integrator).
+  subroutine density_sum(box, gas, pairs, aniso, active)
     type(box_t), intent(in) :: box
     type(gas_t), intent(inout) :: gas
     type(pairs_t), intent(in) :: pairs
     logical, intent(in) :: aniso
+    logical, intent(in), optional :: active(:)
     integer :: k, i, j, d, ndim
     real(dp) :: dx(max_dim), r2, w
-    real(dp), allocatable :: norm_h(:), inv_h2(:)
+    real(dp), allocatable :: norm_h(:), inv_h2(:), rho_kept(:)
 
     ndim = box%ndim
     call kernel_constants(ndim, gas, aniso, norm_h, inv_h2)
+    if (present(active)) rho_kept = gas%rho
     gas%rho = 0.0_dp
     dx = 0.0_dp
     do k = 1, pairs%n
       i = pairs%i(k)
       j = pairs%j(k)
+      if (present(active)) then
+        if (.not. (active(i) .or. active(j))) cycle
+      end if
       call min_image(box, gas%x(:, i), gas%x(:, j), dx)
       if (aniso) then
         w = 0.5_dp*(kernel_w(sym_quadratic(ndim, gas%metric(:, :, i), dx), norm_h(i), 1.0_dp) + &
@@ -109,6 +116,7 @@ contains
       gas%rho(j) = gas%rho(j) + gas%m(i)*w
     end do
     gas%rho = gas%rho + gas%m*norm_h      ! self term W_i(0)
+    if (present(active)) where (.not. active) gas%rho = rho_kept
   end subroutine density_sum
 
   !> Per particle: C_D/h^D and 1/h^2 (SPH), or C_D sqrt(det M) (ASPH; inv_h2 unused).
@@ -162,13 +170,17 @@ contains
   !> psi, and the shock-tracking approach flags.  The forces see the velocity gas%vf (in KDK
   !> the one predicted to the step's end); gas%pres and gas%cs must hold the equation of
   !> state at the force time.
-  subroutine force_sum(box, gas, pairs, opt, vp, psi)
+  !> With `active` (time bins) only the active particles' results are computed (from the
+  !> pairs with an active particle); the inactive ones keep those of their last evaluation.
+  subroutine force_sum(box, gas, pairs, opt, vp, psi, active)
     type(box_t), intent(in) :: box
     type(gas_t), intent(inout) :: gas
     type(pairs_t), intent(in) :: pairs
     type(force_options_t), intent(in) :: opt
     type(viscosity_params_t), intent(in) :: vp
     real(dp), intent(inout), optional :: psi(:, :, :)
+    logical, intent(in), optional :: active(:)
+    type(gas_t) :: kept
     integer :: k, i, j, a, b, ndim, nall
     real(dp) :: dx(max_dim), dv(max_dim), gw(max_dim), eta_i(max_dim), eta_j(max_dim), binv(max_dim, max_dim)
     real(dp) :: mx_i(max_dim), mx_j(max_dim), dvh(max_dim), vdotx_h, xg, vg
@@ -192,6 +204,7 @@ contains
       bmat = 0.0_dp
       cmat = 0.0_dp
     end if
+    if (present(active)) call keep_results(gas, opt, kept, .true.)
     if (opt%dt_cross > 0.0_dp) gas%approach = 0.0_dp
     gas%acc = 0.0_dp
     gas%dudt = 0.0_dp
@@ -203,6 +216,9 @@ contains
     do k = 1, pairs%n
       i = pairs%i(k)
       j = pairs%j(k)
+      if (present(active)) then
+        if (.not. (active(i) .or. active(j))) cycle
+      end if
       call min_image(box, gas%x(:, i), gas%x(:, j), dx)
       r2 = 0.0_dp
       vdotx = 0.0_dp
@@ -308,7 +324,38 @@ contains
         end if
       end do
     end if
+    if (present(active)) call keep_results(gas, opt, kept, .false., active)
   end subroutine force_sum
+
+  !> Time bins: save (`save`) the force results of every particle, or put the saved ones
+  !> back for the inactive particles, whose sums above were incomplete.  (psi is used only
+  !> by the particle's own next density step, when it is active: nothing to keep.)
+  subroutine keep_results(gas, opt, kept, save, active)
+    type(gas_t), intent(inout) :: gas
+    type(force_options_t), intent(in) :: opt
+    type(gas_t), intent(inout) :: kept
+    logical, intent(in) :: save
+    logical, intent(in), optional :: active(:)
+    integer :: i
+    if (save) then
+      kept%acc = gas%acc
+      kept%dudt = gas%dudt
+      kept%divv = gas%divv
+      kept%mu_max = gas%mu_max
+      if (opt%gradient) kept%sigma = gas%sigma
+      if (opt%dt_cross > 0.0_dp) kept%approach = gas%approach
+      return
+    end if
+    do i = 1, size(gas%m)
+      if (active(i)) cycle
+      gas%acc(:, i) = kept%acc(:, i)
+      gas%dudt(i) = kept%dudt(i)
+      gas%divv(i) = kept%divv(i)
+      gas%mu_max(i) = kept%mu_max(i)
+      if (opt%gradient) gas%sigma(:, :, i) = kept%sigma(:, :, i)
+      if (opt%dt_cross > 0.0_dp) gas%approach(i) = kept%approach(i)
+    end do
+  end subroutine keep_results
 
   pure subroutine add_direction(psi, eta, w)
     real(dp), intent(inout) :: psi(:, :)

@@ -26,16 +26,17 @@ module asph_integrator
   use asph_htensor, only: resolve_asph_limits, metric_from_h, derive_shape, evolve_metric, &
                           impose_volume_and_limits, ideal_h_blend, max_strain_rate
   use asph_viscosity, only: inverts_within
-  use asph_particles, only: allocate_gas_extras
+  use asph_particles, only: allocate_gas_extras, allocate_bins
   use asph_domain, only: min_across, max_across, all_across, agree_on_error, set_slabs
   use asph_exchange, only: migrate_gas, migrate_dm, build_halo, refresh_halo, keep_owned_gas, keep_owned_dm, &
-                           dm_outside_slab
+                           dm_outside_slab, refresh_halo_ints
   use mpi_f08, only: MPI_Allreduce, MPI_DOUBLE_PRECISION, MPI_MIN, MPI_MAX
   use asph_checks, only: check_gas, check_dm
   use asph_timers, only: timer_start, timer_stop, PH_NEIGHBOURS, PH_DENSITY, PH_FORCES, &
                          PH_INTEGRATE, PH_CHECKS, PH_TIMESTEP, PH_SMOOTHING, PH_GRAVITY
   use asph_cosmology, only: eds_tau, eds_a, eds_kick, eds_hubble_tau
   use asph_gravity, only: gravity_start, gravity_accelerations
+  use asph_timebins, only: timeline_open, bin_ticks, w_at, bin_for_step, sync_bin, max_neighbour_bin
   implicit none
   private
   public :: start_run, evolve, compute_timestep
@@ -164,6 +165,10 @@ contains
       call start_run(s, ierr)
       if (ierr /= 0) return
     end if
+    if (s%cfg%time%timestep == 'bins') then
+      call evolve_bins(s, t_target, max_new_steps, reached, ierr)
+      return
+    end if
     do k = 1, max_new_steps
       if (s%t >= t_target) exit
       if (s%step >= s%cfg%time%max_steps) then
@@ -194,6 +199,321 @@ contains
     end do
     reached = s%t >= t_target
   end subroutine evolve
+
+  ! ================================================================ time bins
+  !> timestep = 'bins': advance toward t_target by at most max_new_steps steps of the
+  !> smallest active bin (asph_timebins).  Blocks end on t_target (or every dt_max), where
+  !> every particle is synchronised; a block in progress is resumed by the next call.
+  subroutine evolve_bins(s, t_target, max_new_steps, reached, ierr)
+    type(state_t), intent(inout) :: s
+    real(dp), intent(in) :: t_target
+    integer, intent(in) :: max_new_steps
+    logical, intent(out) :: reached
+    integer, intent(out) :: ierr
+    integer :: k
+    character(len=msg_len) :: text
+    ierr = 0
+    do k = 1, max_new_steps
+      if (s%t >= t_target .and. .not. s%tl%open) exit
+      if (s%step >= s%cfg%time%max_steps) then
+        write(text, '(a,i0,a,es12.5,a)') 'the run reached max_steps = ', s%cfg%time%max_steps, &
+          ' at t = ', s%t, ' (raise &time max_steps, or look for a collapsing timestep)'
+        call raise_error(ERR_STATE, trim(text), ierr)
+        return
+      end if
+      if (.not. s%tl%open) then
+        call open_block(s, t_target, ierr)
+        if (ierr /= 0) return
+      end if
+      call bins_step(s, ierr)
+      if (ierr /= 0) return
+      if (.not. s%tl%open .and. s%tl%w0 + s%tl%dw >= w_of_t(s, t_target)) then
+        s%t = t_target                      ! exactly, whatever the round-off of the clock
+        if (expanding(s)) s%tau = eds_tau(t_target)
+      end if
+    end do
+    reached = s%t >= t_target .and. .not. s%tl%open
+  end subroutine evolve_bins
+
+  !> The integration variable at scene time t: t, or tau(a) with expansion.
+  real(dp) function w_of_t(s, t)
+    type(state_t), intent(in) :: s
+    real(dp), intent(in) :: t
+    w_of_t = t
+    if (expanding(s)) w_of_t = eds_tau(t)
+  end function w_of_t
+
+  !> The integration variable now.
+  real(dp) function w_now(s)
+    type(state_t), intent(in) :: s
+    w_now = s%t
+    if (expanding(s)) w_now = s%tau
+  end function w_now
+
+  !> Kick factors over [w1, w2]: hydro (dw; F_kick,h = F_drift for gamma = 5/3 in tau) and
+  !> gravity (dw, or int a dtau = F_kick,g with expansion), PHYSICS.md §1.4.
+  subroutine kick_factors(s, w1, w2, kh, kg)
+    type(state_t), intent(in) :: s
+    real(dp), intent(in) :: w1, w2
+    real(dp), intent(out) :: kh, kg
+    kh = w2 - w1
+    kg = kh
+    if (expanding(s)) kg = eds_kick(eds_a(w1), eds_a(w2))
+  end subroutine kick_factors
+
+  !> A new block from now to t_target (or dt_max ahead): every particle is synchronised and
+  !> has the forces of the present state; each takes its bin and its first half kick.
+  subroutine open_block(s, t_target, ierr)
+    type(state_t), intent(inout) :: s
+    real(dp), intent(in) :: t_target
+    integer, intent(out) :: ierr
+    real(dp) :: w, dw
+    w = w_now(s)
+    dw = w_of_t(s, t_target) - w
+    if (s%cfg%time%dt_max > 0.0_dp) dw = min(dw, s%cfg%time%dt_max)
+    call timeline_open(s%tl, w, dw, s%cfg%time%max_bins)
+    if (has_gas(s)) then
+      if (.not. allocated(s%gas%tbin)) call allocate_bins(size(s%gas%m), s%gas%tbin, s%gas%ti_beg, s%gas%ti_end)
+      s%gas%ti_end = 0              ! all active at tick 0
+      s%gas%ti_beg = 0
+    end if
+    if (allocated(s%dm%m)) then
+      if (.not. allocated(s%dm%tbin)) call allocate_bins(size(s%dm%m), s%dm%tbin, s%dm%ti_beg, s%dm%ti_end)
+      s%dm%ti_end = 0
+      s%dm%ti_beg = 0
+    end if
+    call new_steps(s, ierr)
+  end subroutine open_block
+
+  !> One step of the smallest active bin (KDK per bin, PHYSICS.md §1.4 on each particle's
+  !> own interval): everyone drifts to the next tick where a step ends; the velocities and
+  !> energies the forces see are predicted to it (v + K(t_mid, t) a, u + (t - t_mid) du/dt,
+  !> from each particle's last kick); the gravity of the present positions and the hydro
+  !> forces of the active particles; their closing half kick; then their new steps.
+  subroutine bins_step(s, ierr)
+    type(state_t), intent(inout) :: s
+    integer, intent(out) :: ierr
+    integer(i8) :: ti_next, local
+    real(dp) :: w_old, w_new, fd, kh, kg, w_mid
+    real(dp), allocatable :: gacc_kept(:, :), dmacc_kept(:, :)
+    logical :: gravity
+    integer :: i, n
+    ierr = 0
+    gravity = s%cfg%phys%gravity /= 'none'
+    call timer_start(s%timers, PH_INTEGRATE)
+    local = s%tl%nticks
+    if (has_gas(s)) then
+      if (s%gas%n > 0) local = min(local, minval(s%gas%ti_end(1:s%gas%n)))
+    end if
+    if (s%dm%n > 0) local = min(local, minval(s%dm%ti_end(1:s%dm%n)))
+    ti_next = nint(min_across(s%dom, real(local, dp)), i8)     ! exact: ticks < 2^53
+    w_old = w_now(s)
+    w_new = w_at(s%tl, real(ti_next, dp))
+    fd = w_new - w_old
+    s%tl%ti = ti_next
+    if (has_gas(s)) then
+      n = s%gas%n
+      s%gas%x(:, 1:n) = s%gas%x(:, 1:n) + fd*s%gas%v(:, 1:n)
+      call wrap_or_reflect(s%cfg%box, s%gas%x(:, 1:n), s%gas%v(:, 1:n))
+      do i = 1, n                     ! the state the forces see, from each particle's last kick
+        w_mid = w_at(s%tl, 0.5_dp*real(s%gas%ti_beg(i) + s%gas%ti_end(i), dp))
+        call kick_factors(s, w_mid, w_new, kh, kg)
+        s%gas%vf(:, i) = s%gas%v(:, i) + kh*s%gas%acc(:, i)
+        if (gravity) s%gas%vf(:, i) = s%gas%vf(:, i) + kg*s%gas%gacc(:, i)
+        s%gas%uf(i) = s%gas%u(i) + kh*s%gas%dudt(i)
+      end do
+    end if
+    if (allocated(s%dm%m)) then
+      s%dm%x = s%dm%x + fd*s%dm%v
+      call wrap_or_reflect(s%cfg%box, s%dm%x, s%dm%v)
+      if (dm_outside_slab(s%dom, s%dm)) call migrate_dm(s%dom, s%cfg%ndim, s%cfg%box%size, s%order_cells, s%dm)
+    end if
+    if (expanding(s)) then
+      s%tau = w_new
+      s%t = eds_a(w_new)
+      s%hubble_tau = eds_hubble_tau(s%t)
+    else
+      s%t = w_new
+    end if
+    call timer_stop(s%timers, PH_INTEGRATE)
+
+    ! the long-range force of the present positions, kept by the active particles only
+    if (gravity) then
+      if (has_gas(s)) gacc_kept = s%gas%gacc(:, 1:s%gas%n)
+      if (allocated(s%dm%m)) dmacc_kept = s%dm%acc
+      call gravity_pass(s, ierr)
+      if (ierr /= 0) return
+      if (has_gas(s)) then
+        do i = 1, s%gas%n
+          if (s%gas%ti_end(i) /= ti_next) s%gas%gacc(:, i) = gacc_kept(:, i)
+        end do
+      end if
+      if (allocated(s%dm%m)) then
+        do i = 1, s%dm%n
+          if (s%dm%ti_end(i) /= ti_next) s%dm%acc(:, i) = dmacc_kept(:, i)
+        end do
+      end if
+    end if
+    if (has_gas(s)) then
+      call hydro_forces(s, fd, ierr, bins=.true.)
+      if (ierr /= 0) return
+    end if
+
+    call timer_start(s%timers, PH_INTEGRATE)
+    if (has_gas(s)) then              ! the closing half kick of the active particles
+      do i = 1, s%gas%n
+        if (s%gas%ti_end(i) /= ti_next) cycle
+        w_mid = w_at(s%tl, 0.5_dp*real(s%gas%ti_beg(i) + s%gas%ti_end(i), dp))
+        call kick_factors(s, w_mid, w_new, kh, kg)
+        s%gas%v(:, i) = s%gas%v(:, i) + kh*s%gas%acc(:, i)
+        if (gravity) s%gas%v(:, i) = s%gas%v(:, i) + kg*s%gas%gacc(:, i)
+        s%gas%u(i) = s%gas%u(i) + kh*s%gas%dudt(i)
+        s%tl%gas_updates = s%tl%gas_updates + 1
+      end do
+    end if
+    if (allocated(s%dm%m)) then
+      do i = 1, s%dm%n
+        if (s%dm%ti_end(i) /= ti_next) cycle
+        w_mid = w_at(s%tl, 0.5_dp*real(s%dm%ti_beg(i) + s%dm%ti_end(i), dp))
+        call kick_factors(s, w_mid, w_new, kh, kg)
+        s%dm%v(:, i) = s%dm%v(:, i) + kg*s%dm%acc(:, i)
+        s%tl%dm_updates = s%tl%dm_updates + 1
+      end do
+    end if
+    s%dt = fd
+    s%step = s%step + 1
+    s%tl%syncs = s%tl%syncs + 1
+    call timer_stop(s%timers, PH_INTEGRATE)
+
+    call timer_start(s%timers, PH_CHECKS)
+    call check_gas(s, .false., ierr)
+    if (ierr == 0) call check_dm(s, .false., ierr)
+    call agree_on_error(s%dom, ierr)
+    call timer_stop(s%timers, PH_CHECKS)
+    if (ierr /= 0) return
+    if (ti_next >= s%tl%nticks) then  ! the block's end: all synchronised
+      s%tl%open = .false.
+      return
+    end if
+    call new_steps(s, ierr)
+  end subroutine bins_step
+
+  !> The particles whose step ended at the present tick take a new one: the bin of their
+  !> own criteria (gas_timestep, dm_timestep), no coarser than the tick allows (a larger
+  !> step only where its grid meets the present tick), and for gas the limiter: no bin more
+  !> than 2 coarser than a kernel neighbour's (dt ratio <= 4).  An inactive gas particle
+  !> whose active neighbour now has a bin more than 2 finer is woken (Saitoh & Makino 2009):
+  !> its step ends at that neighbour's next step, and its opening half kick is corrected to
+  !> the shortened step (Durier & Dalla Vecchia 2012), so that it has received exactly
+  !> K(t_begin, t_mid') when its new midpoint t_mid' is reached.  Then the opening half
+  !> kick of the new steps.  Collective.
+  subroutine new_steps(s, ierr)
+    type(state_t), intent(inout) :: s
+    integer, intent(out) :: ierr
+    integer :: i, n, kb
+    integer(i8) :: ti, t_wake
+    integer, allocatable :: kmax(:)
+    logical, allocatable :: active(:), all_gas(:)
+    real(dp), allocatable :: reach(:)
+    real(dp) :: w, w_mid, w_beg, kh, kg, kh_old, kg_old, w_mid_old
+    logical :: gravity
+    ierr = 0
+    call timer_start(s%timers, PH_TIMESTEP)
+    gravity = s%cfg%phys%gravity /= 'none'
+    ti = s%tl%ti
+    w = w_at(s%tl, real(ti, dp))
+    if (has_gas(s)) then
+      n = s%gas%n
+      active = s%gas%ti_end == ti      ! own and halo copies (refreshed by the force pass)
+      do i = 1, n
+        if (.not. active(i)) cycle
+        kb = bin_for_step(s%tl, gas_timestep(s, i))
+        if (kb > s%tl%max_bins) then
+          call report_too_deep(s, 'gas', s%gas%id(i), gas_timestep(s, i), ierr)
+          exit
+        end if
+        s%gas%tbin(i) = max(kb, sync_bin(s%tl, ti))
+      end do
+      call agree_on_error(s%dom, ierr)
+      if (ierr /= 0) then
+        call timer_stop(s%timers, PH_TIMESTEP)
+        return
+      end if
+      ! the limiter: the neighbours' present bins (the active ones' new ones)
+      if (aniso(s)) then
+        reach = eta_max*s%gas%h_hi
+      else
+        reach = eta_max*s%gas%h
+      end if
+      allocate(kmax(size(s%gas%m)), all_gas(size(s%gas%m)))
+      all_gas = .true.
+      call refresh_halo_ints(s%dom, n, s%halo, s%gas%tbin)
+      call max_neighbour_bin(s%cfg%box, s%gas%x, reach, s%pairs, s%gas%tbin, active, all_gas, kmax)
+      do i = 1, n
+        if (active(i)) s%gas%tbin(i) = min(s%tl%max_bins, max(s%gas%tbin(i), kmax(i) - 2))
+      end do
+      ! wake-up: an inactive particle with an active neighbour more than 2 bins finer
+      call refresh_halo_ints(s%dom, n, s%halo, s%gas%tbin)
+      call max_neighbour_bin(s%cfg%box, s%gas%x, reach, s%pairs, s%gas%tbin, active, active, kmax)
+      do i = 1, n
+        if (active(i) .or. kmax(i) - 2 <= s%gas%tbin(i)) cycle
+        t_wake = ti + bin_ticks(s%tl, kmax(i))
+        if (t_wake >= s%gas%ti_end(i)) cycle
+        w_beg = w_at(s%tl, real(s%gas%ti_beg(i), dp))
+        w_mid_old = w_at(s%tl, 0.5_dp*real(s%gas%ti_beg(i) + s%gas%ti_end(i), dp))
+        w_mid = w_at(s%tl, 0.5_dp*real(s%gas%ti_beg(i) + t_wake, dp))
+        call kick_factors(s, w_beg, w_mid_old, kh_old, kg_old)
+        call kick_factors(s, w_beg, w_mid, kh, kg)
+        s%gas%v(:, i) = s%gas%v(:, i) + (kh - kh_old)*s%gas%acc(:, i)
+        if (gravity) s%gas%v(:, i) = s%gas%v(:, i) + (kg - kg_old)*s%gas%gacc(:, i)
+        s%gas%u(i) = s%gas%u(i) + (kh - kh_old)*s%gas%dudt(i)
+        s%gas%ti_end(i) = t_wake
+        s%gas%tbin(i) = kmax(i) - 2
+        s%tl%wakes = s%tl%wakes + 1
+      end do
+      do i = 1, n                     ! the opening half kick of the new steps
+        if (.not. active(i)) cycle
+        s%gas%ti_beg(i) = ti
+        s%gas%ti_end(i) = ti + bin_ticks(s%tl, s%gas%tbin(i))
+        w_mid = w_at(s%tl, 0.5_dp*real(ti + s%gas%ti_end(i), dp))
+        call kick_factors(s, w, w_mid, kh, kg)
+        s%gas%v(:, i) = s%gas%v(:, i) + kh*s%gas%acc(:, i)
+        if (gravity) s%gas%v(:, i) = s%gas%v(:, i) + kg*s%gas%gacc(:, i)
+        s%gas%u(i) = s%gas%u(i) + kh*s%gas%dudt(i)
+      end do
+    end if
+    if (allocated(s%dm%m)) then
+      do i = 1, s%dm%n
+        if (s%dm%ti_end(i) /= ti) cycle
+        kb = bin_for_step(s%tl, dm_timestep(s, i))
+        if (kb > s%tl%max_bins) then
+          call report_too_deep(s, 'dark-matter', s%dm%id(i), dm_timestep(s, i), ierr)
+          exit
+        end if
+        s%dm%tbin(i) = max(kb, sync_bin(s%tl, ti))
+        s%dm%ti_beg(i) = ti
+        s%dm%ti_end(i) = ti + bin_ticks(s%tl, s%dm%tbin(i))
+        w_mid = w_at(s%tl, 0.5_dp*real(ti + s%dm%ti_end(i), dp))
+        call kick_factors(s, w, w_mid, kh, kg)
+        s%dm%v(:, i) = s%dm%v(:, i) + kg*s%dm%acc(:, i)
+      end do
+      call agree_on_error(s%dom, ierr)
+    end if
+    call timer_stop(s%timers, PH_TIMESTEP)
+  end subroutine new_steps
+
+  subroutine report_too_deep(s, kind, id, dt, ierr)
+    type(state_t), intent(in) :: s
+    character(len=*), intent(in) :: kind
+    integer(i8), intent(in) :: id
+    real(dp), intent(in) :: dt
+    integer, intent(out) :: ierr
+    character(len=msg_len) :: text
+    write(text, '(a,i0,a,i0,a,es12.5,a,i0,a)') 'step ', s%step, ': '//kind//' particle id ', id, &
+      ' needs dt = ', dt, ', finer than the deepest bin (&time max_bins = ', s%tl%max_bins, &
+      '): raise max_bins, or look for a collapsing timestep'
+    call raise_error(ERR_STATE, trim(text), ierr)
+  end subroutine report_too_deep
 
   !> One step of dt in the integration variable (t, or tau with expansion), PHYSICS.md §1.4:
   !>   kick   p += F_kick,h(a_n, a_h) A + F_kick,g(a_n, a_h) g~,  u += F_drift(a_n, a_h) du/dtau
@@ -392,7 +712,8 @@ contains
       return
     end if
     eta_cut = eta_max*(1.0_dp + s%cfg%neighbours%skin)
-    call migrate_gas(s%dom, s%cfg%ndim, s%cfg%box%size, s%order_cells, s%gas)
+    if (s%dom%nranks > 1 .or. s%cfg%time%timestep /= 'bins') &
+      call migrate_gas(s%dom, s%cfg%ndim, s%cfg%box%size, s%order_cells, s%gas)
     if (aniso(s)) then
       radius = eta_cut*s%gas%h_hi(1:s%gas%n)
     else
@@ -412,13 +733,21 @@ contains
   !> Density with h (or the ASPH tensor) carried over dt by the flow, then h (or the
   !> tensor's volume) from that density, the shock-tracking switch, and the forces, all
   !> with the velocity and energy in gas%vf, gas%uf.  dt = 0: the forces only.
-  subroutine hydro_forces(s, dt, ierr)
+  !> Time bins (`bins`): every particle's h (or tensor) is carried over dt, the drift since
+  !> the last tick, and an inactive particle's density is predicted with its last div v
+  !> (rho <- rho exp(-dt div v)); the density sum, h from it, the switch and the forces are
+  !> those of the active particles only.
+  subroutine hydro_forces(s, dt, ierr, bins)
     type(state_t), intent(inout) :: s
     real(dp), intent(in) :: dt
     integer, intent(out) :: ierr
+    logical, intent(in), optional :: bins
     integer :: i, n
+    logical :: by_bins
     ierr = 0
     n = s%gas%n
+    by_bins = .false.
+    if (present(bins)) by_bins = bins
     if (dt > 0.0_dp) then
       call timer_start(s%timers, PH_SMOOTHING)
       if (aniso(s)) then          ! M <- E^T M E with the last velocity gradient (eq. 3.3)
@@ -430,13 +759,23 @@ contains
       else
         call predict_h(s%cfg%smoothing, s%cfg%ndim, dt, s%gas%divv(1:n), s%gas%h(1:n))
       end if
+      if (by_bins) then
+        where (s%gas%ti_end(1:n) /= s%tl%ti) s%gas%rho(1:n) = s%gas%rho(1:n)*exp(-dt*s%gas%divv(1:n))
+      end if
       call timer_stop(s%timers, PH_SMOOTHING)
-      call density_pass(s, ierr)
+      call density_pass(s, ierr, by_bins)
       if (ierr /= 0) return
-      if (switched(s)) call update_switch(s)
+      if (switched(s)) call update_switch(s, by_bins)
     end if
-    call force_pass(s, dt, ierr)
+    call force_pass(s, dt, ierr, by_bins)
   end subroutine hydro_forces
+
+  !> Time bins: the gas particles (own and halo copies) whose step ends at the present tick.
+  function active_gas(s) result(active)
+    type(state_t), intent(in) :: s
+    logical, allocatable :: active(:)
+    active = s%gas%ti_end == s%tl%ti
+  end function active_gas
 
   !> Before every pair sum: the halo takes its owners' present values, then the pair list is
   !> checked (and if need be rebuilt) for them.  Collective.
@@ -451,12 +790,23 @@ contains
 
   !> The halo takes its owners' values, the pair list is checked, and the density of the
   !> own particles is summed; then their h (or tensor volume) follows from it.
-  subroutine density_pass(s, ierr)
+  subroutine density_pass(s, ierr, bins)
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
+    logical, intent(in), optional :: bins
+    logical, allocatable :: active(:)
     call refresh_and_check_pairs(s, ierr)
     if (ierr /= 0) return
     call timer_start(s%timers, PH_DENSITY)
+    if (present(bins)) then
+      if (bins) then              ! after the refresh: the halo copies' steps are current
+        active = active_gas(s)
+        call density_sum(s%cfg%box, s%gas, s%pairs, aniso(s), active)
+        call smoothing_from_density(s, active)
+        call timer_stop(s%timers, PH_DENSITY)
+        return
+      end if
+    end if
     call density_sum(s%cfg%box, s%gas, s%pairs, aniso(s))
     call smoothing_from_density(s)
     call timer_stop(s%timers, PH_DENSITY)
@@ -464,12 +814,16 @@ contains
 
   !> The halo takes its owners' values (densities, tensors, switches), the pair list is
   !> checked, and the forces of the own particles are summed.
-  subroutine force_pass(s, dt, ierr)
+  subroutine force_pass(s, dt, ierr, bins)
     type(state_t), intent(inout) :: s
     real(dp), intent(in) :: dt
     integer, intent(out) :: ierr
+    logical, intent(in), optional :: bins
     type(force_options_t) :: opt
     integer :: n
+    logical :: by_bins
+    by_bins = .false.
+    if (present(bins)) by_bins = bins
     call refresh_and_check_pairs(s, ierr)
     if (ierr /= 0) return
     call timer_start(s%timers, PH_FORCES)
@@ -491,7 +845,13 @@ contains
     if (opt%switched) opt%dt_cross = max(dt, s%dt)
     if (expanding(s)) opt%hubble = s%hubble_tau
     if (opt%moments) s%gas%psi = 0.0_dp
-    if (opt%moments) then
+    if (by_bins) then
+      if (opt%moments) then
+        call force_sum(s%cfg%box, s%gas, s%pairs, opt, s%cfg%visc, s%gas%psi, active=active_gas(s))
+      else
+        call force_sum(s%cfg%box, s%gas, s%pairs, opt, s%cfg%visc, active=active_gas(s))
+      end if
+    else if (opt%moments) then
       call force_sum(s%cfg%box, s%gas, s%pairs, opt, s%cfg%visc, s%gas%psi)
     else
       call force_sum(s%cfg%box, s%gas, s%pairs, opt, s%cfg%visc)
@@ -501,15 +861,26 @@ contains
 
   !> After a density sum: SPH h from the density rule; ASPH the tensor's volume from the
   !> density (and the optional ideal-H nudge), the limits, and the derived shapes.
-  subroutine smoothing_from_density(s)
+  subroutine smoothing_from_density(s, active)
     type(state_t), intent(inout) :: s
+    logical, intent(in), optional :: active(:)
     integer :: i, n
+    real(dp), allocatable :: h_new(:)
     if (.not. aniso(s)) then
       n = s%gas%n
+      if (present(active)) then   ! the active particles only; the others keep the carried h
+        h_new = s%gas%h(1:n)
+        call h_from_density(s%cfg%smoothing, s%cfg%ndim, s%gas%m(1:n), s%gas%rho(1:n), s%rho_bar_gas, h_new)
+        where (active(1:n)) s%gas%h(1:n) = h_new
+        return
+      end if
       call h_from_density(s%cfg%smoothing, s%cfg%ndim, s%gas%m(1:n), s%gas%rho(1:n), s%rho_bar_gas, s%gas%h(1:n))
       return
     end if
     do i = 1, s%gas%n
+      if (present(active)) then
+        if (.not. active(i)) cycle
+      end if
       if (allocated(s%gas%psi)) call ideal_h_blend(s%cfg%asph, s%cfg%ndim, s%gas%psi(:, :, i), s%gas%metric(:, :, i))
       call impose_volume_and_limits(s%cfg%asph, s%cfg%ndim, s%cfg%smoothing%h_factor, s%gas%m(i), s%gas%rho(i), &
                                     s%gas%metric(:, :, i), s%gas%gmap(:, :, i), s%gas%h_lo(i), s%gas%h_hi(i), &
@@ -529,12 +900,20 @@ contains
 
   !> Paper I's switch (PHYSICS.md §4.1): on while the kernel would invert within the
   !> horizon, or a pair would cross within a step; held for switch_hold steps.
-  subroutine update_switch(s)
+  !> Time bins (`bins`): the active particles only; the hold counts their own steps.
+  subroutine update_switch(s, bins)
     type(state_t), intent(inout) :: s
+    logical, intent(in), optional :: bins
     integer :: i
     real(dp) :: horizon
+    logical :: by_bins
+    by_bins = .false.
+    if (present(bins)) by_bins = bins
     horizon = s%cfg%visc%switch_horizon*switch_reference_time(s)
     do i = 1, s%gas%n
+      if (by_bins) then
+        if (s%gas%ti_end(i) /= s%tl%ti) cycle
+      end if
       if (inverts_within(s%cfg%ndim, s%gas%sigma(:, :, i), horizon) .or. s%gas%approach(i) > 0.0_dp) then
         s%gas%visc_hold(i) = s%cfg%visc%switch_hold
         s%gas%visc_on(i) = 1.0_dp
@@ -588,17 +967,33 @@ contains
     call raise_error(ERR_STATE, trim(text), ierr)
   end subroutine report_bad_energy
 
-  !> The global step: min over gas of the Courant step (with the viscous signal speed)
-  !> and the force step, over dark matter of the force step with the PM cell size, and
-  !> the expansion step Delta ln a <= dlna_max (PHYSICS.md §1.5).  With expansion the
-  !> step is in tau and the forces are |dp/dtau| = |A + a g~|.
+  !> The global step: the smallest step any particle's criteria allow (PHYSICS.md §1.5),
+  !> the same on every rank.  Collective.
   real(dp) function compute_timestep(s) result(dt)
     type(state_t), intent(inout) :: s
     integer :: i
-    real(dp) :: signal, amag, alpha, beta, dt_i, h, rate, a
-    logical :: gravity
     call timer_start(s%timers, PH_TIMESTEP)
-    gravity = s%cfg%phys%gravity /= 'none'
+    dt = huge(1.0_dp)
+    do i = 1, s%gas%n
+      dt = min(dt, gas_timestep(s, i))
+    end do
+    do i = 1, s%dm%n
+      dt = min(dt, dm_timestep(s, i))
+    end do
+    dt = min_across(s%dom, dt)
+    call timer_stop(s%timers, PH_TIMESTEP)
+  end function compute_timestep
+
+  !> The timestep criteria of gas particle i, all in one place (PHYSICS.md §1.5): the
+  !> Courant step with the viscous signal speed, the force step, for ASPH the tensor-change
+  !> step (no axis changes by more than ~C_H per step), and the expansion step
+  !> Delta ln a <= dlna_max.  With expansion the step is in tau and the forces are
+  !> |dp/dtau| = |A + a g~|.  The global step is the minimum of these over all particles,
+  !> the time bins (timestep = 'bins') take each particle's own.
+  real(dp) function gas_timestep(s, i) result(dt_i)
+    type(state_t), intent(in) :: s
+    integer, intent(in) :: i
+    real(dp) :: signal, amag, alpha, beta, h, rate, a
     a = 1.0_dp
     if (expanding(s)) a = s%t
     alpha = 0.0_dp
@@ -607,32 +1002,36 @@ contains
       alpha = s%cfg%visc%alpha
       beta = s%cfg%visc%beta
     end if
-    dt = huge(1.0_dp)
-    do i = 1, s%gas%n
-      h = s%gas%h(i)
-      if (aniso(s)) h = s%gas%h_lo(i)      ! the shortest axis sets the step
-      signal = s%gas%cs(i) + 1.2_dp*(alpha*s%gas%cs(i) + beta*s%gas%mu_max(i))
-      dt_i = s%cfg%time%cfl*h/signal
-      if (gravity) then
-        amag = sqrt(sum((s%gas%acc(:, i) + a*s%gas%gacc(:, i))**2))
-      else
-        amag = sqrt(sum(s%gas%acc(:, i)**2))
-      end if
-      if (amag > 0.0_dp) dt_i = min(dt_i, s%cfg%time%force_coeff*sqrt(h/amag))
-      if (aniso(s)) then                  ! no axis changes by more than ~C_H per step
-        rate = max_strain_rate(s%cfg%ndim, s%gas%sigma(:, :, i))
-        if (rate > 0.0_dp) dt_i = min(dt_i, s%cfg%asph%tensor_coeff/rate)
-      end if
-      dt = min(dt, dt_i)
-    end do
-    if (gravity) then
-      do i = 1, s%dm%n
-        amag = a*sqrt(sum(s%dm%acc(:, i)**2))
-        if (amag > 0.0_dp) dt = min(dt, s%cfg%time%force_coeff*sqrt(s%grav%cell/amag))
-      end do
+    h = s%gas%h(i)
+    if (aniso(s)) h = s%gas%h_lo(i)      ! the shortest axis sets the step
+    signal = s%gas%cs(i) + 1.2_dp*(alpha*s%gas%cs(i) + beta*s%gas%mu_max(i))
+    dt_i = s%cfg%time%cfl*h/signal
+    if (s%cfg%phys%gravity /= 'none') then
+      amag = sqrt(sum((s%gas%acc(:, i) + a*s%gas%gacc(:, i))**2))
+    else
+      amag = sqrt(sum(s%gas%acc(:, i)**2))
     end if
-    if (expanding(s)) dt = min(dt, s%cfg%cosmo%dlna_max/s%hubble_tau)
-    dt = min_across(s%dom, dt)
-    call timer_stop(s%timers, PH_TIMESTEP)
-  end function compute_timestep
+    if (amag > 0.0_dp) dt_i = min(dt_i, s%cfg%time%force_coeff*sqrt(h/amag))
+    if (aniso(s)) then
+      rate = max_strain_rate(s%cfg%ndim, s%gas%sigma(:, :, i))
+      if (rate > 0.0_dp) dt_i = min(dt_i, s%cfg%asph%tensor_coeff/rate)
+    end if
+    if (expanding(s)) dt_i = min(dt_i, s%cfg%cosmo%dlna_max/s%hubble_tau)
+  end function gas_timestep
+
+  !> The criteria of dark-matter particle i: the force step with the PM cell size (or the
+  !> mean sheet spacing) and the expansion step (PHYSICS.md §1.5).
+  real(dp) function dm_timestep(s, i) result(dt_i)
+    type(state_t), intent(in) :: s
+    integer, intent(in) :: i
+    real(dp) :: amag, a
+    dt_i = huge(1.0_dp)
+    a = 1.0_dp
+    if (expanding(s)) a = s%t
+    if (s%cfg%phys%gravity /= 'none') then
+      amag = a*sqrt(sum(s%dm%acc(:, i)**2))
+      if (amag > 0.0_dp) dt_i = s%cfg%time%force_coeff*sqrt(s%grav%cell/amag)
+    end if
+    if (expanding(s)) dt_i = min(dt_i, s%cfg%cosmo%dlna_max/s%hubble_tau)
+  end function dm_timestep
 end module asph_integrator

@@ -8,7 +8,7 @@ module asph_particles
   implicit none
   private
   public :: gas_t, dm_t, allocate_gas, allocate_gas_extras, release_gas, allocate_dm, release_dm, &
-            resize_gas, resize_dm, allocate_gas_like
+            resize_gas, resize_dm, allocate_gas_like, allocate_bins
 
   type :: gas_t
     integer :: n = 0                     !< particles owned by this rank (1..n)
@@ -40,6 +40,10 @@ module asph_particles
     real(dp), allocatable :: approach(:)     !< shock tracking: 1 if a pair would cross within a step
     real(dp), allocatable :: psi(:, :, :)    !< ASPH ideal-H: second moments of neighbour directions
     real(dp), allocatable :: gacc(:, :)      !< gravity: g~ of the last PM evaluation
+    ! timestep = 'bins' only (asph_timebins): the particle's bin and its step [ti_beg, ti_end]
+    ! on the integer timeline of the current block
+    integer, allocatable :: tbin(:)
+    integer(i8), allocatable :: ti_beg(:), ti_end(:)
   end type gas_t
 
   type :: dm_t
@@ -47,6 +51,8 @@ module asph_particles
     integer(i8), allocatable :: seq(:)
     integer(i8), allocatable :: id(:)
     real(dp), allocatable :: x(:, :), v(:, :), m(:), acc(:, :)
+    integer, allocatable :: tbin(:)                    !< timestep = 'bins' only, as for gas
+    integer(i8), allocatable :: ti_beg(:), ti_end(:)
   end type dm_t
 
 contains
@@ -115,6 +121,7 @@ contains
     if (allocated(gas%sigma)) deallocate(gas%sigma)
     if (allocated(gas%visc_hold)) deallocate(gas%visc_hold, gas%approach)
     if (allocated(gas%psi)) deallocate(gas%psi)
+    if (allocated(gas%tbin)) deallocate(gas%tbin, gas%ti_beg, gas%ti_end)
     gas%n = 0
     gas%n_ghost = 0
   end subroutine release_gas
@@ -127,6 +134,7 @@ contains
     call allocate_gas(dst, ndim, n)
     call allocate_gas_extras(dst, ndim, allocated(src%metric), allocated(src%sigma), &
                              allocated(src%visc_hold), allocated(src%psi), allocated(src%gacc))
+    if (allocated(src%tbin)) call allocate_bins(n, dst%tbin, dst%ti_beg, dst%ti_end)
     if (allocated(dst%metric)) then
       dst%metric = 0.0_dp
       dst%gmap = 0.0_dp
@@ -171,6 +179,11 @@ contains
     end if
     if (allocated(gas%psi)) call grow3(gas%psi, n)
     if (allocated(gas%gacc)) call grow2(gas%gacc, n)
+    if (allocated(gas%tbin)) then
+      call grow_int(gas%tbin, n)
+      call grow_i8(gas%ti_beg, n)
+      call grow_i8(gas%ti_end, n)
+    end if
     gas%n = n_own
     gas%n_ghost = n_ghost
   end subroutine resize_gas
@@ -184,6 +197,11 @@ contains
     call grow2(dm%v, n)
     call grow1(dm%m, n)
     call grow2(dm%acc, n)
+    if (allocated(dm%tbin)) then
+      call grow_int(dm%tbin, n)
+      call grow_i8(dm%ti_beg, n)
+      call grow_i8(dm%ti_end, n)
+    end if
     dm%n = n
   end subroutine resize_dm
 
@@ -253,6 +271,18 @@ contains
     call move_alloc(t, a)
   end subroutine grow_int
 
+  !> The bin arrays of n particles (timestep = 'bins'): bin 0, no step yet.
+  subroutine allocate_bins(n, tbin, ti_beg, ti_end)
+    integer, intent(in) :: n
+    integer, allocatable, intent(inout) :: tbin(:)
+    integer(i8), allocatable, intent(inout) :: ti_beg(:), ti_end(:)
+    if (allocated(tbin)) deallocate(tbin, ti_beg, ti_end)
+    allocate(tbin(n), ti_beg(n), ti_end(n))
+    tbin = 0
+    ti_beg = 0
+    ti_end = 0
+  end subroutine allocate_bins
+
   subroutine allocate_dm(dm, ndim, n)
     type(dm_t), intent(inout) :: dm
     integer, intent(in) :: ndim, n
@@ -267,6 +297,7 @@ contains
   subroutine release_dm(dm)
     type(dm_t), intent(inout) :: dm
     if (allocated(dm%id)) deallocate(dm%seq, dm%id, dm%x, dm%v, dm%m, dm%acc)
+    if (allocated(dm%tbin)) deallocate(dm%tbin, dm%ti_beg, dm%ti_end)
     dm%n = 0
   end subroutine release_dm
 end module asph_particles

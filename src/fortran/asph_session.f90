@@ -55,6 +55,7 @@ contains
     sim%halo = no_halo
     sim%shared_out = .false.
     sim%forces_ready = .false.
+    sim%tl%open = .false.             ! time bins: a block in progress is abandoned
   end subroutine session_unshare
 
   !> Gas and dark-matter particles on all ranks.

@@ -9,6 +9,7 @@ module asph_state
   use asph_timers, only: timers_t
   use asph_gravity, only: gravity_t
   use asph_exchange, only: halo_t
+  use asph_timebins, only: timeline_t
   implicit none
   private
   public :: state_t
@@ -22,6 +23,7 @@ module asph_state
     type(halo_t) :: halo              !< the gas halo from the other ranks' slabs (asph_exchange)
     type(timers_t) :: timers
     type(gravity_t) :: grav           !< PM mesh and plans (gravity = 'pm' only)
+    type(timeline_t) :: tl            !< timestep = 'bins': the block's integer timeline
     real(dp) :: t = 0.0_dp            !< the scene's time: t, or the scale factor a with expansion
     real(dp) :: dt = 0.0_dp           !< the last step taken (in t, or in tau with expansion)
     real(dp) :: tau = 0.0_dp          !< superconformal time tau(a) (expansion only, PHYSICS.md §1.1)

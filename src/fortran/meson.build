@@ -12,6 +12,7 @@ core_sources = files(
   'asph_matrix.f90',
   'asph_htensor.f90',
   'asph_neighbours.f90',
+  'asph_timebins.f90',
   'asph_physics.f90',
   'asph_viscosity.f90',
   'asph_smoothing.f90',

@@ -234,6 +234,21 @@ class Simulation:
         return {"pairs": int(npairs), "builds": int(builds), "reuses": int(reuses),
                 "candidates": int(candidates)}
 
+    def bins(self) -> dict[str, Any]:
+        """Time bins (timestep = 'bins'): steps of the smallest active bin (`syncs`), gas and
+        dark-matter particle updates, limiter wake-ups, and the occupation of each bin
+        (`gas_hist`, `dm_hist`: particles on bin k at index k).  Collective."""
+        counters, gas_hist, dm_hist = self.ext.asph_api.api_bins()
+        return {"syncs": int(counters[0]), "gas_updates": int(counters[1]), "dm_updates": int(counters[2]),
+                "wakes": int(counters[3]), "gas_hist": np.array(gas_hist), "dm_hist": np.array(dm_hist)}
+
+    def time_bins(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each gas and dark-matter particle's time bin in the loaded order (-1 without
+        bins).  Collective."""
+        ngas, ndm, _ = self.ext.asph_api.api_counts()
+        gb, db = self.ext.asph_api.api_get_bins(ngas, ndm)
+        return np.array(gb, dtype=np.int32), np.array(db, dtype=np.int32)
+
     def active_physics(self) -> str:
         return _text(self.ext.asph_api.api_physics())
 

@@ -107,6 +107,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "max_steps": Key("int", 10_000_000, "the run stops with an error after this many steps"),
         "a_start": Key("float", 0.0, "expansion = 'eds' only (required there): the scale factor of the initial "
                        "conditions; snapshots' Time is a, Redshift 1/a - 1"),
+        "timestep": Key("str", "global", "'global': one step for every particle (the smallest of all criteria); "
+                        "'bins': each particle on its own power-of-two time bin dt_max/2^k (docs/timebins.md)",
+                        choices=("global", "bins")),
+        "max_bins": Key("int", 30, "timestep = 'bins': the deepest bin k (steps down to dt_max/2^max_bins); "
+                        "a particle needing a shorter step stops the run with an error"),
+        "dt_max": Key("float", 0.0, "timestep = 'bins': the longest step (in t, or in tau with expansion); "
+                      "0: the interval to the next output"),
     },
     "pm": {
         "n_mesh": Key("int", 64, "gravity = 'pm': mesh points per dimension (discrete Green's function; "
