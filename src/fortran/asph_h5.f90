@@ -15,7 +15,7 @@ module asph_h5
   public :: h5_failed, h5_init, h5_group, h5_open_group, h5_close_group, h5_exists
   public :: attr_real, attr_reals, attr_int32, attr_int32s, attr_uint32s, attr_int64, attr_int64s, &
             attr_bool, attr_bools, attr_string, attr_strings
-  public :: dset_reals, dset_reals2, dset_reals3, dset_ids, dset_close, read_dset_reals3
+  public :: dset_reals, dset_reals2, dset_reals3, dset_ids, dset_int32s, dset_close, read_dset_reals3
   public :: read_attr_reals, read_attr_int64s, read_dset_shape, read_dset_reals, read_dset_reals2, read_dset_int64s
 
   character(len=256), save :: h5_failed = ''  !< the object of the first failed call
@@ -390,6 +390,20 @@ contains
     call put_dset(loc, name, H5T_STD_U64LE, h5kind_to_type(int64, H5_INTEGER_KIND), &
                   [int(size(values), hsize_t)], c_loc(buf), dset, err)
   end subroutine dset_ids
+
+  !> An int32 dataset of n values (the time bins).
+  subroutine dset_int32s(loc, name, values, dset, err)
+    integer(hid_t), intent(in) :: loc
+    character(len=*), intent(in) :: name
+    integer, intent(in) :: values(:)
+    integer(hid_t), intent(out) :: dset
+    integer, intent(inout) :: err
+    integer(int32), allocatable, target :: buf(:)
+    allocate(buf(max(1, size(values))))
+    buf(1:size(values)) = int(values, int32)
+    call put_dset(loc, name, H5T_STD_I32LE, h5kind_to_type(int32, H5_INTEGER_KIND), &
+                  [int(size(values), hsize_t)], c_loc(buf), dset, err)
+  end subroutine dset_int32s
 
   subroutine dset_close(dset, err)
     integer(hid_t), intent(in) :: dset

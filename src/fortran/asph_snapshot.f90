@@ -76,6 +76,9 @@ contains
       f = field_t([0, 0, 0, 0, 0], 0.0_dp, 'Shock-tracking viscosity switch: 1 on, 0 off')
     case ('SmoothingTensor')
       f = field_t([1, 0, 0, 0, 0], 1.0_dp, 'ASPH smoothing tensor H (length units, ndim x ndim per particle)')
+    case ('TimeBin')
+      f = field_t([0, 0, 0, 0, 0], 0.0_dp, 'Time bin k of the step dt_max/2^k the particle is on '// &
+                  '(timestep = bins, docs/timebins.md)')
     case default
       f = field_t([0, 0, 0, 0, 0], 0.0_dp, 'unknown')
     end select
@@ -155,7 +158,7 @@ contains
     call write_units_parameters(file, s, err)
     if (s%cfg%phys%expansion == 'eds') call write_cosmology(file, s, err)
     call write_scene(file, scene_text, entries(1:n_entries), err)
-    call write_code(file, s, version, git_revision, err)
+    call write_code(file, s, version, git_revision, err, gas, dm)
     if (gas%n > 0) call write_gas(file, s, gas, err)
     if (dm%n > 0) call write_dm(file, s, dm, err)
     call h5fclose_f(file, e)
@@ -372,11 +375,14 @@ contains
     end subroutine put_strings
   end subroutine write_scene
 
-  subroutine write_code(file, s, version, git_revision, err)
+  subroutine write_code(file, s, version, git_revision, err, gas, dm)
+    use asph_timebins, only: bin_histogram
     integer(hid_t), intent(in) :: file
     type(state_t), intent(in) :: s
     character(len=*), intent(in) :: version, git_revision
     integer, intent(inout) :: err
+    type(gas_t), intent(in) :: gas
+    type(dm_t), intent(in) :: dm
     integer(hid_t) :: g
     integer :: k
     call h5_group(file, 'Code', g, err)
@@ -389,6 +395,11 @@ contains
     end do
     call attr_int64(g, 'NeighbourListBuilds', int(s%pairs%builds, int64), err)
     call attr_int64(g, 'NeighbourListReuses', int(s%pairs%total_reuses, int64), err)
+    ! time bins: particles per bin 0..max_bins (the occupied bins of this snapshot)
+    if (allocated(gas%tbin) .and. gas%n > 0) &
+      call attr_int64s(g, 'TimeBinHistogramGas', int(bin_histogram(s%cfg%time%max_bins, gas%tbin(1:gas%n)), int64), err)
+    if (allocated(dm%tbin) .and. dm%n > 0) &
+      call attr_int64s(g, 'TimeBinHistogramDM', int(bin_histogram(s%cfg%time%max_bins, dm%tbin(1:dm%n)), int64), err)
     call h5_close_group(g, err)
   end subroutine write_code
 
@@ -423,6 +434,10 @@ contains
     if (s%cfg%phys%hydro == 'asph' .and. allocated(gas%metric)) then
       call dset_reals3(g, 'SmoothingTensor', length_tensors(ndim, gas%metric), d, err)
       call dataset_attributes(d, 'SmoothingTensor', comoving, gamma, units, err)
+    end if
+    if (allocated(gas%tbin)) then
+      call dset_int32s(g, 'TimeBin', gas%tbin(1:gas%n), d, err)
+      call dataset_attributes(d, 'TimeBin', comoving, gamma, units, err)
     end if
     call h5_close_group(g, err)
   end subroutine write_gas
@@ -469,7 +484,7 @@ contains
     type(state_t), intent(in) :: s
     type(dm_t), intent(in) :: dm
     integer, intent(inout) :: err
-    integer(hid_t) :: g
+    integer(hid_t) :: g, d
     real(dp) :: gamma
     logical :: comoving
     integer :: ndim
@@ -480,6 +495,10 @@ contains
     units = run_units(s)
     call h5_group(file, 'PartType1', g, err)
     call write_motion(g, ndim, dm%x, dm%v, dm%m, dm%id, comoving, gamma, units, err)
+    if (allocated(dm%tbin)) then
+      call dset_int32s(g, 'TimeBin', dm%tbin(1:dm%n), d, err)
+      call dataset_attributes(d, 'TimeBin', comoving, gamma, units, err)
+    end if
     call h5_close_group(g, err)
   end subroutine write_dm
 

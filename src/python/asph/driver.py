@@ -103,12 +103,20 @@ class Run:
         return self.sim.tensors()["H"] if self.scene["physics"]["hydro"] == "asph" else None
 
     # -- files ---------------------------------------------------------------------
-    def _code(self) -> dict[str, Any]:
+    def _code(self, bins: bool = True) -> dict[str, Any]:
+        """/Code's attributes; with `bins` the time-bin histograms (collective: every rank
+        must call it then)."""
         code: dict[str, Any] = {"Version": __version__, "GitRevision": git_revision(),
                                 "ActivePhysics": self.sim.active_physics()}
         code.update({f"Timer_{k}": v for k, v in self.sim.timers().items()})
         pairs = self.sim.pairs()
         code.update({"NeighbourListBuilds": np.int64(pairs["builds"]), "NeighbourListReuses": np.int64(pairs["reuses"])})
+        if bins and self.scene["time"]["timestep"] == "bins":    # particles per bin 0..max_bins
+            gas_bins, dm_bins = self.sim.time_bins()
+            nbins = int(self.scene["time"]["max_bins"]) + 1
+            for key, bins in (("TimeBinHistogramGas", gas_bins), ("TimeBinHistogramDM", dm_bins)):
+                if bins.size and bins.min() >= 0:
+                    code[key] = np.bincount(bins, minlength=nbins)[:nbins].astype(np.int64)
         return code
 
     def _write(self, path: Path, gas: dict[str, np.ndarray] | None, t: float, ic: bool = False,
@@ -120,14 +128,20 @@ class Run:
         units, cosmology = snapshot_units(self.scene)  # None, None in a static box
         writer(str(path), ndim=self.scene.ndim, box_size=box["size"][: self.scene.ndim],
                periodic=box["periodic"], time=t, gas=gas, dm=dm, scene_text=self.scene.to_text(),
-               scene_attrs=None, code=code if code is not None else self._code(), units=units,
+               scene_attrs=None, code=code if code is not None else self._code(bins=False), units=units,
                cosmology=cosmology)  # attributes from the text, as asphpm does
 
     def _datasets(self, gas: GasState | GasParticles | None,
                   dm: DMState | DMParticles | None) -> dict[str, Any]:
         h_tensor = self._h_tensor() if isinstance(gas, GasState) else None
-        return {"gas": gas_datasets(gas, self.scene, h_tensor) if gas is not None and gas.m.size else None,
+        data = {"gas": gas_datasets(gas, self.scene, h_tensor) if gas is not None and gas.m.size else None,
                 "dm": dm_datasets(dm) if dm is not None and dm.m.size else None}
+        if isinstance(gas, GasState) and self.scene["time"]["timestep"] == "bins":
+            gas_bins, dm_bins = self.sim.time_bins()     # collective; -1 before the first block
+            for key, bins in (("gas", gas_bins), ("dm", dm_bins)):
+                if data[key] is not None and bins.size and bins.min() >= 0:
+                    data[key]["TimeBin"] = bins
+        return data
 
     def write_inputs(self, out: Path) -> None:
         """The resolved scene and the IC file (what `asphpm` reads)."""

@@ -51,7 +51,7 @@ class Field:
     static box every a-scale exponent is written as 0.
     """
 
-    kind: str  # 'scalar' (n,) | 'vector' (n, 3) | 'tensor' (n, ndim, ndim) | 'ids' (n,) uint64
+    kind: str  # 'scalar' (n,) | 'vector' (n, 3) | 'tensor' (n, ndim, ndim) | 'ids' (n,) uint64 | 'bins' (n,) int32
     dims: tuple[int, int, int, int, int]
     a_exp: float | None
     description: str
@@ -87,10 +87,13 @@ GAS_FIELDS: dict[str, Field] = {
     "ViscosityOn": Field("scalar", NONE, 0.0, "Shock-tracking viscosity switch: 1 on, 0 off"),
     "SmoothingTensor": Field("tensor", (1, 0, 0, 0, 0), 1.0,
                              "ASPH smoothing tensor H (length units, ndim x ndim per particle)"),
+    "TimeBin": Field("bins", NONE, 0.0, "Time bin k of the step dt_max/2^k the particle is on "
+                     "(timestep = bins, docs/timebins.md)"),
 }
 
 #: Datasets of /PartType1 (dark matter).
-DM_FIELDS: dict[str, Field] = {k: GAS_FIELDS[k] for k in ("Coordinates", "Velocities", "Masses", "ParticleIDs")}
+DM_FIELDS: dict[str, Field] = {k: GAS_FIELDS[k] for k in ("Coordinates", "Velocities", "Masses", "ParticleIDs",
+                                                          "TimeBin")}
 
 
 # ------------------------------------------------------------------------------ attributes
@@ -226,6 +229,10 @@ def _prepare(part: str, data: Mapping[str, Any], table: Mapping[str, Field], ndi
             if arr.dtype.kind == "i" and n and arr.min() < 0:
                 raise ValueError(f"{part}/{name}: particle ids must not be negative")
             stored = arr.astype(np.uint64)
+        elif spec.kind == "bins":
+            if arr.shape != (n,) or arr.dtype.kind not in "iu":
+                raise ValueError(f"{part}/{name}: expected {n} integers, got {arr.dtype} {arr.shape}")
+            stored = arr.astype(np.int32)
         else:
             if arr.shape != (n,):
                 raise ValueError(f"{part}/{name}: shape {arr.shape}, expected ({n},)")
