@@ -22,6 +22,7 @@ module asph_clock
     character(len=8) :: timestep = 'global'
     integer :: max_bins = 30                   !< bins: the deepest bin (the timeline's resolution)
     real(dp) :: dt_max = 0.0_dp                !< bins: the longest step (t, or tau with expansion); 0: to the next output
+    logical :: bin_limiter = .true.            !< bins: the neighbour limiter and wake-up (off only to show why)
   end type time_params_t
 
 contains
@@ -33,9 +34,11 @@ contains
     real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff, a_start, dt_max
     integer :: max_steps, ios, k, nout, max_bins
     character(len=8) :: timestep
+    logical :: bin_limiter
     character(len=msg_len) :: iom
-    namelist /time/ t_end, outputs, cfl, force_coeff, max_steps, a_start, timestep, max_bins, dt_max
+    namelist /time/ t_end, outputs, cfl, force_coeff, max_steps, a_start, timestep, max_bins, dt_max, bin_limiter
     t_end = p%t_end
+    bin_limiter = p%bin_limiter
     timestep = p%timestep
     max_bins = p%max_bins
     dt_max = p%dt_max
@@ -88,7 +91,7 @@ contains
       call raise_error(ERR_INPUT, 'scene group &time: max_bins must lie in [1, 50] and dt_max >= 0', ierr)
       return
     end if
-    p = time_params_t(t_end, outputs, cfl, force_coeff, max_steps, a_start, timestep, max_bins, dt_max)
+    p = time_params_t(t_end, outputs, cfl, force_coeff, max_steps, a_start, timestep, max_bins, dt_max, bin_limiter)
   end subroutine read_time_nml
 
   subroutine write_time_nml(unit, p)
@@ -97,8 +100,10 @@ contains
     real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff, a_start, dt_max
     integer :: max_steps, max_bins
     character(len=8) :: timestep
-    namelist /time/ t_end, outputs, cfl, force_coeff, max_steps, a_start, timestep, max_bins, dt_max
+    logical :: bin_limiter
+    namelist /time/ t_end, outputs, cfl, force_coeff, max_steps, a_start, timestep, max_bins, dt_max, bin_limiter
     t_end = p%t_end
+    bin_limiter = p%bin_limiter
     timestep = p%timestep
     max_bins = p%max_bins
     dt_max = p%dt_max

@@ -440,6 +440,12 @@ contains
         return
       end if
       ! the limiter: the neighbours' present bins (the active ones' new ones)
+      if (.not. s%cfg%time%bin_limiter) then
+        call open_steps(s, active, w, gravity)
+        call timer_stop(s%timers, PH_TIMESTEP)
+        call new_dm_steps(s, ierr)
+        return
+      end if
       if (aniso(s)) then
         reach = eta_max*s%gas%h_hi
       else
@@ -471,17 +477,45 @@ contains
         s%gas%tbin(i) = kmax(i) - 2
         s%tl%wakes = s%tl%wakes + 1
       end do
-      do i = 1, n                     ! the opening half kick of the new steps
-        if (.not. active(i)) cycle
-        s%gas%ti_beg(i) = ti
-        s%gas%ti_end(i) = ti + bin_ticks(s%tl, s%gas%tbin(i))
-        w_mid = w_at(s%tl, 0.5_dp*real(ti + s%gas%ti_end(i), dp))
-        call kick_factors(s, w, w_mid, kh, kg)
-        s%gas%v(:, i) = s%gas%v(:, i) + kh*s%gas%acc(:, i)
-        if (gravity) s%gas%v(:, i) = s%gas%v(:, i) + kg*s%gas%gacc(:, i)
-        s%gas%u(i) = s%gas%u(i) + kh*s%gas%dudt(i)
-      end do
+      call open_steps(s, active, w, gravity)
     end if
+    call timer_stop(s%timers, PH_TIMESTEP)
+    call new_dm_steps(s, ierr)
+  end subroutine new_steps
+
+  !> The opening half kick of the active gas particles' new steps (bins set).
+  subroutine open_steps(s, active, w, gravity)
+    type(state_t), intent(inout) :: s
+    logical, intent(in) :: active(:), gravity
+    real(dp), intent(in) :: w
+    integer :: i
+    integer(i8) :: ti
+    real(dp) :: w_mid, kh, kg
+    ti = s%tl%ti
+    do i = 1, s%gas%n
+      if (.not. active(i)) cycle
+      s%gas%ti_beg(i) = ti
+      s%gas%ti_end(i) = ti + bin_ticks(s%tl, s%gas%tbin(i))
+      w_mid = w_at(s%tl, 0.5_dp*real(ti + s%gas%ti_end(i), dp))
+      call kick_factors(s, w, w_mid, kh, kg)
+      s%gas%v(:, i) = s%gas%v(:, i) + kh*s%gas%acc(:, i)
+      if (gravity) s%gas%v(:, i) = s%gas%v(:, i) + kg*s%gas%gacc(:, i)
+      s%gas%u(i) = s%gas%u(i) + kh*s%gas%dudt(i)
+    end do
+  end subroutine open_steps
+
+  !> The dark matter whose step ended takes a new one: its own criteria (force and
+  !> expansion), no coarser than the tick allows; no limiter (collisionless).  Collective.
+  subroutine new_dm_steps(s, ierr)
+    type(state_t), intent(inout) :: s
+    integer, intent(inout) :: ierr
+    integer :: i, kb
+    integer(i8) :: ti
+    real(dp) :: w, w_mid, kh, kg
+    if (ierr /= 0 .or. .not. allocated(s%dm%m)) return
+    call timer_start(s%timers, PH_TIMESTEP)
+    ti = s%tl%ti
+    w = w_at(s%tl, real(ti, dp))
     if (allocated(s%dm%m)) then
       do i = 1, s%dm%n
         if (s%dm%ti_end(i) /= ti) cycle
@@ -500,7 +534,7 @@ contains
       call agree_on_error(s%dom, ierr)
     end if
     call timer_stop(s%timers, PH_TIMESTEP)
-  end subroutine new_steps
+  end subroutine new_dm_steps
 
   subroutine report_too_deep(s, kind, id, dt, ierr)
     type(state_t), intent(in) :: s

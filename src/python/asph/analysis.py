@@ -243,3 +243,24 @@ def pancake_errors(scene: Scene, x: np.ndarray, v: np.ndarray, ids: np.ndarray, 
                         shock_x=shock_x, shock_x_ref=shock_ref, shock_error=shock_x - shock_ref,
                         shock_error_h=(shock_x - shock_ref) / h_shock, preheated=preheated,
                         particles=int(dx.size))
+
+
+def blast_shock_radius(scene: Scene, x: np.ndarray, rho: np.ndarray, nbins: int = 100) -> float:
+    """The shock radius of a point explosion (ic = 'sedov') in the particles: the density
+    binned in radius about the box centre (out to half the box), and the midpoint between
+    the radius of its peak and the outermost radius where it still exceeds half-way between
+    the background and the peak (the smoothed jump straddles the true shock: at 48^2 in 2D
+    the peak lies 3.6 % inside the self-similar R, the half-way point 3.5 % outside)."""
+    nd = scene.ndim
+    size = np.asarray(scene["box"]["size"][:nd], dtype=float)
+    r = np.sqrt(np.sum((np.asarray(x)[:, :nd] - 0.5 * size) ** 2, axis=1))
+    edges = np.linspace(0.0, 0.5 * size.min(), nbins + 1)
+    mid = 0.5 * (edges[1:] + edges[:-1])
+    k = np.clip(np.digitize(r, edges) - 1, 0, nbins)
+    sums = np.bincount(k, weights=np.asarray(rho), minlength=nbins + 1)[:nbins]
+    counts = np.bincount(k, minlength=nbins + 1)[:nbins]
+    binned = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
+    peak = int(np.nanargmax(binned))
+    half = 0.5 * (float(scene["sedov"]["rho0"]) + binned[peak])
+    above = np.nonzero((binned > half) & (np.arange(nbins) >= peak))[0]
+    return float(0.5 * (mid[peak] + mid[above[-1]]))

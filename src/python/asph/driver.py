@@ -210,6 +210,12 @@ class Run:
                 region = (centre[0] - half, centre[0] + half, centre[1] - half, centre[1] + half)
                 plots.ellipses_figure(snapshots[-1], out / f"{self.scene.name}_ellipses.png", region)
             return figure
+        if ic == "sedov":
+            data = gas_datasets(gas, self.scene, h_tensor)
+            if snapshots:     # the last snapshot holds the bins
+                from .snapshot import read_snapshot
+                data = {k: np.asarray(v) for k, v in read_snapshot(snapshots[-1]).gas.items()}
+            return plots.sedov_figure(self.scene, data, self.sim.time, path)
         if ic == "zeldovich" and self.scene.ndim == 2 and self.scene["physics"]["hydro"] != "none":
             from . import figures_pancake2d   # the 2D gas pancake: profile along the normal, particles
             return figures_pancake2d.figures(self.scene, snapshots or [], out)

@@ -198,3 +198,41 @@ def ellipses_figure(snapshot_path: str | Path, path: str | Path, region: tuple[f
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def sedov_figure(scene: Scene, gas: dict[str, np.ndarray], t: float, path: str | Path) -> Path:
+    """A point explosion: density and the particles' time bins against the distance from
+    the centre, with the self-similar Sedov-Taylor density (asph.reference.sedov)."""
+    from .analysis import blast_shock_radius
+    from .reference.sedov import density_at, shock_radius
+    nd = scene.ndim
+    size = np.asarray(scene["box"]["size"][:nd], dtype=float)
+    x = gas["Coordinates"][:, :nd]
+    r = np.sqrt(np.sum((x - 0.5 * size) ** 2, axis=1))
+    sd, gamma = scene["sedov"], scene["hydro"]["gamma"]
+    rs = np.linspace(0.0, 0.5 * size.min(), 1000)
+    ref = density_at(nd, gamma, sd["energy"], sd["rho0"], t, rs) if t > 0 else np.full_like(rs, sd["rho0"])
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    axes[0].plot(r, gas["Density"], ".", ms=1, color="C0", rasterized=True,
+                 label=f"{scene['physics']['hydro'].upper()}, {r.size} particles")
+    axes[0].plot(rs, ref, "-", color="k", lw=1, label="Sedov-Taylor (self-similar)")
+    if t > 0:
+        axes[0].axvline(float(shock_radius(nd, gamma, sd["energy"], sd["rho0"], t)), color="k", ls=":", lw=0.8)
+        axes[0].set_title(f"shock radius: particles {blast_shock_radius(scene, x, gas['Density']):.4f}, "
+                          f"self-similar {float(shock_radius(nd, gamma, sd['energy'], sd['rho0'], t)):.4f}",
+                          fontsize=9)
+    axes[0].set_xlabel("r")
+    axes[0].set_ylabel("density")
+    axes[0].legend(fontsize=8)
+    if "TimeBin" in gas:
+        axes[1].plot(r, gas["TimeBin"], ".", ms=1, color="C1", rasterized=True)
+        axes[1].set_ylabel("time bin k (dt = dt_max / 2^k)")
+    else:
+        axes[1].text(0.5, 0.5, "timestep = 'global': no bins", ha="center", transform=axes[1].transAxes)
+    axes[1].set_xlabel("r")
+    fig.suptitle(f"{scene.name}: {nd}D point explosion at t = {t:g}", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -40,8 +40,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "name": Key("str", "unnamed", "name of the run; the default output directory is out/<name>"),
         "ndim": Key("int", 1, "number of space dimensions: 1, 2 or 3"),
         "ic": Key("str", "shocktube", "initial-condition generator: 'shocktube' (&shocktube), 'zeldovich' "
-                  "(plane-wave pancake, &zeldovich), 'linear_mode' (small single mode, &linear_mode)",
-                  choices=("shocktube", "zeldovich", "linear_mode")),
+                  "(plane-wave pancake, &zeldovich), 'linear_mode' (small single mode, &linear_mode), "
+                  "'sedov' (point explosion in cold uniform gas, 2D/3D, &sedov)",
+                  choices=("shocktube", "zeldovich", "linear_mode", "sedov")),
         "ic_file": Key("str", "ic.h5", "IC file inside the output directory (written by `asph ic`, read by asphpm)"),
     },
     "box": {
@@ -114,6 +115,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                         "a particle needing a shorter step stops the run with an error"),
         "dt_max": Key("float", 0.0, "timestep = 'bins': the longest step (in t, or in tau with expansion); "
                       "0: the interval to the next output"),
+        "bin_limiter": Key("bool", True, "timestep = 'bins': no gas bin more than 2 coarser than a kernel "
+                           "neighbour's, and inactive particles woken by a neighbour 2+ bins finer (Saitoh & "
+                           "Makino 2009); .false. only to show what goes wrong without it"),
     },
     "pm": {
         "n_mesh": Key("int", 64, "gravity = 'pm': mesh points per dimension (discrete Green's function; "
@@ -161,6 +165,15 @@ SCHEMA: dict[str, dict[str, Key]] = {
                       "length is 1/|k| with k_d = normal_d / L_d", length=3, engine=False),
         "n_lattice": Key("int", 64, "lattice = 'displaced': undisplaced lattice sites per unit length", engine=False),
     },
+    "sedov": {
+        "n_side": Key("int", 64, "lattice particles per side of the cubic (square) box", engine=False),
+        "rho0": Key("float", 1.0, "density of the uniform background", engine=False),
+        "energy": Key("float", 1.0, "the blast energy E (exact: the total energy less the background's)",
+                      engine=False),
+        "u_background": Key("float", 1e-6, "specific internal energy of the cold background", engine=False),
+        "r_inject": Key("float", 2.0, "the blast energy goes to the particles within r_inject lattice spacings "
+                        "of the box centre, Gaussian-weighted", engine=False),
+    },
     "zeldovich": {
         "a_c": Key("float", 1.0 / 7.0, "scale factor of the caustic (shell crossing on the central plane)",
                    engine=False),
@@ -185,7 +198,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
 }
 
 #: Groups that exist only for one initial-condition generator.
-IC_GROUPS = {"shocktube": "shocktube", "zeldovich": "zeldovich", "linear_mode": "linear_mode"}
+IC_GROUPS = {"shocktube": "shocktube", "zeldovich": "zeldovich", "linear_mode": "linear_mode", "sedov": "sedov"}
 
 
 def _nearest(word: str, candidates: list[str]) -> str:

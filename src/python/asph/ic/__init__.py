@@ -16,6 +16,9 @@ def make_particles(scene: Scene) -> InitialParticles:
     if ic == "shocktube":
         from .shocktube import shock_tube
         return InitialParticles(gas=shock_tube(scene))
+    if ic == "sedov":
+        from .sedov import sedov
+        return InitialParticles(gas=sedov(scene))
     if ic in ("zeldovich", "linear_mode"):
         from .cosmological import plane_wave
         return plane_wave(scene)
