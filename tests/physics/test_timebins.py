@@ -123,3 +123,37 @@ def test_sod1d_bins_match_the_global_step(method: tuple[str, ...]) -> None:
     assert bins["L1"] == pytest.approx(glob["L1"], rel=0.05)
     assert abs(bins["dE"]) < 1e-3
     assert bins["bins"]["syncs"] > 0
+
+
+def pancake(*extra: str):
+    from asph.analysis import pancake_errors
+    from asph.reference.pancake1d import Profile
+    from asph.study import method_overrides
+    from conftest import ROOT
+    a = 1.5 / 7.0
+    scene = Scene.read(RUNS / "pancake1d.nml", method_overrides("asph", 1) + list(extra) + [
+        "zeldovich.n_side=64", f"time.outputs={a!r}", f"time.t_end={a!r}", "study.methods=", "study.sizes="])
+    run = Run(scene)
+    run.evolve(None, progress=False, figure=False)
+    gas, bins, steps = run.sim.gas(), run.sim.bins(), run.sim.steps
+    run.close()
+    ref = Profile.load(ROOT / "tests" / "data" / "pancake1d_reference_a1.5.npz")
+    err = pancake_errors(scene, gas.x[:, 0], gas.v[:, 0], gas.ids, gas.rho, gas.u, gas.h, ref)
+    return err, bins, steps, gas.m.size
+
+
+def test_pancake1d_bins_match_the_global_step() -> None:
+    # Paper I's 1D pancake, ASPH, N = 64, to a/a_c = 1.5 (gas and dark matter on their own
+    # bins, exact sheet gravity, EdS in tau).  Measured: L1(log T) shocked 0.0849 global,
+    # 0.0806 bins; L1(log rho) 0.0753 / 0.0750; shock x 0.02559 / 0.02579 (0.03 h apart);
+    # no preheating in either; 1212 global steps, 1668 steps of the smallest bin, 568 gas
+    # and 262 dark-matter updates per particle.
+    glob, _, steps, n = pancake()
+    bins, counters, syncs, _ = pancake(BINS)
+    assert bins.l1_logT_shocked < 1.05 * glob.l1_logT_shocked
+    assert bins.l1_logrho_shocked < 1.05 * glob.l1_logrho_shocked
+    h_shock = bins.shock_error / bins.shock_error_h
+    assert abs(bins.shock_x - glob.shock_x) < 0.2 * h_shock
+    assert bins.preheated == glob.preheated
+    assert counters["gas_updates"] < 0.6 * steps * n      # fewer particle updates than the global step
+    assert counters["dm_updates"] < 0.4 * steps * n
