@@ -199,11 +199,13 @@ contains
   !> Pairs in this rank's list, list builds and reuses so far, distance tests of the
   !> Time bins (timestep = 'bins'): the run's counters (steps of the smallest active bin,
   !> gas and dark-matter particle updates, limiter wake-ups) and the occupation of bins
-  !> 0..50 by the gas and the dark matter on all ranks.  Collective.
-  subroutine api_bins(counters, gas_hist, dm_hist)
+  !> 0..50 by the gas and the dark matter on all ranks (collective = 1: every rank must
+  !> call it), or on this rank only (collective = 0: the progress line of rank 0).
+  subroutine api_bins(collective, counters, gas_hist, dm_hist)
     use asph_session, only: sim
     use asph_timebins, only: bin_histogram
     use mpi_f08, only: MPI_Allreduce, MPI_INTEGER, MPI_SUM
+    integer(c_int), intent(in) :: collective
     integer(8), intent(out) :: counters(4)
     integer(c_int), intent(out) :: gas_hist(0:50), dm_hist(0:50)
     integer :: mine(0:50, 2), total(0:50, 2), e
@@ -212,7 +214,7 @@ contains
     if (allocated(sim%gas%tbin)) mine(:, 1) = bin_histogram(50, sim%gas%tbin(1:sim%gas%n))
     if (allocated(sim%dm%tbin)) mine(:, 2) = bin_histogram(50, sim%dm%tbin(1:sim%dm%n))
     total = mine
-    if (sim%dom%nranks > 1 .and. sim%shared_out) &
+    if (sim%dom%nranks > 1 .and. sim%shared_out .and. collective /= 0) &
       call MPI_Allreduce(mine, total, size(mine), MPI_INTEGER, MPI_SUM, sim%dom%comm, e)
     gas_hist = total(:, 1)
     dm_hist = total(:, 2)

@@ -6,7 +6,7 @@
     asph info SNAPSHOT
     asph compare SNAPSHOT --reference [FILE]
     asph plot --ellipses SNAPSHOT [--region X0 X1 Y0 Y1] [--scale 0.15]
-    asph bench [--quick] [--pm] [--pancake2d]
+    asph bench [--quick] [--pm] [--pancake2d] [--bins]
 
 Exit codes: 0 success; 2 bad input (scene, initial conditions, output directory), with
 one line `asph: error: ...` on stderr and nothing written; 3 the run failed (the state
@@ -110,6 +110,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pancake2d", action="store_true",
                    help="the 2D tilted pancake (runs/pancake2d_tilted.nml) to a/a_c = 1.5 with SPH and ASPH: steps, "
                         "wall time, shares of hydro, neighbour search and PM, errors (docs/pancake2d.md)")
+    p.add_argument("--bins", action="store_true",
+                   help="the global step against the time bins (&time timestep), side by side: the 1D pancake (ASPH, "
+                        "N = 512), the 2D tilted pancake (ASPH), Sod 1D/2D/3D, the 2D Sedov blast: steps, particle "
+                        "updates, fraction active, wall, accuracy, ratios (docs/timebins.md)")
     return parser
 
 
@@ -246,6 +250,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "bench" and args.pm:
             from .bench_pm import main as bench_pm_main
             return bench_pm_main(quick=args.quick, repeat=args.repeat)
+        if args.command == "bench" and args.bins:
+            from .bench_bins import main as bench_bins_main
+            return bench_bins_main(quick=args.quick, repeat=args.repeat)
         if args.command == "bench" and args.pancake2d:
             from .bench import pancake2d as bench_pancake2d
             return bench_pancake2d(quick=args.quick, repeat=args.repeat)

@@ -170,6 +170,10 @@ class Run:
             for t in self.sim.steps_to(t_out, chunk=20):
                 if bar is not None:
                     bar.update(t - t_last)
+                    if self.scene["time"]["timestep"] == "bins":   # the occupied bins (gas, then DM)
+                        b = self.sim.bins(local=True)
+                        bar.set_postfix_str("bins " + " ".join(f"{k}:{c}" for k, c in
+                                                               enumerate(b["gas_hist"] + b["dm_hist"]) if c))
                 t_last = t
             if out is not None:     # the engine gathers the particles on every rank (collective)
                 data = self._datasets(self.sim.gas(), self.sim.dm())

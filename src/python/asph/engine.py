@@ -234,11 +234,12 @@ class Simulation:
         return {"pairs": int(npairs), "builds": int(builds), "reuses": int(reuses),
                 "candidates": int(candidates)}
 
-    def bins(self) -> dict[str, Any]:
+    def bins(self, local: bool = False) -> dict[str, Any]:
         """Time bins (timestep = 'bins'): steps of the smallest active bin (`syncs`), gas and
-        dark-matter particle updates, limiter wake-ups, and the occupation of each bin
-        (`gas_hist`, `dm_hist`: particles on bin k at index k).  Collective."""
-        counters, gas_hist, dm_hist = self.ext.asph_api.api_bins()
+        dark-matter particle updates, limiter wake-ups (this rank's), and the occupation of
+        each bin (`gas_hist`, `dm_hist`: particles on bin k at index k) over all ranks
+        (collective), or with `local` this rank's own particles only."""
+        counters, gas_hist, dm_hist = self.ext.asph_api.api_bins(0 if local else 1)
         return {"syncs": int(counters[0]), "gas_updates": int(counters[1]), "dm_updates": int(counters[2]),
                 "wakes": int(counters[3]), "gas_hist": np.array(gas_hist), "dm_hist": np.array(dm_hist)}
 

@@ -530,6 +530,10 @@ def summarise(path: str | os.PathLike) -> str:
             thermal = float((m * part["InternalEnergy"]).sum())
             energy += f"   thermal {thermal:.10g}   total {kinetic + thermal:.10g}"
         lines.append(energy + ("   (code variables)" if comoving else ""))
+        if "TimeBin" in part and len(part["TimeBin"]):     # timestep = 'bins': the occupied bins
+            counts = np.bincount(np.asarray(part["TimeBin"]))
+            lines.append(f"  {'time bins':<16} " + "  ".join(f"{k}:{c}" for k, c in enumerate(counts) if c)
+                         + "   (bin k: dt_max/2^k)")
     timers = s.timers
     if timers:
         lines.append("timers (s): " + "  ".join(f"{k} {v:.3g}" for k, v in timers.items()))
