@@ -730,15 +730,16 @@ contains
     integer, intent(out) :: ierr
     real(dp) :: d2max, eta_cut
     real(dp), allocatable :: radius(:)
-    logical :: ok
+    logical :: ok, local
     ierr = 0
     call timer_start(s%timers, PH_NEIGHBOURS)
     d2max = max_across(s%dom, max_displacement2(s%cfg%box, s%gas%x, s%pairs))
+    local = s%cfg%time%timestep == 'bins'    ! the sharper, local test (the global step keeps its own)
     if (aniso(s)) then            ! pairs inside either ellipsoid |G x| < 3 (1 + skin)
       ok = pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h_hi, s%pairs, d2max, &
-                                s%gas%gmap, s%gas%h_lo)
+                                s%gas%gmap, s%gas%h_lo, local=local)
     else
-      ok = pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h, s%pairs, d2max)
+      ok = pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h, s%pairs, d2max, local=local)
     end if
     if (all_across(s%dom, ok)) then
       call count_reuse(s%pairs)

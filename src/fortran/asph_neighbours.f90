@@ -102,20 +102,32 @@ contains
   !> |G_k,b x_b| >= eta_b for both particles k at the build; now |G_k x| >= eta_b / c_k
   !> - 2 d_max / h_lo,k with c_k = |G_k,b G_k^-1| (the shape change), which must stay
   !> >= eta_max = 3 for every particle.
-  logical function pairs_still_complete(box, p, x, cut, pairs, d2max, gmap, h_lo) result(ok)
+  !> `local` (time bins): the closing of a pair is bounded by d_i + D_i instead of 2 d_max,
+  !> D_i the largest displacement of the particles whose build positions lay within
+  !> cut_i + d_i + d_max of particle i's (local_displacements): only those can have entered
+  !> its kernel.  Near a strong shock the fast gas far from the smallest kernels no longer
+  !> forces a rebuild.
+  logical function pairs_still_complete(box, p, x, cut, pairs, d2max, gmap, h_lo, local) result(ok)
     type(box_t), intent(in) :: box
     type(neighbour_params_t), intent(in) :: p
     real(dp), intent(in) :: x(:, :), cut(:), d2max
     type(pairs_t), intent(in) :: pairs
     real(dp), intent(in), optional :: gmap(:, :, :), h_lo(:)
+    logical, intent(in), optional :: local
     integer :: i, nd
     real(dp) :: hinv(max_dim, max_dim), a(max_dim, max_dim), c2
+    real(dp), allocatable :: close(:)
     logical :: inv_ok
     ok = .false.
     if (.not. allocated(pairs%r_build)) return
     if (size(pairs%r_build) /= size(cut) .or. pairs%reuses >= p%max_reuse) return
     if (present(gmap) .neqv. allocated(pairs%m_build)) return
     if (size(pairs%x_build, 2) /= size(x, 2)) return
+    allocate(close(size(cut)))
+    close = 2.0_dp*sqrt(d2max)       ! how far an unlisted pair of i can have closed
+    if (present(local)) then
+      if (local) call local_displacements(box, x, cut, pairs, sqrt(d2max), close)
+    end if
     if (present(gmap) .and. present(h_lo)) then
       nd = box%ndim
       ok = .true.
@@ -128,15 +140,96 @@ contains
           a(1:nd, 1:nd) = matmul(hinv(1:nd, 1:nd), matmul(pairs%m_build(:, :, i), hinv(1:nd, 1:nd)))
           c2 = largest_eigenvalue(nd, a(1:nd, 1:nd))
         end if
-        if (.not. inv_ok .or. pairs%eta_build/sqrt(c2) - 2.0_dp*sqrt(d2max)/h_lo(i) < 3.0_dp) then
+        if (.not. inv_ok .or. pairs%eta_build/sqrt(c2) - close(i)/h_lo(i) < 3.0_dp) then
           ok = .false.
           exit
         end if
       end do
     else
-      ok = all(cut + 2.0_dp*sqrt(d2max) <= pairs%r_build)
+      ok = all(cut + close <= pairs%r_build)
     end if
   end function pairs_still_complete
+
+  !> close(i) = d_i + D_i: d_i particle i's displacement since the build, D_i the largest
+  !> displacement of the particles built within cut_i + d_i + d_max of it (a grid of cells
+  !> on the build positions holds each cell's largest displacement).  Where that ball spans
+  !> more than 5 cells per axis, or reaches beyond the largest build radius (under MPI the
+  !> halo is complete only that far), D_i = d_max.
+  subroutine local_displacements(box, x, cut, pairs, dmax, close)
+    type(box_t), intent(in) :: box
+    real(dp), intent(in) :: x(:, :), cut(:), dmax
+    type(pairs_t), intent(in) :: pairs
+    real(dp), intent(inout) :: close(:)
+    integer :: n, nd, i, d, c, a1, a2, a3, reach
+    integer :: nc(max_dim), ci(max_dim), lo(max_dim), hi(max_dim), cc(max_dim)
+    real(dp) :: cell(max_dim), dx(max_dim), side, ball, r_max, dloc
+    real(dp), allocatable :: disp(:), cell_max(:)
+    integer, allocatable :: cell_of(:)
+    logical :: fallback
+    n = size(x, 2)
+    nd = box%ndim
+    if (n == 0) return
+    allocate(disp(n), cell_of(n))
+    dx = 0.0_dp
+    do i = 1, n
+      call min_image(box, x(:, i), pairs%x_build(:, i), dx)
+      disp(i) = sqrt(sum(dx(1:nd)**2))
+    end do
+    r_max = maxval(pairs%r_build)
+    side = max(percentile_radius(pairs%r_build, 0.5_dp), (product(box%size(1:nd))/(8.0_dp*n))**(1.0_dp/nd))
+    nc = 1
+    cell = 1.0_dp
+    do d = 1, nd
+      nc(d) = max(1, min(int(box%size(d)/side), 100000))
+      cell(d) = box%size(d)/nc(d)
+    end do
+    allocate(cell_max(product(nc)))
+    cell_max = 0.0_dp
+    do i = 1, n
+      ci = 0
+      do d = 1, nd
+        ci(d) = min(max(int(pairs%x_build(d, i)/cell(d)), 0), nc(d) - 1)
+      end do
+      cell_of(i) = cell_index(ci, nc)
+      cell_max(cell_of(i)) = max(cell_max(cell_of(i)), disp(i))
+    end do
+    do i = 1, n
+      ball = cut(i) + disp(i) + dmax
+      fallback = ball > r_max
+      lo = 0
+      hi = 0
+      ci = 0
+      do d = 1, nd
+        reach = ceiling(ball/cell(d))
+        if (2*reach + 1 > 5 .or. 2*reach + 1 > nc(d)) fallback = .true.
+        ci(d) = min(max(int(pairs%x_build(d, i)/cell(d)), 0), nc(d) - 1)
+        lo(d) = ci(d) - reach
+        hi(d) = ci(d) + reach
+      end do
+      if (fallback) then
+        close(i) = disp(i) + dmax
+        cycle
+      end if
+      dloc = 0.0_dp
+      do a3 = lo(3), hi(3)
+        do a2 = lo(2), hi(2)
+          do a1 = lo(1), hi(1)
+            cc = [a1, a2, a3]
+            do d = 1, nd
+              if (box%periodic) then
+                cc(d) = modulo(cc(d), nc(d))
+              else
+                cc(d) = min(max(cc(d), 0), nc(d) - 1)
+              end if
+            end do
+            c = cell_index(cc, nc)
+            dloc = max(dloc, cell_max(c))
+          end do
+        end do
+      end do
+      close(i) = disp(i) + dloc
+    end do
+  end subroutine local_displacements
 
   !> The list is used once more without a rebuild.
   subroutine count_reuse(pairs)
