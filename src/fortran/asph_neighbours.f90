@@ -39,6 +39,7 @@ module asph_neighbours
     real(dp), allocatable :: r_build(:)     !< search radii of the build
     real(dp), allocatable :: m_build(:, :, :) !< ASPH: metrics of the build
     real(dp) :: eta_build = 0.0_dp            !< ASPH: eta_cut of the build
+    real(dp) :: median_build = 0.0_dp         !< the median search radius of the build
   end type pairs_t
 
 contains
@@ -176,7 +177,7 @@ contains
       disp(i) = sqrt(sum(dx(1:nd)**2))
     end do
     r_max = maxval(pairs%r_build)
-    side = max(percentile_radius(pairs%r_build, 0.5_dp), (product(box%size(1:nd))/(8.0_dp*n))**(1.0_dp/nd))
+    side = max(pairs%median_build, (product(box%size(1:nd))/(8.0_dp*n))**(1.0_dp/nd))
     nc = 1
     cell = 1.0_dp
     do d = 1, nd
@@ -438,6 +439,8 @@ contains
     pairs%reuses = 0
     pairs%x_build = x
     pairs%r_build = radius
+    pairs%median_build = 0.0_dp
+    if (size(radius) > 0) pairs%median_build = percentile_radius(radius, 0.5_dp)
     if (ellip) then
       pairs%m_build = metric
       pairs%eta_build = eta_cut

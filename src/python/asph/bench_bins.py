@@ -2,8 +2,9 @@
 
 Per run: the steps (global steps, or steps of the smallest active bin), the particle
 updates (gas and dark matter kicked: N x steps for the global step), the mean fraction of
-the particles active per step, the wall seconds of the evolution and the share of the
-neighbour search in the engine's time, the accuracy (the case's metric), and for the bins
+the particles active per step, the wall seconds of the evolution, the share of the
+neighbour search in the engine's time, the gravity (PM or sheets) milliseconds per step
+(one solve per step in both modes), the accuracy (the case's metric), and for the bins
 row the ratios global/bins of wall time and of updates.  Timings are of one run on
 whatever else the machine is doing; `--repeat` keeps the fastest.
 """
@@ -51,8 +52,8 @@ def _pancake1d(n: int) -> tuple[Scene, Callable[[Run], dict[str, float]]]:
     def metric(run: Run) -> dict[str, float]:
         g = run.sim.gas()
         e = pancake_errors(scene, g.x[:, 0], g.v[:, 0], g.ids, g.rho, g.u, g.h, ref)
-        return {"error": e.l1_logT_shocked, "error2": e.l1_logrho_shocked, "shock": e.shock_x,
-                "preheated": e.preheated}
+        return {"error": e.l1_logT_shocked, "note": f"logrho {e.l1_logrho_shocked:.4f} x_s {e.shock_x:.5f} "
+                                                     f"preheated {e.preheated}"}
     assert abs(scene["time"]["t_end"] - a) < 1e-12
     return scene, metric
 
@@ -65,7 +66,8 @@ def _pancake2d(quick: bool) -> tuple[Scene, Callable[[Run], dict[str, float]]]:
 
     def metric(run: Run) -> dict[str, float]:
         e = pk.errors(pk.fold_run(scene, run.sim), ref)
-        return {"error": e.l1_logT_shocked, "error2": e.l1_logrho_shocked, "shock": e.shock_error_h}
+        return {"error": e.l1_logT_shocked, "note": f"logrho {e.l1_logrho_shocked:.4f} shock {e.shock_error_h:+.2f} h "
+                                                     f"preheat max {e.preheat_max:.3f}x"}
     return scene, metric
 
 
@@ -122,7 +124,7 @@ def measure(scene: Scene, metric: Callable[[Run], dict[str, float]], bins: bool)
     timers = result.timers
     row = {"n": n, "steps": result.steps, "updates": updates, "active": updates / max(1, result.steps * n),
            "wall": wall, "neighbours": timers.get("neighbours", 0.0) / max(1e-30, sum(timers.values())),
-           "builds": result.pairs["builds"]}
+           "builds": result.pairs["builds"], "pm_per_step": timers.get("gravity", 0.0) / max(1, result.steps)}
     row.update(metric(run))
     if scene["physics"]["expansion"] == "none" and e0:
         row["dE"] = _energy(run.sim.gas()) / e0 - 1.0
@@ -135,7 +137,7 @@ def main(quick: bool = False, repeat: int = 1, only: list[str] | None = None) ->
     print(f"asph bench --bins ({'quick' if quick else 'full'}; one rank; wall = the evolution, this machine, "
           "as loaded as it is)")
     header = (f"{'case':9} {'timestep':8} {'N':>6} {'steps':>6} {'updates':>9} {'active %':>8} {'wall s':>7} "
-              f"{'neighb %':>8} {'error':>9} {'metric':>9} {'dE/E':>9} {'wall x':>6} {'upd x':>6}")
+              f"{'neighb %':>8} {'grav ms':>7} {'error':>9} {'metric':>9} {'dE/E':>9} {'wall x':>6} {'upd x':>6}")
     print(header)
     print("-" * len(header))
     for label, (metric_name, make) in table.items():
@@ -152,5 +154,6 @@ def main(quick: bool = False, repeat: int = 1, only: list[str] | None = None) ->
                 ratio = f"{rows['global']['wall'] / r['wall']:6.2f} {rows['global']['updates'] / r['updates']:6.2f}"
             de = f"{r['dE']:+9.1e}" if "dE" in r else f"{'':>9}"
             print(f"{label:9} {mode:8} {r['n']:6d} {r['steps']:6d} {r['updates']:9.3e} {100 * r['active']:8.1f} "
-                  f"{r['wall']:7.2f} {100 * r['neighbours']:8.1f} {r['error']:9.4f} {metric_name:>9} {de} {ratio}")
+                  f"{r['wall']:7.2f} {100 * r['neighbours']:8.1f} {1e3 * r['pm_per_step']:7.2f} {r['error']:9.4f} "
+                  f"{metric_name:>9} {de} {ratio:13} {r.get('note', '')}")
     return 0
