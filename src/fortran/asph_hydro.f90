@@ -36,6 +36,9 @@ module asph_hydro
     logical :: gradient = .false.  !< compute gas%sigma, the linearly exact velocity gradient
     logical :: moments = .false.   !< compute psi, the ideal-H second moments
     real(dp) :: dt_cross = 0.0_dp  !< flag pairs that would cross within this time (0: off)
+    !> time bins: each particle's own step; a pair is flagged when it would cross within the
+    !> longer of its two steps (or dt_cross)
+    real(dp), allocatable :: dt_own(:)
     real(dp) :: hubble = 0.0_dp    !< d ln a / d tau: the Hubble flow in the viscosity (eq. 2.5)
   end type force_options_t
 
@@ -184,7 +187,7 @@ contains
     integer :: k, i, j, a, b, ndim, nall
     real(dp) :: dx(max_dim), dv(max_dim), gw(max_dim), eta_i(max_dim), eta_j(max_dim), binv(max_dim, max_dim)
     real(dp) :: mx_i(max_dim), mx_j(max_dim), dvh(max_dim), vdotx_h, xg, vg
-    real(dp) :: r2, wi, wj, g, vdotx, vdotg, q2i, q2j, mu_s, pi_ij, mu, fi, fj, common, vi, vj, share
+    real(dp) :: r2, wi, wj, g, vdotx, vdotg, q2i, q2j, mu_s, pi_ij, mu, fi, fj, common, vi, vj, share, dtc
     real(dp), allocatable :: norm_h(:), inv_h2(:), p_rho2(:), bmat(:, :, :), cmat(:, :, :), limiter(:)
     logical :: ok, pair_viscous
 
@@ -266,7 +269,9 @@ contains
         gas%mu_max(j) = max(gas%mu_max(j), mu)
       end if
       if (opt%dt_cross > 0.0_dp .and. vdotx_h < 0.0_dp) then
-        if (r2 < -vdotx_h*opt%dt_cross) then   ! would cross within a step (§4.1 safety net)
+        dtc = opt%dt_cross
+        if (allocated(opt%dt_own)) dtc = max(dtc, opt%dt_own(i), opt%dt_own(j))
+        if (r2 < -vdotx_h*dtc) then            ! would cross within a step (§4.1 safety net)
           gas%approach(i) = 1.0_dp
           gas%approach(j) = 1.0_dp
         end if

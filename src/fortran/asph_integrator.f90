@@ -855,7 +855,7 @@ contains
     integer, intent(out) :: ierr
     logical, intent(in), optional :: bins
     type(force_options_t) :: opt
-    integer :: n
+    integer :: n, i
     logical :: by_bins
     by_bins = .false.
     if (present(bins)) by_bins = bins
@@ -878,6 +878,12 @@ contains
     opt%gradient = needs_gradient(s)
     opt%moments = allocated(s%gas%psi)
     if (opt%switched) opt%dt_cross = max(dt, s%dt)
+    if (opt%switched .and. by_bins) then      ! each particle's own step (own and halo copies)
+      allocate(opt%dt_own(size(s%gas%m)))
+      do i = 1, size(s%gas%m)
+        opt%dt_own(i) = w_at(s%tl, real(s%gas%ti_end(i), dp)) - w_at(s%tl, real(s%gas%ti_beg(i), dp))
+      end do
+    end if
     if (expanding(s)) opt%hubble = s%hubble_tau
     if (opt%moments) s%gas%psi = 0.0_dp
     if (by_bins) then
