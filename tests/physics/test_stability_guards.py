@@ -165,7 +165,7 @@ def test_the_neighbour_check_leaves_paper_one_sph_voids_alone() -> None:
     # The check skips that rule (and ASPH kernels held at a clamp); the run reaches 2 a_c.
     a_c = 1.0 / 7.0
     scene = Scene.read(RUNS / "pancake1d.nml", [
-        "study.methods=", "study.sizes=", "zeldovich.n_side=128", "physics.hydro='sph'",
+        "zeldovich.n_side=128", "physics.hydro='sph'",
         "physics.viscosity='monaghan'", "smoothing.h_rule='pseudo3d'", f"time.t_end={2 * a_c!r}",
         f"time.outputs={2 * a_c!r}"])
     run = Run(scene)

@@ -103,12 +103,20 @@ class Run:
         return self.sim.tensors()["H"] if self.scene["physics"]["hydro"] == "asph" else None
 
     # -- files ---------------------------------------------------------------------
-    def _code(self) -> dict[str, Any]:
+    def _code(self, bins: bool = True) -> dict[str, Any]:
+        """/Code's attributes; with `bins` the time-bin histograms (collective: every rank
+        must call it then)."""
         code: dict[str, Any] = {"Version": __version__, "GitRevision": git_revision(),
                                 "ActivePhysics": self.sim.active_physics()}
         code.update({f"Timer_{k}": v for k, v in self.sim.timers().items()})
         pairs = self.sim.pairs()
         code.update({"NeighbourListBuilds": np.int64(pairs["builds"]), "NeighbourListReuses": np.int64(pairs["reuses"])})
+        if bins and self.scene["time"]["timestep"] == "bins":    # particles per bin 0..max_bins
+            gas_bins, dm_bins = self.sim.time_bins()
+            nbins = int(self.scene["time"]["max_bins"]) + 1
+            for key, bins in (("TimeBinHistogramGas", gas_bins), ("TimeBinHistogramDM", dm_bins)):
+                if bins.size and bins.min() >= 0:
+                    code[key] = np.bincount(bins, minlength=nbins)[:nbins].astype(np.int64)
         return code
 
     def _write(self, path: Path, gas: dict[str, np.ndarray] | None, t: float, ic: bool = False,
@@ -121,7 +129,7 @@ class Run:
         writer = snapshot.write_ic if ic else snapshot.write_snapshot
         writer(str(path), ndim=self.scene.ndim, box_size=box["size"][: self.scene.ndim],
                periodic=box["periodic"], time=t, gas=gas, dm=dm, scene_text=self.scene.to_text(),
-               scene_attrs=None, code=code if code is not None else self._code(), units=units,
+               scene_attrs=None, code=code if code is not None else self._code(bins=False), units=units,
                cosmology=cosmology, **kwargs)  # attributes from the text, as asphpm does
 
     def write_crash_dump(self, out: Path, error: FortranError) -> Path:
@@ -145,8 +153,14 @@ class Run:
     def _datasets(self, gas: GasState | GasParticles | None,
                   dm: DMState | DMParticles | None) -> dict[str, Any]:
         h_tensor = self._h_tensor() if isinstance(gas, GasState) else None
-        return {"gas": gas_datasets(gas, self.scene, h_tensor) if gas is not None and gas.m.size else None,
+        data = {"gas": gas_datasets(gas, self.scene, h_tensor) if gas is not None and gas.m.size else None,
                 "dm": dm_datasets(dm) if dm is not None and dm.m.size else None}
+        if isinstance(gas, GasState) and self.scene["time"]["timestep"] == "bins":
+            gas_bins, dm_bins = self.sim.time_bins()     # collective; -1 before the first block
+            for key, bins in (("gas", gas_bins), ("dm", dm_bins)):
+                if data[key] is not None and bins.size and bins.min() >= 0:
+                    data[key]["TimeBin"] = bins
+        return data
 
     def write_inputs(self, out: Path) -> None:
         """The resolved scene and the IC file (what `asphpm` reads)."""
@@ -176,6 +190,10 @@ class Run:
                 for t in self.sim.steps_to(t_out, chunk=20):
                     if bar is not None:
                         bar.update(t - t_last)
+                        if self.scene["time"]["timestep"] == "bins":   # the occupied bins (gas, then DM)
+                            b = self.sim.bins(local=True)
+                            bar.set_postfix_str("bins " + " ".join(f"{k}:{c}" for k, c in
+                                                                   enumerate(b["gas_hist"] + b["dm_hist"]) if c))
                     t_last = t
             except FortranError as exc:
                 if bar is not None:
@@ -224,6 +242,12 @@ class Run:
             return figure
         if ic == "noh":
             return plots.noh_figure(self.scene, gas_datasets(gas, self.scene, h_tensor), self.sim.time, path)
+        if ic == "sedov":
+            data = gas_datasets(gas, self.scene, h_tensor)
+            if snapshots:     # the last snapshot holds the bins
+                from .snapshot import read_snapshot
+                data = {k: np.asarray(v) for k, v in read_snapshot(snapshots[-1]).gas.items()}
+            return plots.sedov_figure(self.scene, data, self.sim.time, path)
         if ic == "zeldovich" and self.scene.ndim == 2 and self.scene["physics"]["hydro"] != "none":
             from . import figures_pancake2d   # the 2D gas pancake: profile along the normal, particles
             return figures_pancake2d.figures(self.scene, snapshots or [], out)

@@ -485,7 +485,7 @@ def pancake1d_crossings(method: str = "asph", n_side: int = 128,
     neighbouring gas sheets out of Lagrangian order (a crossing; the periodic seam aside)."""
     from .driver import Run
     a_c = 1.0 / 7.0
-    sets = ["study.methods=", "study.sizes=", f"zeldovich.n_side={n_side}", f"time.t_end={max(stops) * a_c!r}",
+    sets = [f"zeldovich.n_side={n_side}", f"time.t_end={max(stops) * a_c!r}",
             "time.outputs=" + ", ".join(repr(s * a_c) for s in stops)]
     if method == "sph":
         sets += ["physics.hydro='sph'", "physics.viscosity='monaghan'", "smoothing.h_rule='pseudo3d'"]
