@@ -27,8 +27,8 @@ module asph_scene
   character(len=16), parameter :: engine_groups(12) = [character(len=16) :: 'scene', 'box', &
     'physics', 'hydro', 'smoothing', 'asph', 'viscosity', 'neighbours', 'time', 'output', &
     'pm', 'cosmology']
-  character(len=16), parameter :: driver_groups(4) = [character(len=16) :: 'shocktube', &
-    'zeldovich', 'linear_mode', 'study']
+  character(len=16), parameter :: driver_groups(5) = [character(len=16) :: 'shocktube', &
+    'zeldovich', 'linear_mode', 'gaussian_field', 'study']
 
   type :: config_t
     character(len=name_len) :: name = 'unnamed'

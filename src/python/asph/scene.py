@@ -40,8 +40,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "name": Key("str", "unnamed", "name of the run; the default output directory is out/<name>"),
         "ndim": Key("int", 1, "number of space dimensions: 1, 2 or 3"),
         "ic": Key("str", "shocktube", "initial-condition generator: 'shocktube' (&shocktube), 'zeldovich' "
-                  "(plane-wave pancake, &zeldovich), 'linear_mode' (small single mode, &linear_mode)",
-                  choices=("shocktube", "zeldovich", "linear_mode")),
+                  "(plane-wave pancake, &zeldovich), 'linear_mode' (small single mode, &linear_mode), "
+                  "'gaussian_field' (Gaussian random field, the "
+                  "HDM universe of PHYSICS.md §7, &gaussian_field)",
+                  choices=("shocktube", "zeldovich", "linear_mode", "gaussian_field")),
         "ic_file": Key("str", "ic.h5", "IC file inside the output directory (written by `asph ic`, read by asphpm)"),
     },
     "box": {
@@ -175,10 +177,39 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "n_side": Key("int", 32, "lattice particles per dimension", engine=False),
         "u_start": Key("float", 1e-8, "cold gas: u~ = u_start (rho/rho_bar)^(2/3)", engine=False),
     },
+    "gaussian_field": {
+        "spectrum": Key("str", "hdm", "'hdm': Delta^2(k) ∝ (k/k_D)^(3+index) 10^(-2 (k/k_D)^1.5) (PHYSICS.md §7.2); "
+                        "'power_law': no damping (tests)", choices=("hdm", "power_law"), engine=False),
+        "index": Key("float", 1.0, "primordial index n: Delta^2 ∝ k^(3+n) (n = 1: Harrison-Zel'dovich; P_2D ∝ "
+                     "k^(n+1), P_3D ∝ k^n)", engine=False),
+        "damping_mpc": Key("float", 0.0, "spectrum = 'hdm': lambda_D = 2 pi/k_D in Mpc (0: 13 (Omega h^2)^-1 Mpc "
+                           "with &cosmology hubble_h)", engine=False),
+        "n_min": Key("int", 1, "smallest included |n| (k = 2 pi n / L)", engine=False),
+        "n_max": Key("int", 256, "largest included |n| (circular cut; modes at or above the lattice's Nyquist "
+                     "n_side/2 are left out)", engine=False),
+        "sigma": Key("float", 1.3, "rms density contrast at a = 1 over the included modes (COBE, PHYSICS.md §7.3)",
+                     engine=False),
+        "normalise": Key("str", "realised", "sigma is that of the 'realised' field (§7.3's recipe) or its "
+                         "'expected' value", choices=("realised", "expected"), engine=False),
+        "amplitudes": Key("str", "gaussian", "'gaussian' (Rayleigh amplitudes, random phases) or 'fixed' "
+                          "(|delta_n| = sqrt(P), random phases only; §7.4)", choices=("gaussian", "fixed"),
+                          engine=False),
+        "seed": Key("int", 1, "random seed (numpy PCG64; the same field on any rank count and at any n_side)",
+                    engine=False),
+        "n_side": Key("int", 512, "lattice sites per dimension (the field is made on this lattice)", engine=False),
+        "layout": Key("str", "shared", "'shared': one n_side^D lattice, every gas_stride-th site per direction "
+                      "gas, the rest dark matter, equal masses (omega_b = gas_stride^-D); 'separate': n_side^D "
+                      "dark matter and (n_side/gas_stride)^D gas on their own lattices",
+                      choices=("shared", "separate"), engine=False),
+        "gas_stride": Key("int", 4, "gas lattice spacing in DM lattice spacings", engine=False),
+        "temperature_k": Key("float", 100.0, "initial gas temperature at a_start in K (mu = 1; isentropic: "
+                             "u~ ∝ rho^(2/3))", engine=False),
+    },
 }
 
 #: Groups that exist only for one initial-condition generator.
-IC_GROUPS = {"shocktube": "shocktube", "zeldovich": "zeldovich", "linear_mode": "linear_mode"}
+IC_GROUPS = {"shocktube": "shocktube", "zeldovich": "zeldovich", "linear_mode": "linear_mode",
+             "gaussian_field": "gaussian_field"}
 
 
 def _nearest(word: str, candidates: list[str]) -> str:
@@ -346,6 +377,35 @@ class Scene:
                 raise SceneError("&shocktube n_left must be >= 1")
         if ic in ("zeldovich", "linear_mode"):
             self._check_plane_wave(ic)
+        if ic == "gaussian_field":
+            self._check_gaussian_field()
+
+    def _check_gaussian_field(self) -> None:
+        v = self.values
+        g = v["gaussian_field"]
+        if v["physics"]["expansion"] != "eds":
+            raise SceneError("ic = 'gaussian_field' is a cosmological set-up: it needs &physics expansion = 'eds'")
+        if any(s != v["box"]["size"][0] for s in v["box"]["size"][: self.ndim]) or not v["box"]["periodic"]:
+            raise SceneError("ic = 'gaussian_field' needs a periodic cubic box")
+        if g["n_side"] < 4:
+            raise SceneError("&gaussian_field n_side must be >= 4")
+        if g["gas_stride"] < 1 or g["n_side"] % g["gas_stride"]:
+            raise SceneError(f"&gaussian_field gas_stride = {g['gas_stride']} must be >= 1 and divide "
+                             f"n_side = {g['n_side']}")
+        if not 1 <= g["n_min"] <= g["n_max"]:
+            raise SceneError("&gaussian_field needs 1 <= n_min <= n_max")
+        if not g["sigma"] > 0.0:
+            raise SceneError("&gaussian_field sigma must be positive")
+        if not g["temperature_k"] > 0.0:
+            raise SceneError("&gaussian_field temperature_k must be positive")
+        if g["seed"] < 0:
+            raise SceneError("&gaussian_field seed must be >= 0")
+        if g["layout"] == "shared" and v["physics"]["hydro"] != "none" and v["physics"]["dark_matter"]:
+            want = float(g["gas_stride"]) ** -self.ndim
+            if abs(v["cosmology"]["omega_b"] - want) > 1e-12:
+                raise SceneError(f"&gaussian_field layout = 'shared' gives every particle the same mass, so "
+                                 f"&cosmology omega_b must be gas_stride^-ndim = {want:g} "
+                                 f"(got {v['cosmology']['omega_b']:g}); or use layout = 'separate'")
 
     def _check_plane_wave(self, ic: str) -> None:
         v = self.values

@@ -19,6 +19,9 @@ def make_particles(scene: Scene) -> InitialParticles:
     if ic in ("zeldovich", "linear_mode"):
         from .cosmological import plane_wave
         return plane_wave(scene)
+    if ic == "gaussian_field":
+        from .gaussian_field import gaussian_field
+        return gaussian_field(scene)
     raise AssertionError(f"scene.py admitted an unknown ic '{ic}'")
 
 

@@ -1,0 +1,165 @@
+"""The 2D Hot-Dark-Matter universe (issue 12; Paper I §5, PHYSICS.md §7): the Gaussian
+random field ICs against their own definition measured independently (the particles'
+CIC power spectrum, asph.hdm2d, against the input spectrum within cosmic variance; the
+growing mode p = a^(1/2) (x - q); the paper's layout and masses).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from asph import SceneError, hdm2d
+from asph.ic.cosmological import lattice
+from asph.ic.gaussian_field import gaussian_field, lagrangian_positions, make_field
+from asph.scene import Scene
+
+BASE = """&scene name='t', ndim={ndim}, ic='gaussian_field' /
+&box size = 1.0, 1.0, 1.0 /
+&physics hydro='asph', viscosity='shock_tracking', gravity='pm', expansion='eds', dark_matter=.true. /
+&cosmology box_mpc=200, hubble_h=0.5, omega_b={omega_b}, omega_dm={omega_dm} /
+&time a_start={a}, t_end=1.0 /
+&gaussian_field {extra} /
+"""
+
+
+def scene(extra: str = "n_side=512", ndim: int = 2, a: float = 0.04, omega_b: float = 0.0625) -> Scene:
+    return Scene.from_text(BASE.format(ndim=ndim, a=a, omega_b=omega_b, omega_dm=1.0 - omega_b, extra=extra))
+
+
+def all_particles(p) -> tuple[np.ndarray, np.ndarray]:
+    return np.concatenate([p.gas.x, p.dm.x]), np.concatenate([p.gas.m, p.dm.m])
+
+
+def test_paper_layout_and_masses() -> None:
+    """One 512^2 lattice, every 4th site per direction gas (128^2 = 16,384), the rest DM
+    (245,760), all masses 1/262,144 (so omega_b = 1/16 exactly); the ids map back to the
+    sites, and the two species tile the lattice."""
+    sc = scene()
+    p = gaussian_field(sc)
+    assert p.gas.n == 16_384 and p.dm.n == 245_760
+    assert np.all(p.gas.m == 1.0 / 262_144) and np.all(p.dm.m == 1.0 / 262_144)
+    assert p.gas.m.sum() == pytest.approx(0.0625, rel=1e-14)
+    ids = np.concatenate([p.gas.ids, p.dm.ids])
+    assert np.array_equal(np.sort(ids), np.arange(1, 262_145))
+    q = lagrangian_positions(sc, ids)
+    sites = np.rint(q * 512 - 0.5).astype(int)
+    assert np.unique(sites[:, 0] * 512 + sites[:, 1]).size == 262_144          # every site once
+    g = np.rint(lagrangian_positions(sc, p.gas.ids) * 512 - 0.5).astype(int)
+    assert np.all(g % 4 == 2)                                                  # every 4th site
+    # the other reading: separate lattices, masses omega / N per species
+    p2 = gaussian_field(scene("n_side=512, layout='separate'"))
+    assert p2.gas.n == 16_384 and p2.dm.n == 262_144
+    assert p2.gas.m[0] / p2.dm.m[0] == pytest.approx(1.0667, rel=1e-4)
+    with pytest.raises(SceneError, match="omega_b must be gas_stride"):
+        scene(omega_b=0.1)
+
+
+@pytest.mark.parametrize("layout", ["shared", "separate"])
+def test_growing_mode(layout: str) -> None:
+    """Zel'dovich growing mode (D = a): p = a^2 dx/dt = a^(1/2) (x - q) for gas and DM, to
+    round-off (x folded periodically)."""
+    sc = scene(f"n_side=128, layout='{layout}'")
+    a = 0.04
+    p = gaussian_field(sc)
+    for part in (p.gas, p.dm):
+        q = lagrangian_positions(sc, part.ids)
+        dx = np.mod(part.x - q + 0.5, 1.0) - 0.5
+        # x carries the round-off of a number ~1 (eps = 1.1e-16): measured 1.5e-16
+        assert np.max(np.abs(part.v / np.sqrt(a) - dx)) < 4.5e-16
+
+
+def test_initial_tensor_and_density() -> None:
+    """H = h0 F, F = dx/dq: symmetric, det F = rho_bar/rho (checked against the lattice's
+    actual deformation by finite differences of x(q) on the gas lattice: 2nd order)."""
+    sc = scene("n_side=256")
+    p = gaussian_field(sc)
+    H = p.gas.H
+    h0 = 1.2 * 4 / 256
+    assert np.max(np.abs(H - np.swapaxes(H, 1, 2))) < 1e-15
+    assert np.all(np.linalg.eigvalsh(H) > 0)
+    F = H / h0
+    # finite-difference deformation of the DM+gas lattice map at the gas sites
+    x = np.empty((256, 256, 2))
+    q_all = np.concatenate([p.gas.x, p.dm.x])
+    ids = np.concatenate([p.gas.ids, p.dm.ids])
+    site = np.rint(lagrangian_positions(sc, ids) * 256 - 0.5).astype(int)
+    x[site[:, 0], site[:, 1]] = q_all
+    gi = np.rint(lagrangian_positions(sc, p.gas.ids) * 256 - 0.5).astype(int)
+    dq = 1.0 / 256
+    for j in range(2):
+        fwd = np.roll(x, -1, axis=j)[gi[:, 0], gi[:, 1]]
+        bwd = np.roll(x, 1, axis=j)[gi[:, 0], gi[:, 1]]
+        fd = (np.mod(fwd - bwd + 0.5, 1.0) - 0.5) / (2 * dq)
+        assert np.max(np.abs(fd - F[:, :, j])) < 2e-3       # measured 3e-4 (the field's k dq ~ 0.1)
+    rho = 0.0625 / np.linalg.det(F)
+    assert np.allclose(p.gas.u / p.gas.u.mean(), (rho / rho.mean()) ** (2 / 3) / np.mean((rho / rho.mean()) ** (2 / 3)))
+
+
+def _band(counts: np.ndarray) -> np.ndarray:
+    """4 sigma of a shell's mean |delta_n|^2 about its expectation: each independent
+    (half-space) mode's |delta|^2 is exponential, so the mean of counts/2 of them has a
+    relative standard deviation sqrt(2/counts)."""
+    return 4.0 * np.sqrt(2.0 / counts)
+
+
+@pytest.mark.parametrize("ndim,extra", [(2, "n_side=256, spectrum='power_law', index=-2.0, seed=7"),
+                                         (1, "n_side=4096, spectrum='power_law', index=-2.0, seed=3"),
+                                         (3, "n_side=32, n_max=15, spectrum='power_law', index=-2.0, seed=5")])
+def test_power_spectrum_power_law(ndim: int, extra: str) -> None:
+    """Power law Delta^2 ∝ k (index -2) at a = 5e-4 (linear): the particles' CIC
+    spectrum equals the realised input to 2 % per shell (measured <= 1.0 %, the CIC
+    window's aliasing at |n| = 40 in 2D and 3D; 0.05 % in 1D), and
+    the realised spectrum lies within the 4-sigma cosmic-variance band of the expectation
+    in every shell."""
+    a = 5e-4
+    sc = scene(extra, ndim=ndim, a=a, omega_b=4.0**-ndim)
+    p = gaussian_field(sc)
+    n_side = sc["gaussian_field"]["n_side"]
+    x, m = all_particles(p)
+    top = min(40, n_side // 4)
+    ns, P, counts = hdm2d.power_spectrum(x, m, 2 * n_side, top)
+    exp, real = hdm2d.linear_power(sc, ns, a)
+    assert np.max(np.abs(P / real - 1.0)) < 0.02
+    dev = np.abs(real / exp - 1.0)
+    assert np.all(dev < _band(counts)), (ns[dev >= _band(counts)], dev)
+
+
+def test_power_spectrum_hdm_paper_field() -> None:
+    """The paper's field (HDM, lambda_D = 52 Mpc, 1 <= |n| <= 256, sigma(a=1) = 1.3) at
+    z_i = 24: the particles' spectrum follows the input where the power is (|n| <= 6:
+    within 15 %, measured <= 13 % at |n| = 5, second-order terms at sigma(a_i) = 0.052),
+    the rms of the particle density at a_i is a_i x 1.3 (measured 0.0513 against 0.052), the
+    rms displacement ~ 1.8 lattice spacings (PHYSICS.md §7.3: ~1.7), and 'fixed'
+    amplitudes put every shell on its expectation."""
+    sc = scene()
+    p = gaussian_field(sc)
+    x, m = all_particles(p)
+    ns, P, counts = hdm2d.power_spectrum(x, m, 1024, 10)
+    exp, real = hdm2d.linear_power(sc, ns, 0.04)
+    assert np.max(np.abs(P[:6] / real[:6] - 1.0)) < 0.15
+    delta = hdm2d.cic_density(x, m, 512)
+    assert np.std(delta) == pytest.approx(0.04 * 1.3, rel=0.05)
+    f = make_field(sc)
+    assert f.sigma == pytest.approx(1.3, rel=1e-12)
+    disp = 0.04 * np.sqrt(np.mean(np.sum(f.psi**2, axis=0))) * 512
+    assert 1.3 < disp < 2.3
+    scf = scene("n_side=512, amplitudes='fixed'")
+    _, real_f = hdm2d.linear_power(scf, ns, 0.04)
+    exp_f, _ = hdm2d.linear_power(scf, ns, 0.04)
+    assert np.allclose(real_f, exp_f, rtol=1e-10)
+
+
+def test_seed_gives_the_same_universe_at_every_resolution() -> None:
+    """The same seed draws the same modes at n_side = 128 and 512 (the displacement field
+    of the modes both include agrees where the power is: the difference is the |n| >= 63
+    modes, ~1e-30 of the power); another seed another universe."""
+    f1 = make_field(scene("n_side=128"))
+    f2 = make_field(scene("n_side=512"))
+    n = np.fft.fftfreq(128, 1 / 128).astype(int)
+    low = np.abs(n) < 20
+    k1 = f1.delta_k[np.ix_(low, low)]
+    k2 = f2.delta_k[np.ix_(np.mod(n[low], 512), np.mod(n[low], 512))]
+    # the realised sigma includes the modes 64..255 only at 512 (relative power ~1e-9)
+    assert np.allclose(k1, k2, rtol=1e-6, atol=1e-9 * np.abs(k1).max())
+    f3 = make_field(scene("n_side=128, seed=2"))
+    assert not np.allclose(f3.delta_k, f1.delta_k)
