@@ -229,13 +229,19 @@ contains
         gw(1:ndim) = g*dx(1:ndim)
       end if
 
+      vdotg = 0.0_dp
+      do a = 1, ndim
+        vdotg = vdotg + dv(a)*gw(a)              ! v_ij . grad_i W_ij, symmetric in i <-> j
+      end do
       pi_ij = 0.0_dp
       pair_viscous = opt%viscous
       if (opt%switched) pair_viscous = gas%visc_on(i) > 0.0_dp .or. gas%visc_on(j) > 0.0_dp
       ! the viscosity sees the total relative velocity p_ij + Hdot x_ij (eq. 2.5); the
       ! heating below still uses p_ij, which keeps the energy bookkeeping exact
       vdotx_h = vdotx + opt%hubble*r2
-      if (pair_viscous .and. vdotx_h < 0.0_dp) then
+      ! ... and only where the pair's viscous heat m Pi v_ij.grad W is positive: a sheared
+      ! anisotropic kernel pair can approach (v.x < 0) with v.grad W < 0, whose "heat" would cool
+      if (pair_viscous .and. vdotx_h < 0.0_dp .and. vdotg > 0.0_dp) then
         dvh = dv + opt%hubble*dx
         if (opt%aniso) then      ! mu in eta space, averaged over the two kernels (eq. 3.2)
           call matvec(ndim, gas%gmap(:, :, i), dx, eta_i)
@@ -257,11 +263,9 @@ contains
       end if
 
       common = p_rho2(i) + p_rho2(j) + pi_ij
-      vdotg = 0.0_dp
       do a = 1, ndim
         gas%acc(a, i) = gas%acc(a, i) - gas%m(j)*common*gw(a)
         gas%acc(a, j) = gas%acc(a, j) + gas%m(i)*common*gw(a)
-        vdotg = vdotg + dv(a)*gw(a)              ! v_ij . grad_i W_ij, symmetric in i <-> j
       end do
       share = 0.5_dp      ! i's part of the pair's viscous heat (PHYSICS.md §4.1, asph_viscosity)
       if (opt%heat_switched .and. pi_ij > 0.0_dp) share = gas%visc_on(i)/(gas%visc_on(i) + gas%visc_on(j))
