@@ -163,3 +163,81 @@ def test_seed_gives_the_same_universe_at_every_resolution() -> None:
     assert np.allclose(k1, k2, rtol=1e-6, atol=1e-9 * np.abs(k1).max())
     f3 = make_field(scene("n_side=128, seed=2"))
     assert not np.allclose(f3.delta_k, f1.delta_k)
+
+
+# ----------------------------------------------------------------------------- finder and fit
+T_PAPER = 1.2115e10 / 2.57e9      # (m_p/k_B)(L H0)^2 / 2.57e9 K for L = 200 Mpc, h = 0.5
+
+
+@pytest.fixture(scope="module")
+def family() -> hdm2d.Family:
+    from conftest import ROOT
+    return hdm2d.reference_family(0.0625, ROOT / "tests" / "data")
+
+
+def synthetic_sheet(family: hdm2d.Family, k: int, lam: float, a: float, drift: float, angle: float,
+                    centre: np.ndarray, per_lambda: int = 128, length: float = 0.2, rng=None):
+    """Gas of a 1D reference pancake (family member k, the age b_k) scaled to wavelength
+    lam at scale factor a, moving with drift along its normal, laid out as rows of equal-
+    mass particles (per_lambda per wavelength along the normal, uniform in Lagrangian q)
+    along a segment of `length` of its central plane."""
+    pr = family.profiles[k]
+    b = family.b[k]
+    ratio = a / family.a_ref(b)
+    q = (np.arange(per_lambda) + 0.5) / per_lambda - 0.5                   # [-1/2, 1/2) lambda
+    aq = np.abs(q)
+    sgn = np.sign(q)
+    x = sgn * np.interp(aq, pr["q"], pr["x"]) * lam
+    p = sgn * np.interp(aq, pr["q"], pr["p"]) * lam * np.sqrt(ratio) + drift
+    T = np.interp(aq, pr["q"], pr["T"]) * lam**2 * ratio * T_PAPER / a**2
+    rho = np.interp(aq, pr["q"], pr["rho"])
+    n = np.array([np.cos(angle), np.sin(angle)])
+    t_hat = np.array([-n[1], n[0]])
+    rows = np.arange(-length / 2, length / 2, lam / per_lambda)
+    s_all = np.tile(x, rows.size)
+    t_all = np.repeat(rows, x.size)
+    pos = np.mod(centre + s_all[:, None] * n + t_all[:, None] * t_hat, 1.0)
+    p_n = np.tile(p, rows.size)
+    if rng is not None:
+        p_n = p_n * (1.0 + 0.02 * rng.standard_normal(p_n.size))           # 2 % noise
+    vel = p_n[:, None] * n
+    return pos, vel, np.tile(T, rows.size), np.tile(rho, rows.size), n
+
+
+@pytest.mark.parametrize("k,lam,drift,angle", [(10, 0.25, 0.02, 0.5), (20, 0.15, -0.01, 2.0), (30, 0.2, 0.01, 0.1)])
+def test_finder_and_fit_recover_a_synthetic_pancake(family: hdm2d.Family, k: int, lam: float, drift: float,
+                                                    angle: float) -> None:
+    """A 1D reference pancake (member b_k of the stored family, 2 % velocity noise) laid
+    into a periodic box next to a hot round cluster (more shocked gas than the sheet) and
+    cold background gas: the finder picks the sheet (normal within 2 degrees, centre on its
+    plane within x_s/4), and the fit of the gas in a band along its normal recovers the
+    shock half-separation and the wavelength (3 %), the age b (10 %) and the drift (1 % of
+    the infall speed) at 512 particles per wavelength.  Measured: x_s <= 1.7 %, lambda
+    <= 1.3 %, b <= 7.7 % (b = 4.9, where x_s/lambda hardly changes with b), drift 5e-4; at
+    128 per wavelength (a shock 2 particle spacings from the centre) x_s is 4-13 % high."""
+    rng = np.random.default_rng(4)
+    a = 1.0
+    centre = np.array([0.3, 0.62])
+    pos, vel, T, rho, n = synthetic_sheet(family, k, lam, a, drift, angle, centre, per_lambda=128, rng=rng)
+    blob = np.mod(np.array([0.75, 0.2]) + 0.01 * rng.standard_normal((pos.shape[0] * 2, 2)), 1.0)
+    cold = rng.random((4000, 2))
+    x = np.concatenate([pos, blob, cold])
+    Tall = np.concatenate([T, np.full(blob.shape[0], 1e-2), np.full(cold.shape[0], 1e-10)])
+    pan = hdm2d.find_pancake(x, Tall)
+    assert pan is not None
+    assert abs(abs(pan.normal @ n) - 1.0) < 1 - np.cos(np.radians(2.0))
+    xs_true = family.shock_x[k] * lam
+    assert abs(hdm2d._min_image(pan.centre - centre) @ n) < xs_true / 4
+    # the fit, on a finer piece of the same sheet about the finder's centre, in its band
+    along = pan.centre - (hdm2d._min_image(pan.centre - centre) @ n) * n
+    pos, vel, T, rho, n = synthetic_sheet(family, k, lam, a, drift, angle, along, per_lambda=512, length=0.04,
+                                          rng=rng)
+    sel, s, _ = hdm2d.band(pos, pan, half_width=0.015, depth=0.6 * lam)
+    fit = hdm2d.fit_pancake(s, vel[sel] @ pan.normal, T[sel], a, family)
+    assert fit is not None
+    sign = np.sign(pan.normal @ n)
+    v_in = -family.profile(family.b[k], "p", np.array([1.05 * family.shock_x[k]]))[0] * lam
+    assert fit.shock_half == pytest.approx(xs_true, rel=0.03)
+    assert fit.wavelength == pytest.approx(lam, rel=0.03)
+    assert fit.b == pytest.approx(family.b[k], rel=0.10)
+    assert abs(fit.drift - sign * drift) < 0.01 * v_in

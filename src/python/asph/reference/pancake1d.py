@@ -234,7 +234,7 @@ def interpolate_at_q(profile: Profile, q, field: str) -> np.ndarray:
 
 
 # --- diagnostics on states --------------------------------------------------------------------
-def find_shock(X, P, u, dm, m=4):
+def find_shock(X, P, u, dm, m=4, rho_gas_mean=RHO_GAS_MEAN):
     """Shock at the midpoint of the velocity jump, from interface positions/momenta.
 
     The shock zone is the most strongly compressed zone (most negative P_{i+1} - P_i) among
@@ -262,7 +262,7 @@ def find_shock(X, P, u, dm, m=4):
         k = j[np.nonzero(P[j + 1] <= mid)[0][0]]
         f = (P[k] - mid) / (P[k] - P[k + 1])
         xs = X[k] + f * (X[k + 1] - X[k])
-        qs = (k + f) * dm / RHO_GAS_MEAN
+        qs = (k + f) * dm / rho_gas_mean
         return float(xs), float(qs), float(p_pre), float(p_post), int(i)
     nan = float("nan")
     return nan, nan, nan, nan, -1
@@ -313,7 +313,7 @@ def dm_multistream_edge(x_dm_by_q, q_dm):
 class _Pancake:
     """State and integrator (internal). Units: lambda = H0 = 1, 4 pi G = 3/2."""
 
-    def __init__(self, n_gas, n_dm, u0, a_start, cfl, dlna_max, c_dyn, c1, c2, limiter):
+    def __init__(self, n_gas, n_dm, u0, a_start, cfl, dlna_max, c_dyn, c1, c2, limiter, omega_b=OMEGA_B):
         self.n = n = int(n_gas)
         self.nd = nd = int(n_dm)
         if n < 8 or nd < 8:
@@ -321,15 +321,16 @@ class _Pancake:
         self.u0 = float(u0)
         self.cfl, self.dlna_max, self.c_dyn = float(cfl), float(dlna_max), float(c_dyn)
         self.c1, self.c2, self.limiter = float(c1), float(c2), bool(limiter)
-        self.dm = RHO_GAS_MEAN * HALF / n                     # gas zone mass
-        self.md = (1.0 - RHO_GAS_MEAN) * HALF / nd            # DM sheet mass
+        self.rho_gas = float(omega_b)                         # mean gas density (gas fraction)
+        self.dm = self.rho_gas * HALF / n                     # gas zone mass
+        self.md = (1.0 - self.rho_gas) * HALF / nd            # DM sheet mass
         self.jdm = np.arange(1, n) * self.dm                  # gas mass below interior interfaces
         b = a_start / A_CROSS
         self.tau = float(tau_of_a(a_start))
         qi = np.arange(n + 1) * (HALF / n)
         self.X, self.P = zeldovich(qi, b)
         self.X[0], self.X[-1], self.P[0], self.P[-1] = 0.0, HALF, 0.0, 0.0
-        rho_rel = self.dm / np.diff(self.X) / RHO_GAS_MEAN
+        rho_rel = self.dm / np.diff(self.X) / self.rho_gas
         self.u = self.u0 * rho_rel ** (2.0 / 3.0)             # isentropic (PHYSICS.md 5.3)
         qd = (np.arange(nd) + 0.5) * (HALF / nd)
         self.xd, self.pd = zeldovich(qd, b)
@@ -548,15 +549,15 @@ class _Pancake:
         q = (np.arange(n) + 0.5) * (HALF / n)
         o = np.argsort(self.qd, kind="stable")
         x_dm, p_dm, q_dm = self.xd[o], self.pd[o], self.qd[o]
-        xs, qs, _, _, i_s = find_shock(X, P, u, self.dm)
+        xs, qs, _, _, i_s = find_shock(X, P, u, self.dm, rho_gas_mean=self.rho_gas)
         xe, qe = dm_multistream_edge(x_dm, q_dm)
         K, U, W = self.energies()
         C, rel = self.layzer_irvine()
         m = dict(meta)
         m.update(K=K, U=U, W=W, layzer_irvine_C=C, layzer_irvine_rel=rel,
                  n_substeps=self.n_sub, n_outer_steps=self.n_outer, shock_zone=i_s,
-                 rho_max=float(self.dm / np.min(np.diff(X)) / RHO_GAS_MEAN))
-        pr = Profile(a=a, q=q, x=0.5 * (X[1:] + X[:-1]), rho=self.dm / np.diff(X) / RHO_GAS_MEAN,
+                 rho_max=float(self.dm / np.min(np.diff(X)) / self.rho_gas))
+        pr = Profile(a=a, q=q, x=0.5 * (X[1:] + X[:-1]), rho=self.dm / np.diff(X) / self.rho_gas,
                        T=(GAMMA - 1.0) * u.copy(), p=0.5 * (P[1:] + P[:-1]), u=u.copy(),
                        x_dm=x_dm, p_dm=p_dm, q_dm=q_dm, shock_x=xs, shock_q=qs,
                        dm_edge_x=xe, dm_edge_q=qe, meta=m)
@@ -567,15 +568,16 @@ class _Pancake:
 def solve(a_out: Sequence[float], n_gas: int = 2000, n_dm_per_gas: int = 10,
           u0: float = 1e-8, *, cfl: float = 0.25, dlna_max: float = 0.002,
           c_dyn: float = 0.05, c1: float = 0.5, c2: float = 2.0, limiter: bool = True,
-          a_start_over_ac: float = A_INIT / A_CROSS, verbose: bool = False
-          ) -> Dict[float, Profile]:
+          a_start_over_ac: float = A_INIT / A_CROSS, verbose: bool = False,
+          omega_b: float = OMEGA_B) -> Dict[float, Profile]:
     """Run the reference pancake and return ``{a/a_c: Profile}`` for every requested output.
 
     ``a_out`` are values of a/a_c (>= a_i/a_c = 0.25). ``n_gas`` equal-mass gas zones and
     ``n_dm_per_gas * n_gas`` DM sheets on the half wave [0, lambda/2]; ``u0`` sets the initial
     isentropic u~ = u0 (rho~/rho~bar)^{2/3} in (H0 lambda)^2. Numerical parameters: ``cfl``
     (gas Courant number), ``dlna_max`` and ``c_dyn`` (outer step), ``c1``, ``c2`` and
-    ``limiter`` (viscosity) -- see the module docstring.
+    ``limiter`` (viscosity) -- see the module docstring.  ``omega_b``: the gas fraction of the
+    mean density (Paper I's pancake 0.5; its HDM universe 1/16).
     """
     outs = sorted({float(v) for v in a_out})
     if not outs:
@@ -584,10 +586,10 @@ def solve(a_out: Sequence[float], n_gas: int = 2000, n_dm_per_gas: int = 10,
         raise ValueError(f"outputs must be at a/a_c >= {a_start_over_ac}")
     t0 = time.perf_counter()
     st = _Pancake(n_gas, n_dm_per_gas * n_gas, u0, a_start_over_ac * A_CROSS, cfl,
-                  dlna_max, c_dyn, c1, c2, limiter)
+                  dlna_max, c_dyn, c1, c2, limiter, omega_b)
     meta0 = dict(n_gas=int(n_gas), n_dm=int(n_dm_per_gas * n_gas), u0=float(u0), cfl=cfl,
                  dlna_max=dlna_max, c_dyn=c_dyn, c1=c1, c2=c2, limiter=bool(limiter),
-                 gamma=GAMMA, four_pi_G=FOUR_PI_G, a_i=A_INIT, a_c=A_CROSS, omega_b=OMEGA_B,
+                 gamma=GAMMA, four_pi_G=FOUR_PI_G, a_i=A_INIT, a_c=A_CROSS, omega_b=float(omega_b),
                  scheme="staggered Lagrangian VNR + exact sheet gravity",
                  format_version=FORMAT_VERSION)
     result = {}
