@@ -5,6 +5,8 @@ growing mode p = a^(1/2) (x - q); the paper's layout and masses).
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -241,3 +243,51 @@ def test_finder_and_fit_recover_a_synthetic_pancake(family: hdm2d.Family, k: int
     assert fit.wavelength == pytest.approx(lam, rel=0.03)
     assert fit.b == pytest.approx(family.b[k], rel=0.10)
     assert abs(fit.drift - sign * drift) < 0.01 * v_in
+
+
+# ----------------------------------------------------------------------------- the small universe
+@pytest.mark.slow
+def test_small_universe_is_healthy_to_z0(tmp_path) -> None:
+    """runs/hdm2d_small.nml (1,024 gas + 15,360 DM, PM 256^2) from z = 24 to 0 (~15-30 s):
+    no NaN, u > 0, every H positive definite within [h_min, h_max]; the Layzer-Irvine
+    residual (PHYSICS.md §8.1; W from the independent numpy PM) below 1 % at 40 samples
+    (measured max 0.45 %); the DM's large scales grow as D = a over z = 24 -> 9 to 5 %
+    (|n| <= 4; measured <= 2.4 %); structure forms (shocked gas, by mass, above 5 %:
+    measured 15.7 %); the figures and numbers of figures_hdm2d are written."""
+    import json
+
+    from asph import pancake2d as pk
+    from asph.driver import Run
+    from asph import figures_hdm2d
+    from conftest import RUNS
+    scene = Scene.read(RUNS / "hdm2d_small.nml")
+    run = Run(scene)
+    grid = np.geomspace(scene["time"]["a_start"], 1.0, 41)[1:]
+    samples = [pk.state_energies(scene, run.sim)]
+    outs = set(np.round(scene.output_times(), 12))
+    written = []
+    out = tmp_path / "hdm"
+    out.mkdir()
+    run.write_inputs(out)
+    k = 0
+    for a in sorted(set(np.round(grid, 12)) | outs):
+        run.sim.evolve_to(float(a))
+        samples.append(pk.state_energies(scene, run.sim))
+        if a in outs:
+            path = out / f"snap_{k:03d}.h5"
+            run._write(path, t=run.sim.time, code=run._code(), **run._datasets(run.sim.gas(), run.sim.dm()))
+            written.append(path)
+            k += 1
+    run.close()
+    li = pk.layzer_irvine(samples)
+    assert li.max() < 0.01, li.max()
+    res = figures_hdm2d.analyse(out, written)
+    numbers = json.loads(res["numbers"].read_text())
+    for h in numbers["health"]:
+        assert h["finite"] and h["u_positive"] and h["H_positive_definite"] and h["H_within_limits"], h
+    rows = figures_hdm2d.power_table(scene, [figures_hdm2d._read(p) for p in written[:2]])
+    g = figures_hdm2d.growth(rows, 1 / 25, 1 / 10)
+    assert g["max_abs_deviation"] < 0.05, g
+    assert numbers["temperature_histogram"]["shocked_mass_fraction"] > 0.05
+    for key in ("fig3", "fig4", "power"):
+        assert Path(res[key]).is_file()

@@ -6,7 +6,8 @@
     asph info SNAPSHOT
     asph compare SNAPSHOT --reference [FILE]
     asph plot --ellipses SNAPSHOT [--region X0 X1 Y0 Y1] [--scale 0.15]
-    asph bench [--quick] [--pm] [--pancake2d]
+    asph bench [--quick] [--pm] [--pancake2d] [--hdm2d [--budget S]]
+    asph power SNAPSHOT [--species dm|gas|all] [--mesh N] [--out PNG]
 
 Exit codes: 0 success; 2 bad input (scene, initial conditions, output directory), with
 one line `asph: error: ...` on stderr and nothing written; 3 the run failed (the state
@@ -110,6 +111,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pancake2d", action="store_true",
                    help="the 2D tilted pancake (runs/pancake2d_tilted.nml) to a/a_c = 1.5 with SPH and ASPH: steps, "
                         "wall time, shares of hydro, neighbour search and PM, errors (docs/pancake2d.md)")
+    p.add_argument("--hdm2d", action="store_true",
+                   help="the paper-resolution 2D HDM universe (runs/hdm2d.nml) for --budget seconds: how far it "
+                        "gets, the phase table, the extrapolated z = 24 -> 0 cost (docs/hdm2d.md; mpirun too)")
+    p.add_argument("--budget", type=float, default=180.0, help="--hdm2d: wall seconds to run (default 180)")
+    p.add_argument("--no-small", action="store_true",
+                   help="--hdm2d: skip the small universe's step count (used for the extrapolation)")
+
+    p = sub.add_parser("power", help="the matter power spectrum of a snapshot against linear theory",
+                       description="P(|n|) of a snapshot's particles (CIC on a periodic mesh, window divided out; "
+                                   "asph.hdm2d.power_spectrum) in shells of |n| = L/lambda, printed and plotted, with "
+                                   "the linear prediction (D = a) of the scene's field for ic = 'gaussian_field'.")
+    p.add_argument("snapshot", type=Path, help="an HDF5 snapshot (2D or 3D, periodic unit box)")
+    p.add_argument("--species", choices=("dm", "gas", "all"), default="dm", help="which particles (default dm)")
+    p.add_argument("--mesh", type=int, default=0, help="mesh points per dimension (default: the scene's PM mesh)")
+    p.add_argument("--top", type=int, default=64, help="largest shell |n| printed and plotted (default 64)")
+    p.add_argument("--out", type=Path, default=None, help="PNG file (default: <snapshot>_power.png)")
     return parser
 
 
@@ -246,6 +263,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "bench" and args.pm:
             from .bench_pm import main as bench_pm_main
             return bench_pm_main(quick=args.quick, repeat=args.repeat)
+        if args.command == "power":
+            from .figures_hdm2d import power_command
+            return power_command(args.snapshot, args.species, args.mesh, args.top, args.out)
+        if args.command == "bench" and args.hdm2d:
+            from .bench_hdm2d import main as bench_hdm2d_main
+            return bench_hdm2d_main(budget=args.budget, small=not args.no_small)
         if args.command == "bench" and args.pancake2d:
             from .bench import pancake2d as bench_pancake2d
             return bench_pancake2d(quick=args.quick, repeat=args.repeat)

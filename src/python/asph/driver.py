@@ -199,6 +199,9 @@ class Run:
         if ic == "zeldovich" and self.scene.ndim == 2 and self.scene["physics"]["hydro"] != "none":
             from . import figures_pancake2d   # the 2D gas pancake: profile along the normal, particles
             return figures_pancake2d.figures(self.scene, snapshots or [], out)
+        if ic == "gaussian_field":
+            from . import figures_hdm2d      # the HDM universe: Figs. 3-5, P(k), the numbers JSON
+            return figures_hdm2d.figures(self.scene, snapshots or [], out)
         if ic == "zeldovich":
             return plots.zeldovich_figure(self.scene, snapshots or [], path)
         if ic == "linear_mode":

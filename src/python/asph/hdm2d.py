@@ -239,7 +239,8 @@ def find_pancake(x: np.ndarray, T: np.ndarray, radius: float = 0.05, shocked_T: 
     below `thin` (a cluster, or a pancake running into one, is round).  Of the thin
     points, the one with the largest n wins: its centre is the centroid, its normal the
     eigenvector of lambda_min.  With exclude_clusters, thin points within `radius` of a
-    round knot (a point with more shocked neighbours than any thin one) are skipped."""
+    round knot (a point with more shocked neighbours than any thin one) are skipped
+    (within 2 radius: a knot's own edge can look thin)."""
     x = np.asarray(x, dtype=float)[:, :2]
     hot = np.asarray(T) > shocked_T
     if hot.sum() < 10:
@@ -275,7 +276,8 @@ def find_pancake(x: np.ndarray, T: np.ndarray, radius: float = 0.05, shocked_T: 
     if exclude_clusters:
         knots = valid & ~is_thin & (cnt > cnt[is_thin].max())
         if knots.any():
-            near_knot = corr(knots.astype(float)) > 0.5       # within radius of a knot
+            disc2 = (dx * dx + dy * dy < 4.0 * radius * radius).astype(float)
+            near_knot = np.real(np.fft.ifft2(np.fft.fft2(knots.astype(float)) * np.fft.fft2(disc2))) > 0.5
             if (ok & ~near_knot).any():
                 ok &= ~near_knot
     flat = int(np.argmax(np.where(ok, cnt, -1.0)))
