@@ -331,6 +331,9 @@ def analyse(out: Path, snapshots: list[Path] | None = None, name: str | None = N
                                "physics": scene.active_physics(),
                                "temperature_unit_K": hdm2d.T_UNIT_K,
                                "temperature_histogram": hdm2d.temperature_histogram(T, m)}
+    if a == 1.0:
+        numbers["preheating"] = hdm2d.preheating(scene, np.asarray(last.gas["InternalEnergy"]),
+                                                 np.asarray(last.gas["Density"]), m)
     from .ic.gaussian_field import describe
     numbers["field"] = describe(scene)
     pan = hdm2d.find_pancake(np.asarray(last.gas["Coordinates"]), T)
@@ -347,6 +350,7 @@ def analyse(out: Path, snapshots: list[Path] | None = None, name: str | None = N
     rows = power_table(scene, [s for s in snaps if any(abs(1 / s.time - 1 - z) < 1e-6 for z in POWER_Z)] or snaps)
     figs["power"] = power_figure(scene, rows, out / f"{name}_power.png")
     numbers["power_growth_z24_z4"] = growth(rows, 1 / 25, 1 / 5)
+    numbers["power_growth_z24_z9"] = growth(rows, 1 / 25, 1 / 10)
     numbers["layzer_irvine"] = layzer_irvine(scene, snaps)
     numbers["health"] = [health(scene, s) for s in snaps]
     numbers["figures"] = {k: str(v) for k, v in figs.items()}

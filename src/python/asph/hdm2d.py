@@ -206,6 +206,26 @@ def temperature_histogram(T: np.ndarray, m: np.ndarray) -> dict[str, Any]:
             "shocked_mass_fraction": float(np.sum(m[T > SHOCKED_T]) / np.sum(m)), "shocked_T": SHOCKED_T}
 
 
+def preheating(scene: Scene, u: np.ndarray, rho: np.ndarray, m: np.ndarray) -> dict[str, Any]:
+    """Unshocked gas (T below SHOCKED_T) against its adiabat u~_ad = u~_i (rho/rho_bar)^(2/3)
+    (cold isentropic ICs; u~ of adiabatic gas is constant at fixed comoving density): the
+    mass fraction above 1.1 and 10 x its adiabat, as the pancakes' preheating count."""
+    from .units import code_units
+    g = scene["gaussian_field"]
+    gamma = float(scene["hydro"]["gamma"])
+    a_i = float(scene["time"]["a_start"])
+    u_i = float(g["temperature_k"]) * a_i**2 / ((gamma - 1.0) * code_units(scene).temperature_unit_k)
+    u_ad = u_i * (np.asarray(rho) / float(scene["cosmology"]["omega_b"])) ** (2.0 / 3.0)
+    ratio = np.asarray(u) / u_ad
+    T_units = code_units(scene).temperature_k(np.asarray(u), 1.0, gamma) / T_UNIT_K   # at a = 1 (z = 0)
+    cold = T_units < SHOCKED_T
+    mt = float(np.sum(m))
+    return {"unshocked_mass_fraction": float(np.sum(m[cold]) / mt),
+            "above_1.1_adiabat_mass_fraction": float(np.sum(m[cold & (ratio > 1.1)]) / mt),
+            "above_10_adiabat_mass_fraction": float(np.sum(m[cold & (ratio > 10.0)]) / mt),
+            "median_ratio_unshocked": float(np.median(ratio[cold])) if cold.any() else None}
+
+
 # ----------------------------------------------------------------------------- pancake finder
 def _min_image(d: np.ndarray) -> np.ndarray:
     return d - np.rint(d)
