@@ -139,7 +139,13 @@ class Family:
         k = int(np.clip(np.searchsorted(self.b, b) - 1, 0, self.b.size - 2))
         w = (b - self.b[k]) / (self.b[k + 1] - self.b[k])
         ax = np.abs(x)
-        vals = [np.interp(ax, pr["x"], pr[field]) for pr in (self.profiles[k], self.profiles[k + 1])]
+        xs_b = (1.0 - w) * self.shock_x[k] + w * self.shock_x[k + 1]
+        # each member read at x scaled to its own shock inside 2 x_s (so that the two shocks
+        # do not blur into two steps), shifted (continuously) beyond
+        vals = []
+        for j in (k, k + 1):
+            xj = np.where(ax < 2.0 * xs_b, ax * self.shock_x[j] / xs_b, ax + 2.0 * (self.shock_x[j] - xs_b))
+            vals.append(np.interp(xj, self.profiles[j]["x"], self.profiles[j][field]))
         out = (1.0 - w) * vals[0] + w * vals[1]
         return np.sign(x) * out if field == "p" else out
 
@@ -259,8 +265,9 @@ def find_pancake(x: np.ndarray, T: np.ndarray, radius: float = 0.05, shocked_T: 
     below `thin` (a cluster, or a pancake running into one, is round).  Of the thin
     points, the one with the largest n wins: its centre is the centroid, its normal the
     eigenvector of lambda_min.  With exclude_clusters, thin points within `radius` of a
-    round knot (a point with more shocked neighbours than any thin one) are skipped
-    (within 2 radius: a knot's own edge can look thin)."""
+    round knot (a point with more shocked neighbours than any thin one, or a cell holding
+    the hottest 1 % of the shocked gas: a cluster's core) are skipped (within 2 radius: a
+    knot's own edge can look thin), unless that leaves none."""
     x = np.asarray(x, dtype=float)[:, :2]
     hot = np.asarray(T) > shocked_T
     if hot.sum() < 10:
@@ -295,6 +302,10 @@ def find_pancake(x: np.ndarray, T: np.ndarray, radius: float = 0.05, shocked_T: 
     ok = is_thin.copy()
     if exclude_clusters:
         knots = valid & ~is_thin & (cnt > cnt[is_thin].max())
+        # and the cores of clusters: the cells of the hottest 1 % of the shocked gas
+        Th = np.asarray(T)[hot]
+        core = cell[Th >= np.percentile(Th, 99.0)]
+        knots[core[:, 0], core[:, 1]] = True
         if knots.any():
             disc2 = (dx * dx + dy * dy < 4.0 * radius * radius).astype(float)
             near_knot = np.real(np.fft.ifft2(np.fft.fft2(knots.astype(float)) * np.fft.fft2(disc2))) > 0.5
