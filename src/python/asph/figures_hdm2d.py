@@ -162,7 +162,7 @@ def fig4(scene: Scene, snap: Any, T: np.ndarray, pan: hdm2d.Pancake, path: Path,
     for b, (label, (colour, marker)) in enumerate(zip(hdm2d.T_LABELS, BIN_STYLE)):
         s2 = sel & (idx == b)
         if s2.any():
-            ax.plot(d[s2, 0], d[s2, 1], marker, ms=4 if b else 2, color=colour, mfc="none" if b else colour,
+            ax.plot(d[s2, 0], d[s2, 1], marker, ms=4 if b else 1.5, color=colour if b else "k", mfc="none" if b else "k",
                     ls="none", label=f"gas, T/2.57e9 K {label}")
     ax.legend(fontsize=7, loc="upper right", framealpha=0.9)
     if "SmoothingTensor" in snap.gas:
