@@ -28,6 +28,9 @@ def make_particles(scene: Scene) -> InitialParticles:
     if ic == "noh":
         from .noh import noh
         return InitialParticles(gas=noh(scene))
+    if ic == "gaussian_field":
+        from .gaussian_field import gaussian_field
+        return gaussian_field(scene)
     raise AssertionError(f"scene.py admitted an unknown ic '{ic}'")
 
 
