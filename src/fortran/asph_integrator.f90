@@ -180,12 +180,8 @@ contains
     end if
     do k = 1, max_new_steps
       if (s%t >= t_target) exit
-      if (s%step >= s%cfg%time%max_steps) then
-        write(text, '(a,i0,a)') ': the run reached max_steps = ', s%cfg%time%max_steps, &
-          ' (raise &time max_steps, or look for a collapsing timestep)'
-        call state_error(s, step_context(s, .true.)//trim(text), s%dt_particle, 'steps', ierr, .true.)
-        return
-      end if
+      call check_step_budget(s, ierr)
+      if (ierr /= 0) return
       dt = compute_timestep(s)
       w = s%t                              ! the integration variable: t, or tau
       w_target = t_target
@@ -218,6 +214,18 @@ contains
     reached = s%t >= t_target
   end subroutine evolve
 
+  !> &time max_steps spent: a state error naming the step (both integrators).
+  subroutine check_step_budget(s, ierr)
+    type(state_t), intent(in) :: s
+    integer, intent(out) :: ierr
+    character(len=msg_len) :: text
+    ierr = 0
+    if (s%step < s%cfg%time%max_steps) return
+    write(text, '(a,i0,a)') ': the run reached max_steps = ', s%cfg%time%max_steps, &
+      ' (raise &time max_steps, or look for a collapsing timestep)'
+    call state_error(s, step_context(s, .true.)//trim(text), s%dt_particle, 'steps', ierr, .true.)
+  end subroutine check_step_budget
+
   ! ================================================================ time bins
   !> timestep = 'bins': advance toward t_target by at most max_new_steps steps of the
   !> smallest active bin (asph_timebins).  Blocks end on t_target (or every dt_max), where
@@ -229,16 +237,11 @@ contains
     logical, intent(out) :: reached
     integer, intent(out) :: ierr
     integer :: k
-    character(len=msg_len) :: text
     ierr = 0
     do k = 1, max_new_steps
       if (s%t >= t_target .and. .not. s%tl%open) exit
-      if (s%step >= s%cfg%time%max_steps) then
-        write(text, '(a,i0,a)') ': the run reached max_steps = ', s%cfg%time%max_steps, &
-          ' (raise &time max_steps, or look for a collapsing timestep)'
-        call state_error(s, step_context(s, .true.)//trim(text), s%dt_particle, 'steps', ierr, .true.)
-        return
-      end if
+      call check_step_budget(s, ierr)
+      if (ierr /= 0) return
       if (.not. s%tl%open) then
         call open_block(s, t_target, ierr)
         if (ierr /= 0) return
