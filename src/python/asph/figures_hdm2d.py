@@ -148,7 +148,7 @@ def fig3(scene: Scene, snap: Any, T: np.ndarray, pan: hdm2d.Pancake | None, path
 
 
 def fig4(scene: Scene, snap: Any, T: np.ndarray, pan: hdm2d.Pancake, path: Path, scale: float = 0.15) -> Path:
-    from matplotlib.collections import EllipseCollection
+    from . import plots
     c = pan.centre
     x = np.asarray(snap.gas["Coordinates"])[:, :2]
     d = hdm2d._min_image(x - c)
@@ -165,19 +165,13 @@ def fig4(scene: Scene, snap: Any, T: np.ndarray, pan: hdm2d.Pancake, path: Path,
             ax.plot(d[s2, 0], d[s2, 1], marker, ms=4 if b else 1.5, color=colour if b else "k", mfc="none" if b else "k",
                     ls="none", label=f"gas, T/2.57e9 K {label}")
     ax.legend(fontsize=7, loc="upper right", framealpha=0.9)
+    style = dict(facecolors="none", edgecolors="k", linewidths=0.5)
     if "SmoothingTensor" in snap.gas:
-        H = np.asarray(snap.gas["SmoothingTensor"])[sel][:, :2, :2]
-        ev, vec = np.linalg.eigh(H)
-        angle = np.degrees(np.arctan2(vec[:, 1, 1], vec[:, 0, 1]))
-        coll = EllipseCollection(2 * scale * ev[:, 1], 2 * scale * ev[:, 0], angle, units="xy", offsets=d[sel],
-                                 offset_transform=ax2.transData, facecolors="none", edgecolors="k", linewidths=0.5)
-        ax2.add_collection(coll)
+        plots.smoothing_ellipses(ax2, d[sel], scale, H=np.asarray(snap.gas["SmoothingTensor"])[sel][:, :2, :2],
+                                 **style)
         ax2.set_title(f"H ellipses (semi-axes x {scale:g})", fontsize=9)
     else:
-        h = np.asarray(snap.gas["SmoothingLength"])[sel]
-        coll = EllipseCollection(2 * scale * h, 2 * scale * h, np.zeros(h.size), units="xy", offsets=d[sel],
-                                 offset_transform=ax2.transData, facecolors="none", edgecolors="k", linewidths=0.5)
-        ax2.add_collection(coll)
+        plots.smoothing_ellipses(ax2, d[sel], scale, h=np.asarray(snap.gas["SmoothingLength"])[sel], **style)
         ax2.set_title(f"SPH circles (radius {scale:g} h)", fontsize=9)
     for a_ in (ax, ax2):
         a_.set_xlim(-ZOOM_HALF, ZOOM_HALF)

@@ -20,6 +20,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from . import pancake2d as pk  # noqa: E402
+from . import plots  # noqa: E402
 from .scene import Scene  # noqa: E402
 
 
@@ -90,7 +91,6 @@ def particles_figure(scene: Scene, f: pk.Folded, path: str | Path, region: tuple
     """Left: every gas particle at its position, coloured by T_code/(H0 lambda_p)^2 (log);
     right: the smoothing ellipses (ASPH: the length tensor H, semi-axes `scale` times the
     principal lengths; SPH: circles of radius scale h) in a zoomed region, same colours."""
-    from matplotlib.collections import EllipseCollection
     from matplotlib.patches import Rectangle
     region = region or zoom_region(scene)
     x0, x1, y0, y1 = region
@@ -114,20 +114,14 @@ def particles_figure(scene: Scene, f: pk.Folded, path: str | Path, region: tuple
         idx.append(np.nonzero(sel)[0])
     pos, idx = np.concatenate(pos), np.concatenate(idx)
     lam = pk.geometry(scene).wavelength
+    style = dict(cmap="inferno", norm=norm, edgecolors="k", linewidths=0.3)
     if f.H is not None:
-        ev, vec = np.linalg.eigh(f.H[idx])
-        widths, heights = 2 * scale * ev[:, 1], 2 * scale * ev[:, 0]
-        angle = np.degrees(np.arctan2(vec[:, 1, 1], vec[:, 0, 1]))
+        coll = plots.smoothing_ellipses(ax2, pos, scale, H=f.H[idx], **style)
         what = f"ASPH ellipses of H, semi-axes x {scale:g}"
     else:
-        h = f.h_n[idx] * lam
-        widths = heights = 2 * scale * h
-        angle = np.zeros(idx.size)
+        coll = plots.smoothing_ellipses(ax2, pos, scale, h=f.h_n[idx] * lam, **style)
         what = f"SPH circles of radius {scale:g} h"
-    coll = EllipseCollection(widths, heights, angle, units="xy", offsets=pos, offset_transform=ax2.transData,
-                             cmap="inferno", norm=norm, edgecolors="k", linewidths=0.3)
     coll.set_array(f.T[idx])
-    ax2.add_collection(coll)
     ax2.set_xlim(x0, x1)
     ax2.set_ylim(y0, y1)
     ax2.set_aspect("equal")

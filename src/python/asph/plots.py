@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.ticker  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
+
 import numpy as np  # noqa: E402
 
 from .analysis import along_normal, shocktube_exact, shocktube_l1  # noqa: E402
@@ -184,6 +186,25 @@ def growth_figure(scene: Scene, snapshots: list[Path], path: str | Path) -> Path
     return path
 
 
+def smoothing_ellipses(ax: Any, offsets: np.ndarray, scale: float, H: np.ndarray | None = None,
+                       h: np.ndarray | None = None, **style: Any) -> Any:
+    """Gas kernels drawn on `ax` (data units) with semi-axes `scale` times the principal
+    smoothing lengths: the ellipses of the length tensors H (ASPH, shape (n, 2, 2)), or
+    circles of radius scale h (SPH).  `style` goes to matplotlib's EllipseCollection."""
+    from matplotlib.collections import EllipseCollection
+    if H is not None:
+        lam, vec = np.linalg.eigh(H)
+        widths, heights = 2 * scale * lam[:, 1], 2 * scale * lam[:, 0]
+        angle = np.degrees(np.arctan2(vec[:, 1, 1], vec[:, 0, 1]))   # direction of the longer axis
+    else:
+        widths = heights = 2 * scale * np.asarray(h)
+        angle = np.zeros(widths.size)
+    coll = EllipseCollection(widths, heights, angle, units="xy", offsets=offsets, offset_transform=ax.transData,
+                             **style)
+    ax.add_collection(coll)
+    return coll
+
+
 def ellipses_figure(snapshot_path: str | Path, path: str | Path, region: tuple[float, float, float, float] | None = None,
                     scale: float = 0.15, colour: str = "Density") -> Path:
     """The ASPH smoothing ellipses of the gas particles in a region (Paper I, Fig. 4 style).
@@ -193,8 +214,6 @@ def ellipses_figure(snapshot_path: str | Path, path: str | Path, region: tuple[f
     (a PartType0 dataset, log scale). 2D snapshots only; region = (x0, x1, y0, y1)
     (default: the central eighth of the box).
     """
-    from matplotlib.collections import EllipseCollection
-
     from .snapshot import read_snapshot
     snap = read_snapshot(snapshot_path)
     if snap.ndim != 2:
@@ -212,15 +231,11 @@ def ellipses_figure(snapshot_path: str | Path, path: str | Path, region: tuple[f
     sel = (x[:, 0] >= x0) & (x[:, 0] <= x1) & (x[:, 1] >= y0) & (x[:, 1] <= y1)
     if not sel.any():
         raise ValueError(f"no gas particle in the region {region}")
-    lam, vec = np.linalg.eigh(H[sel])
-    angle = np.degrees(np.arctan2(vec[:, 1, 1], vec[:, 0, 1]))       # direction of the longer axis
     values = np.asarray(snap.gas[colour])[sel]
     fig, ax = plt.subplots(figsize=(7, 7 * (y1 - y0) / (x1 - x0) + 0.5))
-    coll = EllipseCollection(2 * scale * lam[:, 1], 2 * scale * lam[:, 0], angle, units="xy",
-                             offsets=x[sel], offset_transform=ax.transData, cmap="viridis",
-                             norm=matplotlib.colors.LogNorm(), edgecolors="k", linewidths=0.3)
+    coll = smoothing_ellipses(ax, x[sel], scale, H=H[sel], cmap="viridis", norm=matplotlib.colors.LogNorm(),
+                              edgecolors="k", linewidths=0.3)
     coll.set_array(values)
-    ax.add_collection(coll)
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal")
