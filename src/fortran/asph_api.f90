@@ -27,7 +27,7 @@ contains
     call api_release()
     call read_scene(scene_path, sim%cfg, e)
     if (e == 0) call domain_init(sim%dom, int(fcomm), e)
-    if (e == 0 .and. sim%cfg%phys%expansion == 'eds') sim%t = sim%cfg%time%a_start   ! times are scale factors
+    if (e == 0 .and. sim%cfg%phys%expanding) sim%t = sim%cfg%time%a_start   ! times are scale factors
     ierr = e
   end subroutine api_init
 
@@ -52,7 +52,7 @@ contains
       ierr = e
       return
     end if
-    if (sim%cfg%phys%hydro == 'none') then
+    if (.not. sim%cfg%phys%gas) then
       call raise_error(ERR_INPUT, 'the scene has hydro = ''none'': no gas particles allowed', e)
       ierr = e
       return
@@ -335,7 +335,7 @@ contains
     real(c_double) :: lam(ndim), vec(ndim, ndim)
     integer :: i, e
     ierr = 0
-    if (n /= sim%gas%n .or. ndim /= sim%cfg%ndim .or. sim%cfg%phys%hydro /= 'asph') then
+    if (n /= sim%gas%n .or. ndim /= sim%cfg%ndim .or. .not. sim%cfg%phys%anisotropic) then
       call raise_error(ERR_INPUT, 'smoothing tensors need hydro = ''asph'' and one tensor per gas particle', e)
       ierr = e
       return

@@ -73,7 +73,7 @@ contains
       fresh_tensors = aniso(s) .and. .not. allocated(s%gas%metric)
       call allocate_gas_extras(s%gas, s%cfg%ndim, aniso(s), needs_gradient(s), switched(s), &
                                aniso(s) .and. s%cfg%asph%ideal_h_weight > 0.0_dp, &
-                               s%cfg%phys%gravity /= 'none')
+                               s%cfg%phys%gravitating)
       if (aniso(s)) then
         call resolve_asph_limits(s%cfg%asph, s%cfg%box%size(1:s%cfg%ndim))
         call check_asph_limits(s, ierr)
@@ -320,7 +320,7 @@ contains
     logical :: gravity
     integer :: i, n
     ierr = 0
-    gravity = s%cfg%phys%gravity /= 'none'
+    gravity = s%cfg%phys%gravitating
     call timer_start(s%timers, PH_INTEGRATE)
     local = s%tl%nticks
     if (has_gas(s)) then
@@ -440,7 +440,7 @@ contains
     logical :: gravity
     ierr = 0
     call timer_start(s%timers, PH_TIMESTEP)
-    gravity = s%cfg%phys%gravity /= 'none'
+    gravity = s%cfg%phys%gravitating
     ti = s%tl%ti
     w = w_at(s%tl, real(ti, dp))
     if (has_gas(s)) then
@@ -585,7 +585,7 @@ contains
     logical :: gravity
     integer :: n
     ierr = 0
-    gravity = s%cfg%phys%gravity /= 'none'
+    gravity = s%cfg%phys%gravitating
     call timer_start(s%timers, PH_INTEGRATE)
     call step_factors(s, dt, fd, kh1, kh2, kg1, kg2, a_new, tau_new)
     if (has_gas(s)) then          ! the own particles; the halo copies are refreshed later
@@ -678,7 +678,7 @@ contains
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
     ierr = 0
-    if (s%cfg%phys%gravity == 'none') return
+    if (.not. s%cfg%phys%gravitating) return
     call timer_start(s%timers, PH_GRAVITY)
     call gravity_accelerations(s%grav, s%dom, s%cfg%ndim, s%gas, s%dm, ierr)
     call timer_stop(s%timers, PH_GRAVITY)
@@ -694,7 +694,7 @@ contains
     real(dp) :: total
     character(len=msg_len) :: text
     ierr = 0
-    if (s%cfg%phys%hydro /= 'none' .and. s%gas%n == 0) then
+    if (s%cfg%phys%gas .and. s%gas%n == 0) then
       call raise_error(ERR_INPUT, 'the scene has gas (hydro = '''//trim(s%cfg%phys%hydro)// &
                        ''') but no gas particles were loaded', ierr)
       return
@@ -725,21 +725,21 @@ contains
       s%tau = eds_tau(s%t)
       s%hubble_tau = eds_hubble_tau(s%t)
     end if
-    if (s%cfg%phys%gravity == 'none') return
+    if (.not. s%cfg%phys%gravitating) return
     call timer_start(s%timers, PH_GRAVITY)
     call gravity_start(s%grav, s%cfg%pm, s%cfg%ndim, s%cfg%box%size(1), s%dom, ierr, &
-                       s%cfg%phys%gravity == 'sheets', s%gas%n + s%dm%n)
+                       s%cfg%phys%sheets, s%gas%n + s%dm%n)
     call timer_stop(s%timers, PH_GRAVITY)
   end subroutine start_gravity_and_expansion
 
   logical function expanding(s)
     type(state_t), intent(in) :: s
-    expanding = s%cfg%phys%expansion == 'eds'
+    expanding = s%cfg%phys%expanding
   end function expanding
 
   logical function has_gas(s)
     type(state_t), intent(in) :: s
-    has_gas = s%cfg%phys%hydro /= 'none'
+    has_gas = s%cfg%phys%gas
   end function has_gas
 
   !> A pair list complete for kernel radii 3h: reused while it still is (on every rank:
@@ -947,7 +947,7 @@ contains
     end if
     call equation_of_state(s%cfg%hydro, s%gas%rho, s%gas%uf, s%gas%pres, s%gas%cs)
     opt%aniso = aniso(s)
-    opt%viscous = s%cfg%phys%viscosity /= 'none'
+    opt%viscous = s%cfg%phys%viscous
     opt%switched = switched(s)
     opt%heat_switched = opt%switched .and. s%cfg%visc%heating == 'switched'
     opt%balsara = s%cfg%visc%balsara .and. opt%viscous
@@ -1058,17 +1058,17 @@ contains
 
   logical function aniso(s)
     type(state_t), intent(in) :: s
-    aniso = s%cfg%phys%hydro == 'asph'
+    aniso = s%cfg%phys%anisotropic
   end function aniso
 
   logical function switched(s)
     type(state_t), intent(in) :: s
-    switched = s%cfg%phys%viscosity == 'shock_tracking'
+    switched = s%cfg%phys%switched
   end function switched
 
   logical function needs_gradient(s)
     type(state_t), intent(in) :: s
-    needs_gradient = aniso(s) .or. switched(s) .or. (s%cfg%visc%balsara .and. s%cfg%phys%viscosity /= 'none')
+    needs_gradient = aniso(s) .or. switched(s) .or. (s%cfg%visc%balsara .and. s%cfg%phys%viscous)
   end function needs_gradient
 
   subroutine report_bad_energy(s, ierr)
@@ -1171,7 +1171,7 @@ contains
     if (expanding(s)) a = s%t
     alpha = 0.0_dp
     beta = 0.0_dp
-    if (s%cfg%phys%viscosity /= 'none') then
+    if (s%cfg%phys%viscous) then
       alpha = s%cfg%visc%alpha
       beta = s%cfg%visc%beta
     end if
@@ -1181,7 +1181,7 @@ contains
     dt_i = huge(1.0_dp)
     c = 0
     call take(s%cfg%time%cfl*h/signal, C_COURANT)
-    if (s%cfg%phys%gravity /= 'none') then
+    if (s%cfg%phys%gravitating) then
       amag = sqrt(sum((s%gas%acc(:, i) + a*s%gas%gacc(:, i))**2))
     else
       amag = sqrt(sum(s%gas%acc(:, i)**2))
@@ -1223,7 +1223,7 @@ contains
     c = 0
     a = 1.0_dp
     if (expanding(s)) a = s%t
-    if (s%cfg%phys%gravity /= 'none') then
+    if (s%cfg%phys%gravitating) then
       amag = a*sqrt(sum(s%dm%acc(:, i)**2))
       if (amag > 0.0_dp) then
         dt_i = s%cfg%time%force_coeff*sqrt(s%grav%cell/amag)

@@ -8,14 +8,34 @@ module asph_physics
   use asph_errors, only: ERR_INPUT, ERR_UNAVAILABLE, raise_error
   implicit none
   private
-  public :: physics_t, read_physics_nml, write_physics_nml, describe_physics
+  public :: physics_t, read_physics_nml, write_physics_nml, describe_physics, resolve_physics
 
+  !> The choices as enumerations (the only form the engine compares).
+  integer, parameter, public :: HYDRO_NONE = 0, HYDRO_SPH = 1, HYDRO_ASPH = 2
+  integer, parameter, public :: VISC_NONE = 0, VISC_MONAGHAN = 1, VISC_SHOCK_TRACKING = 2
+  integer, parameter, public :: GRAVITY_NONE = 0, GRAVITY_PM = 1, GRAVITY_SHEETS = 2
+
+  !> The namelist's strings (kept for reading, writing and describing the scene) and, resolved
+  !> from them once by resolve_physics, the flags the engine reads.  Nothing outside this
+  !> module compares the strings.
   type :: physics_t
     character(len=name_len) :: hydro = 'sph'           !< 'sph' | 'asph' | 'none'
     character(len=name_len) :: viscosity = 'monaghan'  !< 'monaghan' | 'shock_tracking' | 'none'
     character(len=name_len) :: gravity = 'none'        !< 'pm' | 'sheets' (1D exact) | 'none'
     character(len=name_len) :: expansion = 'none'      !< 'eds' | 'none'
     logical :: dark_matter = .false.
+    ! resolved (defaults match the strings' defaults)
+    integer :: hydro_kind = HYDRO_SPH
+    integer :: visc_kind = VISC_MONAGHAN
+    integer :: gravity_kind = GRAVITY_NONE
+    logical :: gas = .true.            !< there is gas (hydro /= 'none')
+    logical :: anisotropic = .false.   !< ASPH: tensor H (PHYSICS.md §3)
+    logical :: viscous = .true.        !< an artificial viscosity acts (viscosity /= 'none')
+    logical :: switched = .false.      !< the shock-tracking switch (PHYSICS.md §4)
+    logical :: gravitating = .false.   !< any self-gravity (gravity /= 'none')
+    logical :: pm = .false.            !< periodic particle-mesh gravity
+    logical :: sheets = .false.        !< the 1D exact sheet gravity
+    logical :: expanding = .false.     !< Einstein-de Sitter expansion, times are scale factors
   end type physics_t
 
 contains
@@ -62,7 +82,45 @@ contains
       call raise_error(ERR_INPUT, 'scene group &physics: hydro = ''none'' and no dark matter: nothing to simulate', ierr)
       return
     end if
+    call resolve_physics(phys)
   end subroutine read_physics_nml
+
+  !> Set the enumerations and flags from the (checked, lower-case) strings.
+  subroutine resolve_physics(phys)
+    type(physics_t), intent(inout) :: phys
+    select case (phys%hydro)
+    case ('asph')
+      phys%hydro_kind = HYDRO_ASPH
+    case ('sph')
+      phys%hydro_kind = HYDRO_SPH
+    case default
+      phys%hydro_kind = HYDRO_NONE
+    end select
+    select case (phys%viscosity)
+    case ('shock_tracking')
+      phys%visc_kind = VISC_SHOCK_TRACKING
+    case ('monaghan')
+      phys%visc_kind = VISC_MONAGHAN
+    case default
+      phys%visc_kind = VISC_NONE
+    end select
+    select case (phys%gravity)
+    case ('pm')
+      phys%gravity_kind = GRAVITY_PM
+    case ('sheets')
+      phys%gravity_kind = GRAVITY_SHEETS
+    case default
+      phys%gravity_kind = GRAVITY_NONE
+    end select
+    phys%gas = phys%hydro_kind /= HYDRO_NONE
+    phys%anisotropic = phys%hydro_kind == HYDRO_ASPH
+    phys%viscous = phys%visc_kind /= VISC_NONE
+    phys%switched = phys%visc_kind == VISC_SHOCK_TRACKING
+    phys%gravitating = phys%gravity_kind /= GRAVITY_NONE
+    phys%pm = phys%gravity_kind == GRAVITY_PM
+    phys%sheets = phys%gravity_kind == GRAVITY_SHEETS
+    phys%expanding = phys%expansion == 'eds'
+  end subroutine resolve_physics
 
   subroutine write_physics_nml(unit, phys)
     integer, intent(in) :: unit

@@ -91,14 +91,14 @@ contains
     character(len=msg_len) :: text
     integer :: d, k
     ierr = 0
-    if (cfg%phys%gravity == 'sheets') then
+    if (cfg%phys%sheets) then
       if (cfg%ndim /= 1 .or. .not. cfg%box%periodic) then
         call raise_error(ERR_INPUT, 'scene: gravity = ''sheets'' (exact plane-parallel gravity) is for a '// &
                          'periodic 1D box', ierr)
         return
       end if
     end if
-    if (cfg%phys%gravity == 'pm') then
+    if (cfg%phys%pm) then
       if (.not. cfg%box%periodic) then
         call raise_error(ERR_INPUT, 'scene: gravity = ''pm'' needs a periodic box (&box periodic = .true.)', ierr)
         return
@@ -111,7 +111,7 @@ contains
         end if
       end do
     end if
-    if (cfg%phys%expansion /= 'eds') then
+    if (.not. cfg%phys%expanding) then
       if (cfg%time%a_start /= 0.0_dp) then
         call raise_error(ERR_INPUT, 'scene: &time a_start is a scale factor, used only with expansion = ''eds''', ierr)
       end if
@@ -138,7 +138,7 @@ contains
         return
       end if
     end do
-    if (cfg%phys%hydro /= 'none' .and. abs(cfg%hydro%gamma - 5.0_dp/3.0_dp) > 1.0e-12_dp) then
+    if (cfg%phys%gas .and. abs(cfg%hydro%gamma - 5.0_dp/3.0_dp) > 1.0e-12_dp) then
       write(text, '(a,es12.5,a)') 'scene: expansion = ''eds'' with gas needs &hydro gamma = 5/3 (got ', &
         cfg%hydro%gamma, '): only then is the hydro kick factor the drift factor (PHYSICS.md 1.3-1.4)'
       call raise_error(ERR_INPUT, trim(text), ierr)
@@ -148,7 +148,7 @@ contains
       call raise_error(ERR_INPUT, 'scene: &cosmology omega_b + omega_dm must be 1 (Einstein-de Sitter)', ierr)
       return
     end if
-    if (cfg%phys%hydro == 'none' .and. cfg%cosmo%omega_b /= 0.0_dp) then
+    if (.not. cfg%phys%gas .and. cfg%cosmo%omega_b /= 0.0_dp) then
       call raise_error(ERR_INPUT, 'scene: hydro = ''none'' (no gas) needs &cosmology omega_b = 0, omega_dm = 1', ierr)
       return
     end if
@@ -156,7 +156,7 @@ contains
       call raise_error(ERR_INPUT, 'scene: no dark matter needs &cosmology omega_dm = 0, omega_b = 1', ierr)
       return
     end if
-    if (cfg%phys%hydro /= 'none' .and. cfg%phys%dark_matter .and. &
+    if (cfg%phys%gas .and. cfg%phys%dark_matter .and. &
         .not. (cfg%cosmo%omega_b > 0.0_dp .and. cfg%cosmo%omega_dm > 0.0_dp)) then
       call raise_error(ERR_INPUT, 'scene: gas and dark matter need &cosmology omega_b > 0 and omega_dm > 0', ierr)
       return

@@ -212,7 +212,7 @@ contains
   pure real(dp) function scale_factor(s)
     type(state_t), intent(in) :: s
     scale_factor = 1.0_dp
-    if (s%cfg%phys%expansion == 'eds') scale_factor = s%t
+    if (s%cfg%phys%expanding) scale_factor = s%t
   end function scale_factor
 
   !> /Header: GADGET's attributes (scalars) and SWIFT's (one-element arrays: swiftsimio and
@@ -228,7 +228,7 @@ contains
     integer :: ndim
     real(dp) :: redshift, omega0, hubble_h, time
     logical :: eds
-    eds = s%cfg%phys%expansion == 'eds'
+    eds = s%cfg%phys%expanding
     redshift = 0.0_dp
     omega0 = 0.0_dp
     hubble_h = 1.0_dp
@@ -273,7 +273,7 @@ contains
   !> for the scene's &cosmology (asph_cosmology's code_units).
   type(code_units_t) function run_units(s) result(u)
     type(state_t), intent(in) :: s
-    if (s%cfg%phys%expansion == 'eds') u = code_units(s%cfg%cosmo)
+    if (s%cfg%phys%expanding) u = code_units(s%cfg%cosmo)
   end function run_units
 
   !> /Units and /InternalCodeUnits (SWIFT's five names), /Parameters (GADGET-4's keys and
@@ -289,7 +289,7 @@ contains
     real(dp) :: values(6), swift_values(5)
     logical :: eds
     character(len=17), parameter :: unit_groups(2) = [character(len=17) :: 'Units', 'InternalCodeUnits']
-    eds = s%cfg%phys%expansion == 'eds'
+    eds = s%cfg%phys%expanding
     u = run_units(s)
     values = [u%length_cm, u%mass_g, u%velocity_cm_s, u%time_s, 1.0_dp, 1.0_dp]
     swift_values = [u%mass_g, u%length_cm, u%time_s, 1.0_dp, 1.0_dp]
@@ -352,7 +352,7 @@ contains
     type(code_units_t) :: u
     u = run_units(s)
     call h5_group(file, 'Cosmology', g, err)
-    if (s%cfg%phys%expansion /= 'eds') then
+    if (.not. s%cfg%phys%expanding) then
       call attr_int32s(g, 'Cosmological run', [0], err)
       call h5_close_group(g, err)
       return
@@ -510,7 +510,7 @@ contains
     type(code_units_t) :: units
     ndim = s%cfg%ndim
     gamma = s%cfg%hydro%gamma
-    comoving = s%cfg%phys%expansion /= 'none'
+    comoving = s%cfg%phys%expanding
     units = run_units(s)
     call h5_group(file, 'PartType0', g, err)
     call write_motion(g, ndim, gas%x, gas%v, gas%m, gas%id, comoving, gamma, units, err)
@@ -533,11 +533,11 @@ contains
     call dset_reals(g, 'Pressure', gas%pres, d, err)
     call dataset_attributes(d, 'Pressure', comoving, gamma, units, err)
     call h5_link(g, 'Pressure', 'Pressures', err)
-    if (s%cfg%phys%viscosity == 'shock_tracking') then
+    if (s%cfg%phys%switched) then
       call dset_reals(g, 'ViscosityOn', gas%visc_on, d, err)
       call dataset_attributes(d, 'ViscosityOn', comoving, gamma, units, err)
     end if
-    if (s%cfg%phys%hydro == 'asph' .and. allocated(gas%metric)) then
+    if (s%cfg%phys%anisotropic .and. allocated(gas%metric)) then
       call dset_reals3(g, 'SmoothingTensor', length_tensors(ndim, gas%metric), d, err)
       call dataset_attributes(d, 'SmoothingTensor', comoving, gamma, units, err)
     end if
@@ -597,7 +597,7 @@ contains
     type(code_units_t) :: units
     ndim = s%cfg%ndim
     gamma = s%cfg%hydro%gamma
-    comoving = s%cfg%phys%expansion /= 'none'
+    comoving = s%cfg%phys%expanding
     units = run_units(s)
     call h5_group(file, 'PartType1', g, err)
     call write_motion(g, ndim, dm%x, dm%v, dm%m, dm%id, comoving, gamma, units, err)
@@ -695,7 +695,7 @@ contains
         call raise_error(ERR_INPUT, trim(where)//': Periodic differs from the scene''s &box periodic', ierr)
         exit reading
       end if
-      if (s%cfg%phys%expansion == 'eds') then   ! SWIFT's Time is the cosmic time
+      if (s%cfg%phys%expanding) then   ! SWIFT's Time is the cosmic time
         call read_attr_reals(g, 'Scale-factor', rval, err)
       else
         call read_attr_reals(g, 'Time', rval, err)
@@ -708,7 +708,7 @@ contains
       s%step = 0
       s%forces_ready = .false.
 
-      if (s%cfg%phys%hydro /= 'none') then
+      if (s%cfg%phys%gas) then
         if (counts(1) < 1) then
           call raise_error(ERR_INPUT, trim(where)//' has no gas particles, and the scene has hydro', ierr)
           exit reading
@@ -717,7 +717,7 @@ contains
         call read_part(file, 'PartType0', ndim, int(counts(1)), s%gas%x, s%gas%v, s%gas%m, s%gas%id, ierr, err, &
                        s%gas%u, s%gas%h)
         if (ierr /= 0 .or. err /= 0) exit reading
-        if (s%cfg%phys%hydro == 'asph' .and. h5_exists(file, 'PartType0/SmoothingTensor', err)) then
+        if (s%cfg%phys%anisotropic .and. h5_exists(file, 'PartType0/SmoothingTensor', err)) then
           call read_tensors(file, ndim, int(counts(1)), s, ierr, err)
           if (ierr /= 0 .or. err /= 0) exit reading
         end if

@@ -60,7 +60,7 @@ contains
 
     call read_scene(trim(scene_path), s%cfg, ierr)
     call check(ierr)
-    clock = merge('a', 't', s%cfg%phys%expansion == 'eds')
+    clock = merge('a', 't', s%cfg%phys%expanding)
     call domain_init(s%dom, MPI_COMM_WORLD%MPI_VAL, ierr)
     call check(ierr)
     if (len_trim(out_dir) == 0) out_dir = 'out/'//trim(s%cfg%name)
