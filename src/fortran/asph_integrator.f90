@@ -41,7 +41,7 @@ module asph_integrator
   use asph_timebins, only: timeline_open, bin_ticks, w_at, bin_for_step, sync_bin, max_neighbour_bin
   implicit none
   private
-  public :: start_run, evolve, compute_timestep
+  public :: start_run, resume_run, evolve, compute_timestep
 
   !> Initial density/h iterations: h from the summed density, summed again.
   integer, parameter :: n_initial_h_iterations = 3
@@ -116,14 +116,7 @@ contains
     type(state_t), intent(inout) :: s
     integer :: nd
     nd = s%cfg%ndim
-    if (s%grav%pm%ready .and. s%grav%pm%distributed) then
-      call set_slabs(s%dom, nd, s%cfg%box%size(nd), s%cfg%box%periodic, s%grav%pm%start_all, s%grav%pm%n)
-      s%order_cells = s%grav%pm%n
-    else
-      call set_slabs(s%dom, nd, s%cfg%box%size(nd), s%cfg%box%periodic)
-      s%order_cells = max(1, nint(real(max(1, s%n_gas_total + s%n_dm_total), dp)**(1.0_dp/nd)))
-      if (s%grav%pm%ready) s%order_cells = s%grav%pm%n
-    end if
+    call run_slabs(s)
     if (allocated(s%gas%m)) then
       call keep_owned_gas(s%dom, nd, s%gas)
       call migrate_gas(s%dom, nd, s%cfg%box%size, s%order_cells, s%gas)   ! the cell order
@@ -134,6 +127,51 @@ contains
     end if
     s%shared_out = .true.
   end subroutine share_out
+
+  !> The slabs of the run and the cells of the particles' order (share_out).
+  subroutine run_slabs(s)
+    type(state_t), intent(inout) :: s
+    integer :: nd
+    nd = s%cfg%ndim
+    if (s%grav%pm%ready .and. s%grav%pm%distributed) then
+      call set_slabs(s%dom, nd, s%cfg%box%size(nd), s%cfg%box%periodic, s%grav%pm%start_all, s%grav%pm%n)
+      s%order_cells = s%grav%pm%n
+    else
+      call set_slabs(s%dom, nd, s%cfg%box%size(nd), s%cfg%box%periodic)
+      s%order_cells = max(1, nint(real(max(1, s%n_gas_total + s%n_dm_total), dp)**(1.0_dp/nd)))
+      if (s%grav%pm%ready) s%order_cells = s%grav%pm%n
+    end if
+  end subroutine run_slabs
+
+  !> After a checkpoint was read into s (asph_checkpoint_io, docs/restart.md): what
+  !> start_run sets up that a checkpoint does not hold, the PM mesh and plans, the slabs
+  !> and ASPH's limits resolved from the box.  `same_layout` (the checkpoint's rank
+  !> count): the particles, their order, the halo and the pair list stay as stored, so the
+  !> run continues bit for bit; else every rank holds all particles, keeps its slab's and
+  !> the pair list is rebuilt at the next step.  Collective.
+  subroutine resume_run(s, same_layout, ierr)
+    type(state_t), intent(inout) :: s
+    logical, intent(in) :: same_layout
+    integer, intent(out) :: ierr
+    integer(i8) :: evaluations
+    ierr = 0
+    if (s%cfg%phys%gravity /= 'none') then
+      evaluations = s%grav%evaluations
+      call gravity_start(s%grav, s%cfg%pm, s%cfg%ndim, s%cfg%box%size(1), s%dom, ierr, &
+                         s%cfg%phys%gravity == 'sheets', s%n_gas_total + s%n_dm_total)
+      call agree_on_error(s%dom, ierr)
+      if (ierr /= 0) return
+      s%grav%evaluations = evaluations
+    end if
+    if (aniso(s)) call resolve_asph_limits(s%cfg%asph, s%cfg%box%size(1:s%cfg%ndim))
+    if (same_layout) then
+      call run_slabs(s)
+      s%shared_out = .true.
+    else
+      call share_out(s)
+    end if
+    s%forces_ready = .true.
+  end subroutine resume_run
 
   !> The engine shares out what every rank loaded: the ranks must agree on it (a cheap
   !> fingerprint: the counts and the sums of masses and positions).

@@ -37,6 +37,11 @@ module asph_scene
     character(len=path_len) :: ic_file = 'ic.h5'
     character(len=path_len) :: snapshot_prefix = 'snap'
     logical :: figure = .true.
+    !> checkpoints (docs/restart.md): every so many wall seconds and/or steps (0: never),
+    !> and at every output time
+    real(dp) :: checkpoint_every = 0.0_dp
+    integer :: checkpoint_steps = 0
+    logical :: checkpoint_at_outputs = .false.
     type(box_t) :: box
     type(physics_t) :: phys
     type(hydro_params_t) :: hydro
@@ -199,12 +204,16 @@ contains
     type(config_t), intent(inout) :: cfg
     integer, intent(out) :: ierr
     character(len=path_len) :: snapshot_prefix
-    logical :: figure
-    integer :: ios
+    logical :: figure, checkpoint_at_outputs
+    real(dp) :: checkpoint_every
+    integer :: ios, checkpoint_steps
     character(len=msg_len) :: iom
-    namelist /output/ snapshot_prefix, figure
+    namelist /output/ snapshot_prefix, figure, checkpoint_every, checkpoint_steps, checkpoint_at_outputs
     snapshot_prefix = cfg%snapshot_prefix
     figure = cfg%figure
+    checkpoint_every = cfg%checkpoint_every
+    checkpoint_steps = cfg%checkpoint_steps
+    checkpoint_at_outputs = cfg%checkpoint_at_outputs
     ierr = 0
     rewind(unit)
     read(unit, nml=output, iostat=ios, iomsg=iom)
@@ -212,8 +221,15 @@ contains
       call raise_error(ERR_INPUT, 'scene group &output: '//trim(iom), ierr)
       return
     end if
+    if (.not. (checkpoint_every >= 0.0_dp) .or. checkpoint_steps < 0) then
+      call raise_error(ERR_INPUT, 'scene group &output: checkpoint_every and checkpoint_steps must be >= 0', ierr)
+      return
+    end if
     cfg%snapshot_prefix = snapshot_prefix
     cfg%figure = figure
+    cfg%checkpoint_every = checkpoint_every
+    cfg%checkpoint_steps = checkpoint_steps
+    cfg%checkpoint_at_outputs = checkpoint_at_outputs
   end subroutine read_output_nml
 
   !> Every '&name' at the start of a line must be a known group.

@@ -31,6 +31,7 @@ core_sources = files(
   'asph_state.f90',
   'asph_checks.f90',
   'asph_integrator.f90',
+  'asph_checkpoint.f90',
   'asph_session.f90',
   'asph_api.f90',
   'asph_gravity_api.f90',
@@ -52,7 +53,8 @@ build_info_f90 = vcs_tag(input: build_info_in, output: 'asph_build_info.f90',
   fallback: 'unknown')
 
 asph_io = static_library('asph_io',
-  [files('asph_nml_flatten.f90', 'asph_h5.f90', 'asph_snapshot.f90'), build_info_f90],
+  [files('asph_nml_flatten.f90', 'asph_h5.f90', 'asph_snapshot.f90', 'asph_checkpoint_io.f90', 'asph_posix.c'),
+   build_info_f90],
   link_with: asph_core,
   dependencies: [mpi, hdf5],
   pic: true,

@@ -1,0 +1,336 @@
+!> Checkpoints: the one list of the run state a continuation needs (docs/restart.md).
+!>
+!> `run_state_fields` names every array and scalar of a rank's state_t that the next step
+!> reads, in one place: the per-particle fields of gas and dark matter (own particles
+!> 1..n, then the halo copies), the pair list with its build positions, the halo's
+!> routing, and the scalars (clock, step, last dt, the timeline of the time bins, the
+!> counters and timers).  A writer or reader (`field_io_t`, e.g. asph_checkpoint_io's
+!> HDF5 file) receives each as a flat buffer with its number of components per item:
+!> float64 for reals, int64 for integers (exact).  Storing the rank's arrays as they are,
+!> halo, pair list and particle order included, is what makes a restart on the same rank
+!> count continue bit for bit: the pair list built at an earlier step (with its skin) and
+!> its order, the forces of the present state, the last dt, and the timeline are all
+!> restored rather than recomputed.  The field-table refactor can replace the body of
+!> run_state_fields by a loop over the fields flagged as run state.
+!>
+!> This module does no I/O (it is part of the core the Python extension links).
+module asph_checkpoint
+  use asph_kinds, only: dp, i8
+  use asph_state, only: state_t
+  use asph_timers, only: n_phases
+  implicit none
+  private
+  public :: field_io_t, run_state_fields, checksum_add_reals, checksum_add_ints, checksum_add_text, &
+            CK_GAS, CK_DM, CK_LIST, checkpoint_format_version, n_state_ints, n_state_reals
+
+  !> Bump when the content or meaning of a checkpoint changes: older files are refused.
+  integer, parameter :: checkpoint_format_version = 1
+
+  !> What an item of a field is: a gas particle (own, then halo copies), a dark-matter
+  !> particle, or something else (pairs, halo routing, scalars: not per particle).
+  integer, parameter :: CK_GAS = 1, CK_DM = 2, CK_LIST = 3
+
+  integer, parameter :: n_state_ints = 22
+  integer, parameter :: n_state_reals = 14 + n_phases
+
+  !> A checkpoint writer or reader.  `writing`: the fields are handed to it (`found` tells
+  !> whether the array exists); else it fills `buf`, `ncomp` and `found`.
+  type, abstract :: field_io_t
+    logical :: writing = .true.
+  contains
+    procedure(io_reals), deferred :: reals
+    procedure(io_ints), deferred :: ints
+  end type field_io_t
+
+  abstract interface
+    subroutine io_reals(io, name, kind, ncomp, buf, found)
+      import :: field_io_t, dp
+      class(field_io_t), intent(inout) :: io
+      character(len=*), intent(in) :: name
+      integer, intent(in) :: kind
+      integer, intent(inout) :: ncomp
+      real(dp), allocatable, intent(inout) :: buf(:)
+      logical, intent(inout) :: found
+    end subroutine io_reals
+    subroutine io_ints(io, name, kind, ncomp, buf, found)
+      import :: field_io_t, i8
+      class(field_io_t), intent(inout) :: io
+      character(len=*), intent(in) :: name
+      integer, intent(in) :: kind
+      integer, intent(inout) :: ncomp
+      integer(i8), allocatable, intent(inout) :: buf(:)
+      logical, intent(inout) :: found
+    end subroutine io_ints
+  end interface
+
+contains
+
+  !> Every piece of a rank's run state, in one place (writing: handed to io; reading: taken
+  !> from io and allocated to the stored sizes).  The scalars come first, so that a reader
+  !> knows the counts before the arrays.
+  subroutine run_state_fields(s, io)
+    type(state_t), intent(inout) :: s
+    class(field_io_t), intent(inout) :: io
+    integer :: nd
+    nd = s%cfg%ndim
+    call scalars(s, io)
+    ! gas (PartType0): own particles 1..n, halo copies n+1..n+n_ghost
+    call i8_1(io, 'gas/seq', CK_GAS, s%gas%seq)
+    call i8_1(io, 'gas/id', CK_GAS, s%gas%id)
+    call r2(io, 'gas/x', CK_GAS, nd, s%gas%x)
+    call r2(io, 'gas/v', CK_GAS, nd, s%gas%v)
+    call r1(io, 'gas/m', CK_GAS, s%gas%m)
+    call r1(io, 'gas/u', CK_GAS, s%gas%u)
+    call r1(io, 'gas/rho', CK_GAS, s%gas%rho)
+    call r1(io, 'gas/h', CK_GAS, s%gas%h)
+    call r2(io, 'gas/acc', CK_GAS, nd, s%gas%acc)
+    call r1(io, 'gas/dudt', CK_GAS, s%gas%dudt)
+    call r1(io, 'gas/divv', CK_GAS, s%gas%divv)
+    call r1(io, 'gas/pres', CK_GAS, s%gas%pres)
+    call r1(io, 'gas/cs', CK_GAS, s%gas%cs)
+    call r1(io, 'gas/mu_max', CK_GAS, s%gas%mu_max)
+    call r1(io, 'gas/visc_on', CK_GAS, s%gas%visc_on)
+    call r2(io, 'gas/vf', CK_GAS, nd, s%gas%vf)
+    call r1(io, 'gas/uf', CK_GAS, s%gas%uf)
+    call r3(io, 'gas/metric', CK_GAS, nd, s%gas%metric)
+    call r3(io, 'gas/gmap', CK_GAS, nd, s%gas%gmap)
+    call r1(io, 'gas/h_lo', CK_GAS, s%gas%h_lo)
+    call r1(io, 'gas/h_hi', CK_GAS, s%gas%h_hi)
+    call r3(io, 'gas/sigma', CK_GAS, nd, s%gas%sigma)
+    call i4_1(io, 'gas/visc_hold', CK_GAS, s%gas%visc_hold)
+    call r1(io, 'gas/approach', CK_GAS, s%gas%approach)
+    call r3(io, 'gas/psi', CK_GAS, nd, s%gas%psi)
+    call r2(io, 'gas/gacc', CK_GAS, nd, s%gas%gacc)
+    call i4_1(io, 'gas/tbin', CK_GAS, s%gas%tbin)
+    call i8_1(io, 'gas/ti_beg', CK_GAS, s%gas%ti_beg)
+    call i8_1(io, 'gas/ti_end', CK_GAS, s%gas%ti_end)
+    ! dark matter (PartType1)
+    call i8_1(io, 'dm/seq', CK_DM, s%dm%seq)
+    call i8_1(io, 'dm/id', CK_DM, s%dm%id)
+    call r2(io, 'dm/x', CK_DM, nd, s%dm%x)
+    call r2(io, 'dm/v', CK_DM, nd, s%dm%v)
+    call r1(io, 'dm/m', CK_DM, s%dm%m)
+    call r2(io, 'dm/acc', CK_DM, nd, s%dm%acc)
+    call i4_1(io, 'dm/tbin', CK_DM, s%dm%tbin)
+    call i8_1(io, 'dm/ti_beg', CK_DM, s%dm%ti_beg)
+    call i8_1(io, 'dm/ti_end', CK_DM, s%dm%ti_end)
+    ! the pair list of the last build (PHYSICS.md §3.6: reused while complete) and the halo
+    ! routing it was built with: rebuilt at another step they would give other sums
+    call i4_1(io, 'pairs/i', CK_LIST, s%pairs%i)
+    call i4_1(io, 'pairs/j', CK_LIST, s%pairs%j)
+    call r2(io, 'pairs/x_build', CK_LIST, nd, s%pairs%x_build)
+    call r1(io, 'pairs/r_build', CK_LIST, s%pairs%r_build)
+    call r3(io, 'pairs/m_build', CK_LIST, nd, s%pairs%m_build)
+    call i4_1(io, 'halo/send_idx', CK_LIST, s%halo%send_idx)
+    call i4_1(io, 'halo/scnt', CK_LIST, s%halo%scnt)
+    call i4_1(io, 'halo/sdsp', CK_LIST, s%halo%sdsp)
+    call i4_1(io, 'halo/rcnt', CK_LIST, s%halo%rcnt)
+    call i4_1(io, 'halo/rdsp', CK_LIST, s%halo%rdsp)
+  end subroutine run_state_fields
+
+  !> The scalars of state_t and its parts as two vectors (integers exact in int64, reals
+  !> as they are); the names are documented in docs/restart.md in this order.
+  subroutine scalars(s, io)
+    type(state_t), intent(inout) :: s
+    class(field_io_t), intent(inout) :: io
+    integer(i8), allocatable :: iv(:)
+    real(dp), allocatable :: rv(:)
+    integer :: nc
+    logical :: found
+    if (io%writing) then
+      iv = [int(s%gas%n, i8), int(s%gas%n_ghost, i8), int(s%dm%n, i8), s%step, s%dt_particle, &
+            merge(1_i8, 0_i8, s%forces_ready), merge(1_i8, 0_i8, s%shared_out), int(s%order_cells, i8), &
+            int(s%n_gas_total, i8), int(s%n_dm_total, i8), &
+            int(s%pairs%n, i8), int(s%pairs%builds, i8), int(s%pairs%reuses, i8), int(s%pairs%total_reuses, i8), &
+            int(s%pairs%candidates, i8), int(s%halo%nsend, i8), int(s%halo%nrecv, i8), &
+            merge(1_i8, 0_i8, s%tl%open), int(s%tl%max_bins, i8), s%tl%nticks, s%tl%ti, s%grav%evaluations]
+      rv = [s%t, s%dt, s%tau, s%hubble_tau, s%dt_try, s%rho_bar_gas, s%pairs%eta_build, s%pairs%median_build, &
+            s%tl%w0, s%tl%dw, real(s%tl%syncs, dp), real(s%tl%gas_updates, dp), s%timers%seconds, &
+            real(s%tl%dm_updates, dp), real(s%tl%wakes, dp)]   ! counters: exact below 2^53
+      nc = 1
+      found = .true.
+      call io%ints('state/ints', CK_LIST, nc, iv, found)
+      call io%reals('state/reals', CK_LIST, nc, rv, found)
+      return
+    end if
+    found = .false.
+    call io%ints('state/ints', CK_LIST, nc, iv, found)
+    if (found) then
+      s%gas%n = int(iv(1))
+      s%gas%n_ghost = int(iv(2))
+      s%dm%n = int(iv(3))
+      s%step = iv(4)
+      s%dt_particle = iv(5)
+      s%forces_ready = iv(6) /= 0
+      s%shared_out = iv(7) /= 0
+      s%order_cells = int(iv(8))
+      s%n_gas_total = int(iv(9))
+      s%n_dm_total = int(iv(10))
+      s%pairs%n = int(iv(11))
+      s%pairs%builds = int(iv(12))
+      s%pairs%reuses = int(iv(13))
+      s%pairs%total_reuses = int(iv(14))
+      s%pairs%candidates = int(iv(15))
+      s%halo%nsend = int(iv(16))
+      s%halo%nrecv = int(iv(17))
+      s%tl%open = iv(18) /= 0
+      s%tl%max_bins = int(iv(19))
+      s%tl%nticks = iv(20)
+      s%tl%ti = iv(21)
+      s%grav%evaluations = iv(22)
+    end if
+    found = .false.
+    call io%reals('state/reals', CK_LIST, nc, rv, found)
+    if (found) then
+      s%t = rv(1)
+      s%dt = rv(2)
+      s%tau = rv(3)
+      s%hubble_tau = rv(4)
+      s%dt_try = rv(5)
+      s%rho_bar_gas = rv(6)
+      s%pairs%eta_build = rv(7)
+      s%pairs%median_build = rv(8)
+      s%tl%w0 = rv(9)
+      s%tl%dw = rv(10)
+      s%tl%syncs = int(rv(11), i8)
+      s%tl%gas_updates = int(rv(12), i8)
+      s%timers%seconds = rv(13:12 + n_phases)
+      s%tl%dm_updates = int(rv(13 + n_phases), i8)
+      s%tl%wakes = int(rv(14 + n_phases), i8)
+    end if
+  end subroutine scalars
+
+  ! ------------------------------------------------ one array to or from the io
+  subroutine r1(io, name, kind, a)
+    class(field_io_t), intent(inout) :: io
+    character(len=*), intent(in) :: name
+    integer, intent(in) :: kind
+    real(dp), allocatable, intent(inout) :: a(:)
+    real(dp), allocatable :: buf(:)
+    integer :: nc
+    logical :: found
+    nc = 1
+    found = allocated(a)
+    if (io%writing) then
+      if (found) buf = a
+      call io%reals(name, kind, nc, buf, found)
+      return
+    end if
+    call io%reals(name, kind, nc, buf, found)
+    if (allocated(a)) deallocate(a)
+    if (found) call move_alloc(buf, a)
+  end subroutine r1
+
+  subroutine r2(io, name, kind, nd, a)
+    class(field_io_t), intent(inout) :: io
+    character(len=*), intent(in) :: name
+    integer, intent(in) :: kind, nd
+    real(dp), allocatable, intent(inout) :: a(:, :)
+    real(dp), allocatable :: buf(:)
+    integer :: nc
+    logical :: found
+    found = allocated(a)
+    if (io%writing) then
+      nc = nd
+      if (found) then
+        nc = size(a, 1)
+        buf = reshape(a, [size(a)])
+      end if
+      call io%reals(name, kind, nc, buf, found)
+      return
+    end if
+    nc = nd
+    call io%reals(name, kind, nc, buf, found)
+    if (allocated(a)) deallocate(a)
+    if (found) a = reshape(buf, [nc, size(buf)/max(1, nc)])
+  end subroutine r2
+
+  subroutine r3(io, name, kind, nd, a)
+    class(field_io_t), intent(inout) :: io
+    character(len=*), intent(in) :: name
+    integer, intent(in) :: kind, nd
+    real(dp), allocatable, intent(inout) :: a(:, :, :)
+    real(dp), allocatable :: buf(:)
+    integer :: nc
+    logical :: found
+    found = allocated(a)
+    nc = nd*nd
+    if (io%writing) then
+      if (found) buf = reshape(a, [size(a)])
+      call io%reals(name, kind, nc, buf, found)
+      return
+    end if
+    call io%reals(name, kind, nc, buf, found)
+    if (allocated(a)) deallocate(a)
+    if (found) a = reshape(buf, [nd, nd, size(buf)/(nd*nd)])
+  end subroutine r3
+
+  subroutine i4_1(io, name, kind, a)
+    class(field_io_t), intent(inout) :: io
+    character(len=*), intent(in) :: name
+    integer, intent(in) :: kind
+    integer, allocatable, intent(inout) :: a(:)
+    integer(i8), allocatable :: buf(:)
+    integer :: nc
+    logical :: found
+    nc = 1
+    found = allocated(a)
+    if (io%writing) then
+      if (found) buf = int(a, i8)
+      call io%ints(name, kind, nc, buf, found)
+      return
+    end if
+    call io%ints(name, kind, nc, buf, found)
+    if (allocated(a)) deallocate(a)
+    if (found) a = int(buf)
+  end subroutine i4_1
+
+  subroutine i8_1(io, name, kind, a)
+    class(field_io_t), intent(inout) :: io
+    character(len=*), intent(in) :: name
+    integer, intent(in) :: kind
+    integer(i8), allocatable, intent(inout) :: a(:)
+    integer(i8), allocatable :: buf(:)
+    integer :: nc
+    logical :: found
+    nc = 1
+    found = allocated(a)
+    if (io%writing) then
+      if (found) buf = a
+      call io%ints(name, kind, nc, buf, found)
+      return
+    end if
+    call io%ints(name, kind, nc, buf, found)
+    if (allocated(a)) deallocate(a)
+    if (found) call move_alloc(buf, a)
+  end subroutine i8_1
+
+  ! ------------------------------------------------ checksum
+  !> Fletcher-64 over 32-bit words (modulo 2^32 - 1, so no sum overflows int64): c(1) the
+  !> sum of the words, c(2) the sum of the running sums (order-sensitive).  Start c = 0.
+  subroutine checksum_add_ints(c, words)
+    integer(i8), intent(inout) :: c(2)
+    integer(i8), intent(in) :: words(:)
+    integer(i8), parameter :: modulus = 4294967295_i8, low = 4294967295_i8
+    integer :: k
+    do k = 1, size(words)
+      c(1) = mod(c(1) + iand(words(k), low), modulus)
+      c(2) = mod(c(2) + c(1), modulus)
+      c(1) = mod(c(1) + iand(ishft(words(k), -32), low), modulus)
+      c(2) = mod(c(2) + c(1), modulus)
+    end do
+  end subroutine checksum_add_ints
+
+  subroutine checksum_add_reals(c, values)
+    integer(i8), intent(inout) :: c(2)
+    real(dp), intent(in) :: values(:)
+    if (size(values) > 0) call checksum_add_ints(c, transfer(values, 0_i8, size(values)))
+  end subroutine checksum_add_reals
+
+  subroutine checksum_add_text(c, text)
+    integer(i8), intent(inout) :: c(2)
+    character(len=*), intent(in) :: text
+    integer :: k
+    call checksum_add_ints(c, [(int(ichar(text(k:k)), i8), k = 1, len(text))])
+  end subroutine checksum_add_text
+end module asph_checkpoint
