@@ -133,8 +133,8 @@ contains
       end if
       call check(ierr)
       if (rank == 0) then
-        write(output_unit, '(a,i0,a,es12.5e3,a,i0,a)') 'asphpm: restart from '''//trim(ckpt_used)//''' (step ', &
-          s%step, ', '//clock//' = ', s%t, ', next output ', k0 - 1, ')'
+        write(output_unit, '(a,i0,a,es12.5e3,a,i3.3,a)') 'asphpm: restart from '''//trim(ckpt_used)//''' (step ', &
+          s%step, ', '//clock//' = ', s%t, '; next snapshot ', k0 - 1, ')'
         flush(output_unit)
       end if
     else
@@ -186,6 +186,7 @@ contains
         steps0 = int(s%step)
         due = s%cfg%checkpoint_at_outputs
       end if
+      call signal_hook()
       ! what is due, agreed over the ranks: a stop signal on any, the wall clock of rank 0
       flags = [int(stop_signal()), 0]
       if (rank == 0 .and. s%cfg%checkpoint_every > 0.0_dp) then
@@ -248,6 +249,17 @@ contains
     call raise_error(ERR_STATE, trim(message), dummy)    ! the state error stands
     call set_error_facts(facts)
   end subroutine write_crash_dump
+
+  !> The test hook (tests/test_restart.py): ASPH_TEST_SIGNAL_AT_STEP = N sends this process
+  !> SIGTERM after step N, as a batch system would, at a step the test knows.
+  subroutine signal_hook()
+    character(len=32) :: value
+    integer :: length, status, ios, n
+    call get_environment_variable('ASPH_TEST_SIGNAL_AT_STEP', value, length, status)
+    if (status /= 0 .or. length == 0) return
+    read(value, *, iostat=ios) n
+    if (ios == 0 .and. s%step == n) call kill(getpid(), 15)
+  end subroutine signal_hook
 
   !> Seconds with three decimals and a leading zero.
   function seconds(x) result(text)
