@@ -13,6 +13,7 @@ import random
 import shutil
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -265,3 +266,42 @@ def test_restarts_under_mpirun(tmp_path: Path) -> None:
     worst_runs = max_relative(ref1 / "snap_001.h5", ref2 / "snap_001.h5")
     print(f"2->1 {worst_21:.2e}, 1->2 {worst_12:.2e}, continuous 1 vs 2 {worst_runs:.2e}")
     assert worst_21 < 1e-9 and worst_12 < 1e-9, (worst_21, worst_12, worst_runs)
+
+
+@pytest.mark.slow
+def test_python_driver_restarts_bit_for_bit(tmp_path: Path) -> None:
+    """`asph run --restart` writes and reads the same checkpoint as asphpm: a run stopped by
+    SIGTERM continues bit for bit under either driver."""
+    name, settings = PANCAKE1D
+    scene = str(RUNS / f"{name}.nml")
+    reference = tmp_path / "py-continuous"
+    proc = asph_cli("run", scene, "--out", str(reference), *settings, "--no-figure", "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    stopped = tmp_path / "py-stopped"
+    env = clean_mpi_env()
+    env["ASPH_TEST_SIGNAL_AT_STEP"] = "300"
+    proc = subprocess.run([*asph_command(), "run", scene, "--out", str(stopped), *settings,
+                           "--set", "output.checkpoint_steps=100", "--no-figure", "--no-progress"],
+                          capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == STOPPED, proc.stderr + proc.stdout
+    with h5py.File(stopped / "snap_checkpoint.h5", "r") as f:
+        step = int(f["Checkpoint"].attrs["Step"])
+    assert 300 <= step < 320                           # the hook fires after the chunk reaching 300
+    both = tmp_path / "pm-from-py"
+    shutil.copytree(stopped, both)
+    proc = asph_cli("run", scene, *settings, "--set", "output.checkpoint_steps=100", "--no-figure", "--no-progress",
+                    "--restart", str(stopped))
+    assert proc.returncode == 0, proc.stderr
+    assert f"restart from '{stopped / 'snap_checkpoint.h5'}' (step {step}" in proc.stdout
+    assert_identical(reference / "snap_002.h5", stopped / "snap_002.h5")
+    proc = run(both, 1, "--restart")                   # the standalone program continues it too
+    assert proc.returncode == 0, proc.stderr
+    assert_identical(reference / "snap_002.h5", both / "snap_002.h5")
+    # and refuses a changed scene, naming the key
+    proc = asph_cli("run", scene, *settings, "--set", "smoothing.h_factor=1.3", "--no-figure", "--no-progress",
+                    "--restart", str(both))
+    assert proc.returncode == 2 and "smoothing.h_factor" in proc.stderr, proc.stderr
+
+
+def asph_command() -> list[str]:
+    return [sys.executable, "-m", "asph"]

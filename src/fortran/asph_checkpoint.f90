@@ -21,7 +21,8 @@ module asph_checkpoint
   implicit none
   private
   public :: field_io_t, run_state_fields, checksum_add_reals, checksum_add_ints, checksum_add_text, &
-            CK_GAS, CK_DM, CK_LIST, checkpoint_format_version, n_state_ints, n_state_reals
+            CK_GAS, CK_DM, CK_LIST, checkpoint_format_version, n_state_ints, n_state_reals, &
+            mem_io_t, field_entry_t, prepare_reshare
 
   !> Bump when the content or meaning of a checkpoint changes: older files are refused.
   integer, parameter :: checkpoint_format_version = 1
@@ -62,6 +63,28 @@ module asph_checkpoint
       logical, intent(inout) :: found
     end subroutine io_ints
   end interface
+
+  !> One field held in memory (mem_io_t): what the Python driver reads and writes
+  !> through the f2py layer (asph_checkpoint_api).
+  type :: field_entry_t
+    character(len=32) :: name = ''
+    integer :: kind = 0, ncomp = 1
+    logical :: is_int = .false., found = .false.
+    real(dp), allocatable :: r(:)
+    integer(i8), allocatable :: iv(:)
+  end type field_entry_t
+
+  !> The fields in memory, in run_state_fields' order: collected (writing), or handed back
+  !> by name (reading; a name not put is absent).
+  type, extends(field_io_t) :: mem_io_t
+    integer :: n = 0
+    type(field_entry_t), allocatable :: e(:)
+  contains
+    procedure :: reals => mem_reals
+    procedure :: ints => mem_ints
+    procedure :: add => mem_add
+    procedure :: find => mem_find
+  end type mem_io_t
 
 contains
 
@@ -304,6 +327,98 @@ contains
     if (allocated(a)) deallocate(a)
     if (found) call move_alloc(buf, a)
   end subroutine i8_1
+
+  ! ------------------------------------------------ in memory
+  subroutine mem_add(io, entry)
+    class(mem_io_t), intent(inout) :: io
+    type(field_entry_t), intent(in) :: entry
+    type(field_entry_t), allocatable :: grown(:)
+    if (.not. allocated(io%e)) allocate(io%e(64))
+    if (io%n == size(io%e)) then
+      allocate(grown(2*size(io%e)))
+      grown(1:io%n) = io%e(1:io%n)
+      call move_alloc(grown, io%e)
+    end if
+    io%n = io%n + 1
+    io%e(io%n) = entry
+  end subroutine mem_add
+
+  integer function mem_find(io, name) result(k)
+    class(mem_io_t), intent(in) :: io
+    character(len=*), intent(in) :: name
+    do k = 1, io%n
+      if (io%e(k)%name == name) return
+    end do
+    k = 0
+  end function mem_find
+
+  subroutine mem_reals(io, name, kind, ncomp, buf, found)
+    class(mem_io_t), intent(inout) :: io
+    character(len=*), intent(in) :: name
+    integer, intent(in) :: kind
+    integer, intent(inout) :: ncomp
+    real(dp), allocatable, intent(inout) :: buf(:)
+    logical, intent(inout) :: found
+    type(field_entry_t) :: entry
+    integer :: k
+    if (io%writing) then
+      entry%name = name
+      entry%kind = kind
+      entry%ncomp = ncomp
+      entry%found = found
+      if (found) entry%r = buf
+      if (.not. found) allocate(entry%r(0))
+      call io%add(entry)
+      return
+    end if
+    k = io%find(name)
+    found = .false.
+    if (k == 0) return
+    if (.not. io%e(k)%found .or. .not. allocated(io%e(k)%r)) return
+    found = .true.
+    buf = io%e(k)%r
+  end subroutine mem_reals
+
+  subroutine mem_ints(io, name, kind, ncomp, buf, found)
+    class(mem_io_t), intent(inout) :: io
+    character(len=*), intent(in) :: name
+    integer, intent(in) :: kind
+    integer, intent(inout) :: ncomp
+    integer(i8), allocatable, intent(inout) :: buf(:)
+    logical, intent(inout) :: found
+    type(field_entry_t) :: entry
+    integer :: k
+    if (io%writing) then
+      entry%name = name
+      entry%kind = kind
+      entry%ncomp = ncomp
+      entry%is_int = .true.
+      entry%found = found
+      if (found) entry%iv = buf
+      if (.not. found) allocate(entry%iv(0))
+      call io%add(entry)
+      return
+    end if
+    k = io%find(name)
+    found = .false.
+    if (k == 0) return
+    if (.not. io%e(k)%found .or. .not. allocated(io%e(k)%iv)) return
+    found = .true.
+    buf = io%e(k)%iv
+  end subroutine mem_ints
+
+  !> After every rank read all ranks' own particles (a checkpoint of another rank count):
+  !> no halo copies, no pair list; resume_run shares the particles out again.
+  subroutine prepare_reshare(s)
+    type(state_t), intent(inout) :: s
+    if (allocated(s%gas%m)) s%gas%n = size(s%gas%m)
+    s%gas%n_ghost = 0
+    if (allocated(s%dm%m)) s%dm%n = size(s%dm%m)
+    s%pairs%n = 0
+    s%pairs%reuses = 0
+    s%halo%nsend = 0
+    s%halo%nrecv = 0
+  end subroutine prepare_reshare
 
   ! ------------------------------------------------ checksum
   !> Fletcher-64 over 32-bit words (modulo 2^32 - 1, so no sum overflows int64): c(1) the

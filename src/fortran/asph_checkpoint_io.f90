@@ -18,7 +18,7 @@ module asph_checkpoint_io
   use asph_errors, only: ERR_IO, ERR_INPUT, raise_error
   use asph_state, only: state_t
   use asph_checkpoint, only: field_io_t, run_state_fields, checksum_add_reals, checksum_add_ints, &
-                             checksum_add_text, CK_GAS, CK_DM, CK_LIST, checkpoint_format_version
+                             checksum_add_text, CK_GAS, CK_DM, CK_LIST, checkpoint_format_version, prepare_reshare
   use asph_h5, only: h5_init, h5_group, h5_open_group, h5_close_group, h5_exists, h5_failed, attr_int32, &
                      attr_int64, attr_int64s, attr_real, attr_string, dset_reals, dset_close, &
                      read_attr_int64s, read_dset_shape, read_dset_reals, read_dset_int64s
@@ -411,15 +411,7 @@ contains
       call raise_error(ERR_IO, 'cannot read checkpoint '''//trim(path)//''': HDF5 error at '//trim(h5_failed), ierr)
       return
     end if
-    if (.not. rd%same) then       ! all particles on every rank: resume_run shares them out
-      if (allocated(s%gas%m)) s%gas%n = size(s%gas%m)
-      s%gas%n_ghost = 0
-      if (allocated(s%dm%m)) s%dm%n = size(s%dm%m)
-      s%pairs%n = 0
-      s%pairs%reuses = 0
-      s%halo%nsend = 0
-      s%halo%nrecv = 0
-    end if
+    if (.not. rd%same) call prepare_reshare(s)   ! all particles on every rank: shared out again
     call resume_run(s, rd%same, ierr)
   end subroutine read_checkpoint
 

@@ -32,12 +32,14 @@ core_sources = files(
   'asph_checks.f90',
   'asph_integrator.f90',
   'asph_checkpoint.f90',
+  'asph_checkpoint_store.f90',
   'asph_session.f90',
   'asph_api.f90',
   'asph_gravity_api.f90',
   'asph_pm_api.f90',
+  'asph_checkpoint_api.f90',
 )
-api_source = files('asph_api.f90', 'asph_gravity_api.f90', 'asph_pm_api.f90')
+api_source = files('asph_api.f90', 'asph_gravity_api.f90', 'asph_pm_api.f90', 'asph_checkpoint_api.f90')
 
 asph_core = static_library('asph_core', core_sources,
   dependencies: [mpi, fftw, fftw_mpi],

@@ -1,6 +1,6 @@
 """`asph`: the command line.
 
-    asph run SCENE [--out DIR] [--set group.key=value ...] [--force] [--no-figure]
+    asph run SCENE [--out DIR] [--set group.key=value ...] [--force] [--no-figure] [--restart DIR]
     asph ic SCENE [--out DIR] [--set ...] [--force]
     asph check SCENE [--set ...]
     asph check --stability [--quick]
@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Sequence
 
 from . import AsphError, FortranError, SceneError, __version__
+from .checkpoint import CheckpointError
 
 EXAMPLES = """examples:
   asph run runs/sod1d.nml                       run the default scene into out/sod1d/
@@ -63,6 +64,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_out_args(p)
     p.add_argument("--no-figure", action="store_true", help="skip the figure")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--restart", type=Path, default=None, metavar="DIR",
+                   help="continue from the newest good checkpoint DIR/<prefix>_checkpoint.h5 (DIR is also the "
+                        "output directory): the same snapshot names and output times; the scene may change only "
+                        "t_end, outputs, figure and the checkpoint cadence (docs/restart.md). Exit code 75: the run "
+                        "was stopped by SIGTERM/SIGINT after writing a checkpoint; 6: the checkpoint is corrupt")
+    p.add_argument("--restart-fallback", action="store_true",
+                   help="with --restart: a corrupt newest checkpoint falls back to the previous one")
 
     p = sub.add_parser("ic", help="write the resolved scene and the initial-condition file only",
                        description="Check the scene and its initial conditions (through the engine, as a run "
@@ -218,10 +226,15 @@ def _run(args: argparse.Namespace, write_only_inputs: bool) -> int:
     from .driver import Run, check_out_dir, default_out
     from .scene import Scene
     scene = Scene.read(args.scene, args.overrides)
-    out = args.out or default_out(scene)
-    check_out_dir(out, args.force)
-    run = Run(scene)
-    run.write_inputs(out)
+    restart = getattr(args, "restart", None)
+    if restart is not None:          # the run's own directory: its snapshots are continued
+        out = restart
+        run = Run(scene, restart=restart, fallback=args.restart_fallback)
+    else:
+        out = args.out or default_out(scene)
+        check_out_dir(out, args.force)
+        run = Run(scene)
+        run.write_inputs(out)
     if write_only_inputs:
         if run.rank == 0:
             ngas = run.gas0.n if run.gas0 is not None else 0
@@ -342,6 +355,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if exc.crash_dump is not None:
             print(f"asph: crash dump: {exc.crash_dump}", file=sys.stderr)
         return 2 if exc.is_input_error else 3
+    except CheckpointError as exc:
+        print(f"asph: error: {exc}", file=sys.stderr)
+        return 6
     except (SceneError, AsphError) as exc:
         print(f"asph: error: {exc}", file=sys.stderr)
         return 2

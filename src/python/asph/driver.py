@@ -6,6 +6,7 @@ Under MPI every rank evolves the engine; rank 0 writes files and prints.
 """
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -79,12 +80,26 @@ class RunResult:
 class Run:
     """One run of a scene through the engine (used by `asph run`, `asph ic` and `asph bench`)."""
 
-    def __init__(self, scene: Scene, comm: Any | None = None) -> None:
+    def __init__(self, scene: Scene, comm: Any | None = None, restart: Path | None = None,
+                 fallback: bool = False) -> None:
+        """`restart`: continue from the newest good checkpoint in that directory instead of
+        making initial conditions (docs/restart.md); `fallback`: a corrupt newest one falls
+        back to the previous generation."""
         from mpi4py import MPI
         self.scene = scene
         self.comm = comm if comm is not None else MPI.COMM_WORLD
         self.rank = self.comm.Get_rank()
         self.sim = Simulation(scene, self.comm)  # the engine checks the scene first
+        self.first_output = 0                     # the index of the first output time to write
+        if restart is not None:
+            from . import checkpoint
+            next_output, path = checkpoint.restore(self.sim, restart, scene, fallback, self.comm)
+            self.first_output = next_output - 1
+            self.gas0 = self.dm0 = None
+            if self.rank == 0:
+                print(f"asph: restart from '{path}' (step {self.sim.steps}, "
+                      f"{'a' if scene.comoving else 't'} = {self.sim.time:.6g}; next snapshot {self.first_output:03d})")
+            return
         particles = ic_makers.make_particles(scene)
         self.gas0: GasParticles | None = particles.gas
         self.dm0: DMParticles | None = particles.dm
@@ -185,9 +200,14 @@ class Run:
                        bar_format="{l_bar}{bar}| " + label + "={n:.4g}/{total:.4g} [{elapsed}<{remaining}]")
         start = time.perf_counter()
         t_last = self.sim.time
+        cadence = _Cadence(self, out)
         for k, t_out in enumerate(self.scene.output_times()):
+            if k < self.first_output:             # written before the checkpoint it restarted from
+                result.snapshots.append((out or Path(".")) / f"{prefix}_{k:03d}.h5")
+                continue
             try:
-                for t in self.sim.steps_to(t_out, chunk=20):
+                for t in self.sim.steps_to(t_out, chunk=cadence.chunk):
+                    cadence.after_steps(next_output=k + 1)
                     if bar is not None:
                         bar.update(t - t_last)
                         if self.scene["time"]["timestep"] == "bins":   # the occupied bins (gas, then DM)
@@ -208,6 +228,8 @@ class Run:
                 if self.rank == 0:
                     self._write(path, t=self.sim.time, code=code, **data)
                 result.snapshots.append(path)
+                cadence.after_output(next_output=k + 2)
+        cadence.close()
         if bar is not None:
             bar.close()
         result.wall = time.perf_counter() - start
@@ -262,3 +284,68 @@ class Run:
 
     def close(self) -> None:
         self.sim.close()
+
+
+class _Cadence:
+    """When `asph run` writes checkpoints (&output checkpoint_every, checkpoint_steps,
+    checkpoint_at_outputs) and what SIGTERM/SIGINT do: finish the step, checkpoint, exit
+    with checkpoint.STOPPED (docs/restart.md).  The ranks agree on both after each chunk."""
+
+    def __init__(self, run: Run, out: Path | None) -> None:
+        import signal
+        self.run, self.out = run, out
+        output = run.scene["output"]
+        self.every = float(output["checkpoint_every"])
+        self.steps = int(output["checkpoint_steps"])
+        self.at_outputs = bool(output["checkpoint_at_outputs"])
+        self.last_step = run.sim.steps
+        self.last_wall = time.monotonic()
+        self.signal = 0
+        self.chunk = 20 if self.steps == 0 else max(1, min(20, self.steps))
+        self.previous: dict[int, Any] = {}
+        if out is not None:
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                self.previous[sig] = signal.signal(sig, self._caught)
+
+    def _caught(self, signum: int, frame: Any) -> None:
+        self.signal = signum
+
+    def after_steps(self, next_output: int) -> None:
+        if self.out is None:
+            return
+        hook = os.environ.get("ASPH_TEST_SIGNAL_AT_STEP")    # tests only: SIGTERM at a known step
+        if hook and self.run.sim.steps >= int(hook) and not self.signal:
+            import signal
+            os.kill(os.getpid(), signal.SIGTERM)
+        wall = 1 if self.run.rank == 0 and self.every > 0 and time.monotonic() - self.last_wall >= self.every else 0
+        from mpi4py import MPI
+        stop = self.run.comm.allreduce(self.signal, op=MPI.MAX)
+        wall = self.run.comm.allreduce(wall, op=MPI.MAX)
+        due = wall or (self.steps > 0 and self.run.sim.steps - self.last_step >= self.steps)
+        if (due and self.run.sim.steps != self.last_step) or stop:
+            self._write(next_output)
+        if stop:
+            if self.run.rank == 0:
+                print(f"asph: stopped by signal {stop} at step {self.run.sim.steps}; checkpoint written; "
+                      f"continue with --restart (exit {STOPPED_CODE})", flush=True)
+            raise SystemExit(STOPPED_CODE)
+
+    def after_output(self, next_output: int) -> None:
+        if self.out is not None and self.at_outputs:
+            self._write(next_output)
+        self.after_steps(next_output)
+
+    def _write(self, next_output: int) -> None:
+        from . import checkpoint
+        assert self.out is not None
+        checkpoint.write(self.run, self.out, next_output)
+        self.last_step = self.run.sim.steps
+        self.last_wall = time.monotonic()
+
+    def close(self) -> None:
+        import signal
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+
+STOPPED_CODE = 75     # checkpoint.STOPPED, without importing h5py here
