@@ -146,12 +146,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "output": {
         "snapshot_prefix": Key("str", "snap", "snapshots are <out>/<prefix>_NNN.h5"),
         "figure": Key("bool", True, "draw the scene's figure (PNG) at the end of `asph run`"),
-        "checkpoint_every": Key("float", 0.0, "asphpm: write a checkpoint (<out>/<prefix>_checkpoint.h5) every "
-                                "so many wall-clock seconds; 0: never (docs/restart.md)"),
-        "checkpoint_steps": Key("int", 0, "asphpm: write a checkpoint every so many steps; 0: never "
-                                "(docs/restart.md)"),
-        "checkpoint_at_outputs": Key("bool", False, "asphpm: write a checkpoint after every snapshot "
-                                     "(docs/restart.md)"),
+        "checkpoint_every": Key("float", 0.0, "write a checkpoint (<out>/<prefix>_checkpoint.h5, the previous "
+                                "one kept as <prefix>_checkpoint_prev.h5) every so many wall-clock seconds; 0: never; "
+                                "`--restart` continues from it (docs/restart.md)"),
+        "checkpoint_steps": Key("int", 0, "write a checkpoint every so many steps; 0: never (docs/restart.md)"),
+        "checkpoint_at_outputs": Key("bool", False, "write a checkpoint after every snapshot (docs/restart.md)"),
     },
     "ic_file": {
         "path": Key("str", "", "ic = 'file': the HDF5 initial-condition file (relative paths from the scene "
