@@ -40,7 +40,7 @@ module asph_checkpoint_io
   type, extends(field_io_t) :: h5_writer_t
     type(MPI_Comm) :: comm
     integer :: rank = 0, nranks = 1
-    integer(hid_t) :: ranks(0:4095) = -1     !< rank 0: the open Rank_NNNN groups
+    integer(hid_t), allocatable :: ranks(:)  !< rank 0: the open Rank_NNNN groups (0:nranks-1)
     integer(i8) :: sum(2) = 0
     integer :: err = 0
   contains
@@ -52,7 +52,7 @@ module asph_checkpoint_io
   !> concatenated (another rank count); `verify`: reads every rank's fields only into the
   !> checksum (rank 0, before anything is used).
   type, extends(field_io_t) :: h5_reader_t
-    integer(hid_t) :: ranks(0:4095) = -1
+    integer(hid_t), allocatable :: ranks(:)  !< the open Rank_NNNN groups (0:nold-1)
     integer :: nold = 1, me = 0
     logical :: same = .true., verify = .false.
     integer(i8), allocatable :: n_gas(:), n_dm(:)   !< own particles of each old rank
@@ -110,6 +110,8 @@ contains
     w%comm = s%dom%comm
     w%rank = s%dom%rank
     w%nranks = s%dom%nranks
+    allocate(w%ranks(0:w%nranks - 1))
+    w%ranks = -1
     n_written = n_written + 1
     ! the snapshot part: every particle gathered in the loaded order (asph_snapshot)
     call gather_gas(s%dom, s%cfg%ndim, s%gas, all_gas)
@@ -244,7 +246,6 @@ contains
       call dset_close(dset, io%err)
     end do
     call kill_hook(name)
-    if (.false.) ncomp = kind
   end subroutine write_reals
 
   subroutine write_ints(io, name, kind, ncomp, buf, found)
@@ -274,7 +275,6 @@ contains
       call checksum_add_ints(io%sum, all(displs(r) + 1:displs(r) + counts(r)))
       call put_ints(io%ranks(r), name, all(displs(r) + 1:displs(r) + counts(r)), io%err)
     end do
-    if (.false.) ncomp = kind
   end subroutine write_ints
 
   subroutine gather_counts(comm, rank, nranks, n, counts, displs)
@@ -379,7 +379,8 @@ contains
     rd%writing = .false.
     rd%me = s%dom%rank
     rd%same = rd%nold == s%dom%nranks
-    allocate(rd%n_gas(0:rd%nold - 1), rd%n_dm(0:rd%nold - 1))
+    allocate(rd%n_gas(0:rd%nold - 1), rd%n_dm(0:rd%nold - 1), rd%ranks(0:rd%nold - 1))
+    rd%ranks = -1
     do r = 0, rd%nold - 1
       write(rr, '(i4.4)') r
       call h5_open_group(g, 'Rank_'//rr, rd%ranks(r), err)
@@ -447,7 +448,9 @@ contains
       return
     end if
     call read_attr_int64s(g, 'NRanks', one, err)
-    v%nold = int(max(1_i8, min(4096_i8, one(1))))
+    v%nold = int(max(1_i8, one(1)))
+    allocate(v%ranks(0:v%nold - 1))
+    v%ranks = -1
     call read_attr_int64s(g, 'NextOutput', one, err)
     call checksum_add_ints(v%sum, [int(checkpoint_format_version, i8), int(v%nold, i8), one(1)])
     call read_all_i8(g, 'SceneText', text_codes, err)
@@ -647,7 +650,6 @@ contains
         exit
       end do
       if (.not. same) call add(a(i)%key)
-      if (.not. seen .and. .false.) exit
     end do
     do j = 1, nb                          ! added keys
       if (any(safe_keys == b(j)%key)) cycle
