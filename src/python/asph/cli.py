@@ -227,6 +227,8 @@ def _run(args: argparse.Namespace, write_only_inputs: bool) -> int:
     from .scene import Scene
     scene = Scene.read(args.scene, args.overrides)
     restart = getattr(args, "restart", None)
+    if getattr(args, "restart_fallback", False) and restart is None:
+        raise AsphError("--restart-fallback needs --restart DIR")
     if restart is not None:          # the run's own directory: its snapshots are continued
         out = restart
         run = Run(scene, restart=restart, fallback=args.restart_fallback)
