@@ -305,3 +305,16 @@ def test_python_driver_restarts_bit_for_bit(tmp_path: Path) -> None:
 
 def asph_command() -> list[str]:
     return [sys.executable, "-m", "asph"]
+
+
+def test_kill_during_a_snapshot_write_leaves_no_half_snapshot(tmp_path: Path) -> None:
+    reference = continuous(tmp_path, PANCAKE1D)
+    out = make_ic(tmp_path / "snapkill", PANCAKE1D, "output.checkpoint_steps=50")
+    proc = run(out, 1, env={"ASPH_TEST_KILL_IN_SNAPSHOT": "2"})     # inside the write of snap_001
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    assert (out / "snap_000.h5").exists() and not (out / "snap_001.h5").exists()
+    assert (out / "snap_001.h5.tmp").exists()                       # the half-written temporary
+    proc = run(out, 1, "--restart")
+    assert proc.returncode == 0, proc.stderr
+    for k in range(3):
+        assert_identical(reference / f"snap_{k:03d}.h5", out / f"snap_{k:03d}.h5")

@@ -181,6 +181,7 @@ contains
     call write_scene(file, scene_text, entries(1:n_entries), err)
     call write_code(file, s, version, git_revision, err, present(crash) .and. crash, gas, dm)
     if (gas%n > 0) call write_gas(file, s, gas, err)
+    call kill_hook(path)
     if (dm%n > 0) call write_dm(file, s, dm, err)
     call h5fclose_f(file, e)
     if (err == 0 .and. e /= 0) then
@@ -200,6 +201,24 @@ contains
       call raise_error(ERR_IO, trim(text), ierr)
     end if
   end subroutine write_snapshot
+
+  !> The test hook of tests/test_restart.py: ASPH_TEST_KILL_IN_SNAPSHOT = K kills the process
+  !> with SIGKILL in the middle of its K-th snapshot write (checkpoints, `*.new`, not
+  !> counted), to show that a kill leaves no half-written snapshot under its name.
+  subroutine kill_hook(path)
+    character(len=*), intent(in) :: path
+    integer, save :: writes = 0
+    character(len=32) :: value
+    integer :: length, status, k, ios
+    if (len_trim(path) >= 4) then
+      if (path(len_trim(path) - 3:len_trim(path)) == '.new') return
+    end if
+    writes = writes + 1
+    call get_environment_variable('ASPH_TEST_KILL_IN_SNAPSHOT', value, length, status)
+    if (status /= 0 .or. length == 0) return
+    read(value, *, iostat=ios) k
+    if (ios == 0 .and. k == writes) call kill(getpid(), 9)
+  end subroutine kill_hook
 
   !> EdS cosmic time t = (2/3) a^(3/2) in units of 1/H0 (PHYSICS.md §1.6), SWIFT's
   !> Header/Time; asph/snapshot.py's cosmic_time does the same operations.
