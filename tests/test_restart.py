@@ -32,6 +32,10 @@ PANCAKE1D = ("pancake1d", ["--set", "zeldovich.n_side=64"])
 # 104 steps, ~0.5 s.
 PANCAKE2D = ("pancake2d_tilted", ["--set", "zeldovich.n_side=16", "--set", "pm.n_mesh=32",
                                   "--set", "time.t_end=0.1", "--set", "time.outputs=0.07142857142857142, 0.1"])
+# The small HDM universe (Gaussian random field, dark matter and gas, PM, EdS) shrunk to
+# 64^2 dark matter (256 gas) on a 64^2 mesh, to a = 0.2: 81 steps, ~0.7 s.
+HDM2D = ("hdm2d_small", ["--set", "gaussian_field.n_side=64", "--set", "gaussian_field.n_max=64",
+                         "--set", "pm.n_mesh=64", "--set", "time.t_end=0.2", "--set", "time.outputs=0.1, 0.2"])
 
 
 def exe() -> str:
@@ -160,7 +164,8 @@ def killed_and_restarted(out: Path, ranks: int, seed: int, hook: int = 3, max_at
     raise AssertionError(f"never completed: {history}")
 
 
-@pytest.mark.parametrize("scene", [PANCAKE1D, PANCAKE2D], ids=["pancake1d", "pancake2d"])
+@pytest.mark.parametrize("scene", [PANCAKE1D, PANCAKE2D, pytest.param(HDM2D, marks=pytest.mark.slow)],
+                         ids=["pancake1d", "pancake2d", "hdm2d_small"])
 def test_killed_runs_continue_bit_for_bit(tmp_path: Path, scene: tuple[str, list[str]]) -> None:
     reference = continuous(tmp_path, scene)
     out = make_ic(tmp_path / "killed", scene, "output.checkpoint_steps=20")
