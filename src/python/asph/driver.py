@@ -305,7 +305,10 @@ class _Cadence:
         self.previous: dict[int, Any] = {}
         if out is not None:
             for sig in (signal.SIGTERM, signal.SIGINT):
-                self.previous[sig] = signal.signal(sig, self._caught)
+                try:
+                    self.previous[sig] = signal.signal(sig, self._caught)
+                except ValueError:     # not the main thread: signals stay as they are
+                    break
 
     def _caught(self, signum: int, frame: Any) -> None:
         self.signal = signum
