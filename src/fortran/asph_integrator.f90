@@ -155,14 +155,11 @@ contains
     integer, intent(out) :: ierr
     integer(i8) :: evaluations
     ierr = 0
-    if (s%cfg%phys%gravity /= 'none') then
-      evaluations = s%grav%evaluations
-      call gravity_start(s%grav, s%cfg%pm, s%cfg%ndim, s%cfg%box%size(1), s%dom, ierr, &
-                         s%cfg%phys%gravity == 'sheets', s%n_gas_total + s%n_dm_total)
-      call agree_on_error(s%dom, ierr)
-      if (ierr /= 0) return
-      s%grav%evaluations = evaluations
-    end if
+    evaluations = s%grav%evaluations
+    call start_gravity(s, ierr)
+    call agree_on_error(s%dom, ierr)
+    if (ierr /= 0) return
+    s%grav%evaluations = evaluations
     if (aniso(s)) call resolve_asph_limits(s%cfg%asph, s%cfg%box%size(1:s%cfg%ndim))
     if (same_layout) then
       call run_slabs(s)
@@ -763,12 +760,21 @@ contains
       s%tau = eds_tau(s%t)
       s%hubble_tau = eds_hubble_tau(s%t)
     end if
+    call start_gravity(s, ierr)
+  end subroutine start_gravity_and_expansion
+
+  !> With gravity, the PM mesh and plans (or the sheets' length scale) for all particles
+  !> of the run (start_run, resume_run).
+  subroutine start_gravity(s, ierr)
+    type(state_t), intent(inout) :: s
+    integer, intent(out) :: ierr
+    ierr = 0
     if (s%cfg%phys%gravity == 'none') return
     call timer_start(s%timers, PH_GRAVITY)
     call gravity_start(s%grav, s%cfg%pm, s%cfg%ndim, s%cfg%box%size(1), s%dom, ierr, &
-                       s%cfg%phys%gravity == 'sheets', s%gas%n + s%dm%n)
+                       s%cfg%phys%gravity == 'sheets', s%n_gas_total + s%n_dm_total)
     call timer_stop(s%timers, PH_GRAVITY)
-  end subroutine start_gravity_and_expansion
+  end subroutine start_gravity
 
   logical function expanding(s)
     type(state_t), intent(in) :: s
