@@ -291,3 +291,65 @@ def test_small_universe_is_healthy_to_z0(tmp_path) -> None:
     assert numbers["temperature_histogram"]["shocked_mass_fraction"] > 0.05
     for key in ("fig3", "fig4", "power"):
         assert Path(res[key]).is_file()
+
+
+# ----------------------------------------------------------------------------- large-scale growth
+def _evolve_power(extra: list[str], shift_cells: float, a_to: float = 0.2, top: int = 4
+                  ) -> tuple[np.ndarray, np.ndarray, float, float, Scene, tuple]:
+    """The small universe's shells n <= top (all matter, CIC) at a_start and after the
+    engine evolved it to a_to, its lattice translated by shift_cells PM cells."""
+    from asph.engine import Simulation
+    from conftest import RUNS
+    sc = Scene.read(RUNS / "hdm2d_small.nml", extra)
+    n = int(sc["pm"]["n_mesh"])
+    p = gaussian_field(sc)
+    for part in (p.gas, p.dm):
+        part.x[:] = np.mod(part.x + shift_cells / n, 1.0)
+    sim = Simulation(sc)
+    sim.load_gas(p.gas)
+    sim.load_tensors(p.gas.H)
+    sim.load_dm(p.dm)
+    sim.start()
+
+    def power() -> np.ndarray:
+        g, d = sim.gas(), sim.dm()
+        return hdm2d.power_spectrum(np.concatenate([g.x, d.x]), np.concatenate([g.m, d.m]), n, top)[1]
+
+    a0 = sim.time
+    P0 = power()
+    dm0 = sim.dm()
+    sim.evolve_to(a_to)
+    P1 = power()
+    dm = sim.dm()
+    sim.close()
+    return P0, P1, a0, a_to, sc, (dm0, dm)
+
+
+def test_large_scales_grow_as_D_in_the_linear_regime() -> None:
+    """The paper's field at 1/1000 of its amplitude (sigma = 1.3e-3: linear), z = 24 -> 4
+    (81 steps, ~2 s): every shell |n| <= 4 grows as D^2 = a^2 to 0.5 % (measured <= 0.14 %)
+    with the lattice half a PM cell off the mesh points.  (On the mesh points, as the ICs
+    put it when n_mesh = 2 n_side, a lattice is at the kink of the CIC cloud: the deposit
+    answers |u| rather than u, couples the modes and the shells are off by up to 2.2 %
+    at |n| <= 4, 20 % at |n| = 6, at any amplitude: docs/hdm2d.md.)"""
+    P0, P1, a0, a1, _, _ = _evolve_power(["gaussian_field.sigma=0.0013"], 0.5)
+    dev = P1 / P0 / (a1 / a0) ** 2 - 1.0
+    assert np.all(np.abs(dev) < 0.005), dev
+
+
+def test_large_scales_follow_2lpt_of_the_same_realisation() -> None:
+    """The small universe (seed 1), z = 24 -> 4 (~2 s): the DM shells |n| <= 4 grow as 2LPT
+    of the same particles (hdm2d.lpt2_positions, numpy) to 2 % (measured 0.10, 0.50, 0.67,
+    0.88 %), while 2LPT itself is 12.4 % below D = a at |n| = 3: the |n| = 3 shortfall
+    (engine 11.8 %) is this realisation's mode coupling at the spectrum's peak, not the
+    engine (8 seeds: the |n| = 3 shell scatters by 9 % about D^2, the engine within 1.2 %
+    of 2LPT in every one; docs/hdm2d.md)."""
+    _, _, a0, a1, sc, (dm0, dm1) = _evolve_power([], 0.0)
+
+    def shells(x: np.ndarray) -> np.ndarray:
+        return hdm2d.power_spectrum(x, dm1.m, 256, 4)[1]
+
+    lpt = shells(hdm2d.lpt2_positions(sc, dm1.ids, a1)) / shells(hdm2d.lpt2_positions(sc, dm0.ids, a0))
+    assert lpt[2] / (a1 / a0) ** 2 - 1.0 < -0.08, lpt
+    dev = shells(dm1.x) / shells(dm0.x) / lpt - 1.0
+    assert np.all(np.abs(dev) < 0.02), dev

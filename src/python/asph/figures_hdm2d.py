@@ -9,7 +9,8 @@ snapshots (arrays in, numbers out; asph.hdm2d does the analysis):
   against log distance from its central plane, with the fitted 1D reference pancake;
 * <name>_power.png: the DM power spectrum at z = 24, 9, 4, 1, 0 against linear theory;
 * <name>_numbers.json: the numbers of docs/hdm2d.md (line cut, pancake, Layzer-Irvine,
-  P(k) growth, temperature histogram, health).
+  P(k) growth against D = a and against 2LPT of the same realisation, temperature
+  histogram, health).
 
 `asph run runs/hdm2d.nml` draws them at the end; for existing snapshots
 
@@ -308,6 +309,29 @@ def growth(rows: list[dict[str, Any]], a_from: float, a_to: float, n_max: int = 
             "max_abs_deviation": float(np.max(np.abs(ratio)))}
 
 
+def lpt_growth(scene: Scene, snaps: list[Any], a_from: float, a_to: float, n_max: int = 4) -> dict[str, Any]:
+    """The DM's shell growth P(n, a_to)/P(n, a_from) against that of the same particles of
+    the same realisation by 2LPT (hdm2d.lpt2_positions), minus 1, for n <= n_max: the
+    engine's gravity judged with the mode coupling that makes the HDM peak's shells depart
+    from D = a (docs/hdm2d.md: |n| = 3 of seed 1 is 11.8 % below D^2, 2LPT 12.4 %)."""
+    s1 = min(snaps, key=lambda s: abs(float(s.time) - a_from))
+    s2 = min(snaps, key=lambda s: abs(float(s.time) - a_to))
+    n_mesh = int(scene["pm"]["n_mesh"])
+    ratios = []
+    for snap in (s1, s2):
+        x = np.asarray(snap.dm["Coordinates"])[:, : snap.ndim]
+        ids = np.asarray(snap.dm["ParticleIDs"]).astype(np.int64)
+        m = np.asarray(snap.dm["Masses"])
+        P = hdm2d.power_spectrum(x, m, n_mesh, n_max)[1]
+        P2 = hdm2d.power_spectrum(hdm2d.lpt2_positions(scene, ids, float(snap.time)), m, n_mesh, n_max)[1]
+        ratios.append((P, P2))
+    dev = (ratios[1][0] / ratios[0][0]) / (ratios[1][1] / ratios[0][1]) - 1.0
+    lpt = (ratios[1][1] / ratios[0][1]) / (float(s2.time) / float(s1.time)) ** 2 - 1.0
+    return {"a_from": float(s1.time), "a_to": float(s2.time), "n": list(range(1, n_max + 1)),
+            "deviation_from_2lpt": dev.tolist(), "2lpt_deviation_from_linear": lpt.tolist(),
+            "max_abs_deviation": float(np.max(np.abs(dev)))}
+
+
 def analyse(out: Path, snapshots: list[Path] | None = None, name: str | None = None) -> dict[str, Any]:
     """Every figure and the numbers JSON of an HDM run in `out` (its snap_NNN.h5)."""
     snapshots = snapshots or sorted(out.glob("*_[0-9][0-9][0-9].h5"))
@@ -345,6 +369,8 @@ def analyse(out: Path, snapshots: list[Path] | None = None, name: str | None = N
     figs["power"] = power_figure(scene, rows, out / f"{name}_power.png")
     numbers["power_growth_z24_z4"] = growth(rows, 1 / 25, 1 / 5)
     numbers["power_growth_z24_z9"] = growth(rows, 1 / 25, 1 / 10)
+    if scene["scene"]["ic"] == "gaussian_field" and last.dm:
+        numbers["power_growth_vs_2lpt_z24_z4"] = lpt_growth(scene, snaps, 1 / 25, 1 / 5)
     numbers["layzer_irvine"] = layzer_irvine(scene, snaps)
     numbers["health"] = [health(scene, s) for s in snaps]
     numbers["figures"] = {k: str(v) for k, v in figs.items()}

@@ -5,6 +5,9 @@ in, numbers out (it never runs the engine).
   window divided out), in the convention of asph.ic.gaussian_field: delta(x) = sum_n
   delta_n exp(i k_n.x), P = mean |delta_n|^2 over the shell round(|n|) = n;
 * :func:`linear_power`: the expected P(|n|) of the scene's field at a (D = a);
+* :func:`lpt2_positions`: the same realisation by second-order Lagrangian perturbation
+  theory (the reference for the large-scale growth, which mode coupling makes depart
+  from D = a at the spectrum's peak);
 * temperatures in the paper's unit T / 2.57e9 K and its bins (:data:`T_BINS`);
 * :func:`find_pancake` and :func:`fit_pancake`: the most massive thin shocked sheet of
   the gas and its 1D fit (shock, wavelength and drift from the gas velocity profile
@@ -101,6 +104,41 @@ def linear_power(scene: Scene, ns: np.ndarray, a: float) -> tuple[np.ndarray, np
         real_s = real / counts
     idx = np.asarray(ns, dtype=np.int64)
     return a**2 * exp_s[idx], a**2 * real_s[idx]
+
+
+def lpt2_positions(scene: Scene, ids: np.ndarray, a: float) -> np.ndarray:
+    """Positions (n, ndim) at scale factor a of the particles `ids` (sites of the field's
+    lattice: dark matter, or gas with layout = 'shared') of the scene's field by
+    second-order Lagrangian perturbation theory (2LPT) started as the engine is, from the
+    Zel'dovich map at a_i = &time a_start: x = q + a psi1 + D2(a) psi2 with
+    div_q psi2 = sum_{i<j} (psi1_i,i psi1_j,j - psi1_i,j^2) (zero in 1D) and, for EdS with
+    D2 = 0 = dD2/da at a_i (the ZA start), D2 = -(3/7) a^2 [1 - (7/5)(a_i/a) + (2/5)(a_i/a)^(7/2)].
+    An independent numpy reference (shares only the field with the engine): the large-scale
+    shells' departure from D = a at the HDM spectrum's peak is this realisation's mode
+    coupling, which 2LPT carries and linear theory does not (docs/hdm2d.md)."""
+    from .ic.gaussian_field import lagrangian_positions, make_field
+    f = make_field(scene)
+    ndim = f.psi.shape[0]
+    N = f.psi.shape[-1]
+    ai = float(scene["time"]["a_start"])
+    psi2 = np.zeros_like(f.psi)
+    if ndim > 1:
+        src = np.zeros(f.psi.shape[1:])
+        for i in range(ndim):
+            for j in range(i + 1, ndim):
+                src += f.dpsi[i, i] * f.dpsi[j, j] - f.dpsi[i, j] ** 2
+        freqs = np.meshgrid(*([np.fft.fftfreq(N, d=1.0 / N)] * ndim), indexing="ij")
+        k = [2.0 * np.pi * g for g in freqs]
+        k2 = sum(kk**2 for kk in k)
+        k2.flat[0] = 1.0
+        phik = -np.fft.fftn(src) / k2             # lap phi2 = src, psi2 = grad phi2
+        phik.flat[0] = 0.0
+        psi2 = np.stack([np.real(np.fft.ifftn(1j * k[d] * phik)) for d in range(ndim)])
+    d2 = -3.0 / 7.0 * a**2 * (1.0 - 1.4 * (ai / a) + 0.4 * (ai / a) ** 3.5)
+    q = lagrangian_positions(scene, ids)
+    site = tuple(np.floor(q[:, d] * N).astype(np.int64) for d in range(ndim))   # cell-centred sites
+    disp = a * f.psi[(slice(None),) + site] + d2 * psi2[(slice(None),) + site]
+    return np.mod(q + disp.T, 1.0)
 
 
 # ----------------------------------------------------------------------------- 1D reference family
