@@ -32,6 +32,11 @@ module asph_exchange
     integer :: nsend = 0, nrecv = 0
   end type halo_t
 
+  !> Dark matter migrates when more than this fraction of some rank's own lies outside its
+  !> slab (or any of it, on a rank holding fewer than dm_stray_min particles).
+  real(dp), parameter :: dm_stray_fraction = 0.01_dp
+  integer, parameter :: dm_stray_min = 1000
+
 contains
 
   ! ------------------------------------------------------------------ records
@@ -225,21 +230,27 @@ contains
     end do
   end subroutine migrate_dm
 
-  !> Does any rank hold dark matter outside its slab?  Collective.
+  !> Does some rank hold enough dark matter outside its slab to be worth a migration (more
+  !> than dm_stray_fraction of its own)?  The PM routes each cloud to the owners of its
+  !> planes whoever holds the particle (asph_pm), so a stray particle costs a few words of
+  !> routing, while migrate_dm repacks and re-sorts all of a rank's dark matter: with a
+  !> strict "any particle outside", the 2D HDM run (245,760 DM) migrated at every step on
+  !> two ranks (the integrate phase 6x one rank's).  Collective.
   logical function dm_outside_slab(dom, dm) result(any_out)
     type(domain_t), intent(in) :: dom
     type(dm_t), intent(in) :: dm
-    integer :: i, e
-    logical :: mine
-    mine = .false.
+    integer :: i, e, outside
+    real(dp) :: mine, worst
+    any_out = .false.
+    if (dom%nranks == 1) return            ! one slab: the whole box
+    outside = 0
     do i = 1, dm%n
-      if (owner_of(dom, dm%x(dom%axis, i)) /= dom%rank) then
-        mine = .true.
-        exit
-      end if
+      if (owner_of(dom, dm%x(dom%axis, i)) /= dom%rank) outside = outside + 1
     end do
-    any_out = mine
-    if (dom%nranks > 1) call MPI_Allreduce(mine, any_out, 1, MPI_LOGICAL, MPI_LOR, dom%comm, e)
+    mine = real(outside, dp)/real(max(1, dm%n), dp)
+    if (outside > 0 .and. dm%n < dm_stray_min) mine = 1.0_dp   ! a few particles: keep them home
+    call MPI_Allreduce(mine, worst, 1, MPI_DOUBLE_PRECISION, MPI_MAX, dom%comm, e)
+    any_out = worst > dm_stray_fraction
   end function dm_outside_slab
 
   !> Loaded on every rank alike: keep the particles of this rank's slab.  Local.
@@ -356,28 +367,39 @@ contains
 
   ! ------------------------------------------------------------------ halo
 
-  !> After migrate_gas: send a copy of own particle p to rank q when p lies within
-  !> max(r_p, R_q) of q's slab, r_p its search radius and R_q the largest search radius of
-  !> q's own particles: then every pair (p, j) with j on q and |x_p - x_j| < max(r_p, r_j)
-  !> has its copy of p on q.  Each particle goes at most once to each rank; distances
-  !> through the periodic boundary count.  Collective.
+  !> After migrate_gas: send a copy of own particle p to rank q when a pair (p, j), j on q,
+  !> |x_p - x_j| < max(r_p, r_j), is possible (r the search radii): when p lies within r_p
+  !> of q's slab, or within the reach past one of q's edges of q's own particles, E_lo(q) =
+  !> max_j (r_j - (x_j - lo_q)) below its lower edge, E_hi(q) = max_j (r_j - (hi_q - x_j))
+  !> above its upper one (the separation along the slab axis through an edge is the sum of
+  !> the two distances to it).  Only the particles near an edge widen the halo: a void's
+  !> large radius in the middle of a slab does not (with the largest radius of q as the
+  !> reach, the halo of the clustered 2D HDM universe was the whole other slab).  Each
+  !> particle goes at most once to each rank; distances through the periodic boundary
+  !> count.  Collective.
   subroutine build_halo(dom, nd, radius, gas, halo)
     type(domain_t), intent(in) :: dom
     integer, intent(in) :: nd
     real(dp), intent(in) :: radius(:)      !< search radii of the own particles
     type(gas_t), intent(inout) :: gas
     type(halo_t), intent(inout) :: halo
-    integer :: q, i, k, e
+    integer :: q, i, k, e, a
     integer, allocatable :: idx(:)
-    real(dp), allocatable :: r_max(:)
-    real(dp) :: mine
+    real(dp), allocatable :: reach(:, :)
+    real(dp) :: mine(2), lo, hi, xa, below, above
     if (allocated(halo%send_idx)) deallocate(halo%send_idx, halo%scnt, halo%sdsp, halo%rcnt, halo%rdsp)
     allocate(halo%scnt(0:dom%nranks - 1), halo%sdsp(0:dom%nranks - 1), halo%rcnt(0:dom%nranks - 1), &
-             halo%rdsp(0:dom%nranks - 1), r_max(0:dom%nranks - 1))
-    mine = 0.0_dp
-    if (size(radius) > 0) mine = maxval(radius)
-    r_max = mine
-    if (dom%nranks > 1) call MPI_Allgather(mine, 1, MPI_DOUBLE_PRECISION, r_max, 1, MPI_DOUBLE_PRECISION, &
+             halo%rdsp(0:dom%nranks - 1), reach(2, 0:dom%nranks - 1))
+    a = dom%axis
+    lo = dom%edges(dom%rank)
+    hi = dom%edges(dom%rank + 1)
+    mine = 0.0_dp                          ! (E_lo, E_hi) of this rank's own particles
+    do i = 1, gas%n
+      mine(1) = max(mine(1), radius(i) - (gas%x(a, i) - lo))
+      mine(2) = max(mine(2), radius(i) - (hi - gas%x(a, i)))
+    end do
+    reach(:, dom%rank) = mine
+    if (dom%nranks > 1) call MPI_Allgather(mine, 2, MPI_DOUBLE_PRECISION, reach, 2, MPI_DOUBLE_PRECISION, &
                                            dom%comm, e)
     halo%scnt = 0
     allocate(idx(max(1, gas%n*(dom%nranks - 1))))
@@ -385,7 +407,10 @@ contains
     do q = 0, dom%nranks - 1
       if (q == dom%rank .or. .not. (dom%edges(q + 1) > dom%edges(q))) cycle   ! self, empty slabs
       do i = 1, gas%n
-        if (slab_distance(dom, q, gas%x(dom%axis, i)) < max(radius(i), r_max(q))) then
+        xa = gas%x(a, i)
+        below = edge_gap(dom%edges(q) - xa)       ! up from p to q's lower edge
+        above = edge_gap(xa - dom%edges(q + 1))   ! down from p to q's upper edge
+        if (slab_distance(dom, q, xa) < radius(i) .or. below < reach(1, q) .or. above < reach(2, q)) then
           k = k + 1
           idx(k) = i
           halo%scnt(q) = halo%scnt(q) + 1
@@ -404,6 +429,19 @@ contains
     halo%nrecv = sum(halo%rcnt)
     call resize_gas(gas, gas%n, halo%nrecv)
     call refresh_halo(dom, nd, gas, halo)
+  contains
+    !> The distance d along the axis to an edge that lies d ahead (d >= 0), through the
+    !> periodic boundary when there is one; no such way between walls: huge.
+    pure real(dp) function edge_gap(d)
+      real(dp), intent(in) :: d
+      if (dom%periodic) then
+        edge_gap = modulo(d, dom%length)
+      else if (d >= 0.0_dp) then
+        edge_gap = d
+      else
+        edge_gap = huge(1.0_dp)
+      end if
+    end function edge_gap
   end subroutine build_halo
 
   !> The halo copies take their owners' present values.  Collective.

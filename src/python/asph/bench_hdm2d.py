@@ -10,7 +10,9 @@ count of the small universe (runs/hdm2d_small.nml, run here to z = 0 first unles
 --no-small) scaled by the ratio of the gas lattice spacings (the Courant and tensor limits
 scale with the smoothing lengths, 4x smaller at the paper's resolution); (2) the
 measured steps per unit ln a kept constant (a lower bound: the steps get shorter once the
-pancakes shock).  Under `mpirun -np N` the ranks share the run; rank 0 prints.
+pancakes shock).  Under `mpirun -np N` the ranks share the run; rank 0 prints, with a
+per-rank table (each rank's phase seconds, its own gas, halo and dark matter, its slab and
+peak memory) after each run.
 """
 from __future__ import annotations
 
@@ -37,8 +39,31 @@ def _timers_max(comm, timers: dict[str, float]) -> dict[str, float]:
     return {k: comm.allreduce(v, op=MPI.MAX) for k, v in timers.items()}
 
 
-def steps_profile(scene_name: str, overrides: list[str] | None = None) -> tuple[list[tuple[float, int]], float]:
-    """(a, steps) at every chunk of a run of the scene to its t_end, and its wall time."""
+def rank_table(comm, sim) -> list[str]:
+    """Lines of the per-rank table (collective): every rank's phase seconds, its own gas,
+    halo gas and dark matter, and its peak memory, so that an imbalance between the slabs
+    is seen (the phase table above it is the maximum over ranks)."""
+    timers = sim.timers()
+    dec = sim.decomposition()
+    row = {"timers": timers, "dec": dec, "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+    rows = comm.gather(row, root=0)
+    if comm.Get_rank() != 0 or rows is None:
+        return []
+    names = sorted(timers, key=lambda k: -max(r["timers"][k] for r in rows))
+    lines = ["  per rank: " + " ".join(f"{k[:10]:>10}" for k in names)
+             + f" {'gas':>7} {'halo':>6} {'dm':>7} {'slab':>13} {'peak MB':>8}"]
+    for r, row in enumerate(rows):
+        d = row["dec"]
+        lines.append(f"  rank {r:3d}: " + " ".join(f"{row['timers'][k]:10.2f}" for k in names)
+                     + f" {d['gas']:7d} {d['halo']:6d} {d['dm']:7d} {d['slab_lo']:6.3f}-{d['slab_hi']:.3f}"
+                     + f" {row['peak_mb']:8.0f}")
+    return lines
+
+
+def steps_profile(scene_name: str, overrides: list[str] | None = None
+                  ) -> tuple[list[tuple[float, int]], float, list[str]]:
+    """(a, steps) at every chunk of a run of the scene to its t_end, its wall time and the
+    per-rank table at its end (rank 0; empty elsewhere)."""
     from .driver import Run
     from .scene import Scene
     scene = Scene.read(_scene_path(scene_name), overrides or [])
@@ -47,9 +72,10 @@ def steps_profile(scene_name: str, overrides: list[str] | None = None) -> tuple[
     t0 = time.perf_counter()
     for t in run.sim.steps_to(float(scene["time"]["t_end"]), chunk=10):
         rows.append((t, run.sim.steps))
-    wall = time.perf_counter() - t0
+    wall = run.comm.bcast(time.perf_counter() - t0, root=0)
+    table = rank_table(run.comm, run.sim)
     run.close()
-    return rows, wall
+    return rows, wall, table
 
 
 def main(budget: float = 180.0, small: bool = True, overrides: list[str] | None = None) -> int:
@@ -64,8 +90,10 @@ def main(budget: float = 180.0, small: bool = True, overrides: list[str] | None 
         f"{'s' if ranks > 1 else ''}, wall budget {budget:g} s (a busy shared machine: timings are indicative)")
     small_rows = None
     if small:
-        small_rows, small_wall = steps_profile("hdm2d_small.nml", overrides)
+        small_rows, small_wall, table = steps_profile("hdm2d_small.nml", overrides)
         say(f"  small universe (runs/hdm2d_small.nml) to z = 0: {small_rows[-1][1]} steps, {small_wall:.1f} s")
+        for line in table:
+            say(line)
     scene = Scene.read(_scene_path("hdm2d.nml"), overrides or [])
     t0 = time.perf_counter()
     run = Run(scene)
@@ -80,6 +108,7 @@ def main(budget: float = 180.0, small: bool = True, overrides: list[str] | None 
     a, steps = run.sim.time, run.sim.steps
     timers = _timers_max(comm, run.sim.timers())
     peak_mb = comm.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, op=MPI.MAX)
+    table = rank_table(comm, run.sim)
     run.close()
     per_step = wall / max(steps, 1)
     say(f"  initial conditions + first forces {t_ic:.1f} s; {steps} steps from a = {a0:g} to a = {a:.4g} "
@@ -89,6 +118,8 @@ def main(budget: float = 180.0, small: bool = True, overrides: list[str] | None 
     for k, v in sorted(timers.items(), key=lambda kv: -kv[1]):
         say(f"  {k:14} {v:8.2f} {100.0 * v / total:8.1f}")
     say(f"  {'(sum)':14} {total:8.2f}")
+    for line in table:
+        say(line)
     if a < 1.0 and steps:
         rate = steps / math.log(a / a0)
         low = rate * math.log(1.0 / a0) * per_step
