@@ -177,23 +177,41 @@ class Run:
         prefix = self.scene["output"]["snapshot_prefix"]
         t_end = self.scene["time"]["t_end"]
         bar = None
+        # the bar's measure of progress: t, or with expansion the superconformal time tau =
+        # -2 a^(-1/2) (EdS, PHYSICS.md §1.4) as a fraction of the run's: the steps are
+        # (Courant) short in tau once structure forms, so the time to go, from the recent
+        # wall per unit of it (tqdm's smoothed rate), is not a fraction of a or of steps
+        if self.scene.comoving:
+            tau0, tau1 = -2.0 / np.sqrt(self.sim.time), -2.0 / np.sqrt(t_end)
+
+            def measure(t: float) -> float:
+                return (-2.0 / np.sqrt(t) - tau0) / (tau1 - tau0)
+        else:
+            def measure(t: float) -> float:
+                return t
         if progress and self.rank == 0:
             from tqdm import tqdm
-            label = "a" if self.scene.comoving else "t"   # scale factors with expansion
-            bar = tqdm(total=t_end, initial=self.sim.time, unit=label, desc=self.scene.name, leave=False,
-                       disable=None,
-                       bar_format="{l_bar}{bar}| " + label + "={n:.4g}/{total:.4g} [{elapsed}<{remaining}]")
+            if self.scene.comoving:
+                fmt = "{l_bar}{bar}| [{elapsed}<{remaining} by superconformal time{postfix}]"
+                bar = tqdm(total=1.0, initial=0.0, desc=f"{self.scene.name} z={1.0 / self.sim.time - 1.0:.3g}",
+                           leave=False, disable=None, bar_format=fmt)
+            else:
+                bar = tqdm(total=t_end, initial=self.sim.time, unit="t", desc=self.scene.name, leave=False,
+                           disable=None, bar_format="{l_bar}{bar}| t={n:.4g}/{total:.4g} [{elapsed}<{remaining}]")
         start = time.perf_counter()
         t_last = self.sim.time
         for k, t_out in enumerate(self.scene.output_times()):
             try:
                 for t in self.sim.steps_to(t_out, chunk=20):
                     if bar is not None:
-                        bar.update(t - t_last)
+                        if self.scene.comoving:
+                            bar.set_description_str(f"{self.scene.name} z={1.0 / t - 1.0:.3g}", refresh=False)
                         if self.scene["time"]["timestep"] == "bins":   # the occupied bins (gas, then DM)
                             b = self.sim.bins(local=True)
                             bar.set_postfix_str("bins " + " ".join(f"{k}:{c}" for k, c in
-                                                                   enumerate(b["gas_hist"] + b["dm_hist"]) if c))
+                                                                   enumerate(b["gas_hist"] + b["dm_hist"]) if c),
+                                                refresh=False)
+                        bar.update(measure(t) - measure(t_last))
                     t_last = t
             except FortranError as exc:
                 if bar is not None:
