@@ -11,7 +11,8 @@ module asph_gravity
   use asph_errors, only: ERR_INTERNAL, raise_error
   use asph_domain, only: domain_t, allgather_reals
   use asph_particles, only: gas_t, dm_t
-  use asph_pm, only: pm_t, pm_params_t, pm_create, pm_destroy, pm_accelerations
+  use asph_pm_options, only: pm_params_t
+  use asph_pm, only: pm_t, pm_create, pm_destroy, pm_accelerations
   use asph_sheets, only: sheet_accelerations
   implicit none
   private

@@ -29,7 +29,7 @@
 !> * Acceleration mesh (1D, 3D) interpolated by CIC; 2D interpolates the finite differences of
 !>   the potential at the particles directly (docs/pm-gravity.md, "Benchmark").
 !>
-!> The solver is four modules: asph_pm_mesh (the state pm_t and the &pm group), asph_pm_clouds
+!> The solver is four modules: asph_pm_mesh (the state pm_t), asph_pm_clouds
 !> (CIC/TSC assignment and interpolation), asph_pm_slabs (routing and ghost planes) and this
 !> one (creating the mesh and plans, the Poisson solve, the gradient, the entry points).
 !>
@@ -50,7 +50,6 @@ module asph_pm
 
   public :: pm_t, pm_create, pm_destroy, pm_accelerations, pm_density, pm_gather_mesh, &
             pm_timers_reset, pm_mesh_size, pm_time_transforms
-  public :: pm_params_t, read_pm_nml, write_pm_nml
   public :: pm_n_phases, PM_PH_ASSIGN, PM_PH_FFT, PM_PH_GREEN, PM_PH_INTERP, PM_PH_COMM, pm_phase_names, &
             PM_MESH_DENSITY, PM_MESH_POTENTIAL
 

@@ -1,20 +1,14 @@
 !> The PM solver's state (asph_pm): the mesh and its FFTW plans, the slab layout, the
-!> routing and ghost-plane buffers, the phase timers; and the scene's `&pm` group.
+!> routing and ghost-plane buffers, the phase timers.  (The scene's `&pm` group is
+!> asph_pm_options, which the configuration reads without the solver.)
 module asph_pm_mesh
   use, intrinsic :: iso_c_binding
   use mpi_f08, only: MPI_Comm
-  use asph_kinds, only: dp, i8, msg_len
-  use asph_errors, only: ERR_INPUT, raise_error
+  use asph_kinds, only: dp, i8
   implicit none
   private
-  public :: pm_t, pm_params_t, read_pm_nml, write_pm_nml, gradient_coefficients
+  public :: pm_t, gradient_coefficients
 
-  !> The scene's namelist group `&pm` (always read and checked; used only when gravity = 'pm').
-  type :: pm_params_t
-    integer :: n_mesh = 64          !< mesh points per dimension
-    integer :: gradient_order = 4   !< finite-difference gradient: 4 or 2 points
-    character(len=8) :: assignment = 'cic'   !< mass assignment and interpolation: 'cic' or 'tsc'
-  end type pm_params_t
 
   !> Timed phases (seconds per rank, accumulated until pm_timers_reset).
   integer, parameter, public :: pm_n_phases = 5
@@ -75,50 +69,6 @@ module asph_pm_mesh
 
 contains
 
-  subroutine read_pm_nml(unit, p, ierr)
-    integer, intent(in) :: unit
-    type(pm_params_t), intent(inout) :: p
-    integer, intent(out) :: ierr
-    integer :: n_mesh, gradient_order, ios
-    character(len=8) :: assignment
-    character(len=msg_len) :: iom
-    namelist /pm/ n_mesh, gradient_order, assignment
-    n_mesh = p%n_mesh
-    gradient_order = p%gradient_order
-    assignment = p%assignment
-    ierr = 0
-    rewind(unit)
-    read(unit, nml=pm, iostat=ios, iomsg=iom)
-    if (ios > 0) then
-      call raise_error(ERR_INPUT, 'scene group &pm: '//trim(iom), ierr)
-      return
-    end if
-    if (n_mesh < 4 .or. n_mesh > 32768) then
-      call raise_error(ERR_INPUT, 'scene group &pm: n_mesh must lie in [4, 32768]', ierr)
-      return
-    end if
-    if (gradient_order /= 2 .and. gradient_order /= 4) then
-      call raise_error(ERR_INPUT, 'scene group &pm: gradient_order must be 2 or 4', ierr)
-      return
-    end if
-    if (assignment /= 'cic' .and. assignment /= 'tsc') then
-      call raise_error(ERR_INPUT, "scene group &pm: assignment must be 'cic' or 'tsc'", ierr)
-      return
-    end if
-    p = pm_params_t(n_mesh, gradient_order, assignment)
-  end subroutine read_pm_nml
-
-  subroutine write_pm_nml(unit, p)
-    integer, intent(in) :: unit
-    type(pm_params_t), intent(in) :: p
-    integer :: n_mesh, gradient_order
-    character(len=8) :: assignment
-    namelist /pm/ n_mesh, gradient_order, assignment
-    n_mesh = p%n_mesh
-    gradient_order = p%gradient_order
-    assignment = p%assignment
-    write(unit, nml=pm)
-  end subroutine write_pm_nml
 
   !> The finite-difference gradient g = c1 (P+1 - P-1) + c2 (P+2 - P-2) of the mesh
   !> potential: 4-point (c1 = -8/(12 Delta), c2 = 1/(12 Delta)) or 2-point (c2 = 0).

@@ -16,7 +16,7 @@ module asph_scene
   use asph_clock, only: time_params_t, read_time_nml, write_time_nml
   use asph_neighbours, only: neighbour_params_t, read_neighbours_nml, write_neighbours_nml
   use asph_htensor, only: asph_params_t, read_asph_nml, write_asph_nml
-  use asph_pm, only: pm_params_t, read_pm_nml, write_pm_nml
+  use asph_pm_options, only: pm_params_t, read_pm_nml, write_pm_nml
   use asph_cosmology, only: cosmology_params_t, read_cosmology_nml, write_cosmology_nml
   implicit none
   private

@@ -19,6 +19,7 @@ core_sources = files(
   'asph_domain.f90',
   'asph_exchange.f90',
   'asph_cosmology.f90',
+  'asph_pm_options.f90',
   'asph_pm_mesh.f90',
   'asph_pm_clouds.f90',
   'asph_pm_slabs.f90',
