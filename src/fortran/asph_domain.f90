@@ -9,14 +9,14 @@
 !> The same code runs on one rank (one slab, the whole box).
 module asph_domain
   use mpi_f08
-  use asph_kinds, only: dp, msg_len
+  use asph_kinds, only: dp, i8, msg_len
   use asph_errors, only: ERR_INTERNAL, raise_error, last_error_message, last_error_code, &
                          error_facts_t, last_error_facts, set_error_facts
   implicit none
   private
   public :: domain_t, domain_init, min_across, max_across, &
             set_slabs, owner_of, slab_distance, agree_on_error, all_across, &
-            allgather_reals
+            allgather_reals, sum_across, range_across, min_with_facts
 
   type :: domain_t
     type(MPI_Comm) :: comm
@@ -184,6 +184,46 @@ contains
     min_across = x
     if (dom%nranks > 1) call MPI_Allreduce(x, min_across, 1, MPI_DOUBLE_PRECISION, MPI_MIN, dom%comm, e)
   end function min_across
+
+  integer function sum_across(dom, k)
+    type(domain_t), intent(in) :: dom
+    integer, intent(in) :: k
+    integer :: e
+    sum_across = k
+    if (dom%nranks > 1) call MPI_Allreduce(k, sum_across, 1, MPI_INTEGER, MPI_SUM, dom%comm, e)
+  end function sum_across
+
+  !> The elementwise smallest (lo) and largest (hi) of `a` over the ranks.  Collective.
+  subroutine range_across(dom, a, lo, hi)
+    type(domain_t), intent(in) :: dom
+    real(dp), intent(in) :: a(:)
+    real(dp), intent(out) :: lo(size(a)), hi(size(a))
+    integer :: e
+    lo = a
+    hi = a
+    if (dom%nranks == 1) return
+    call MPI_Allreduce(a, lo, size(a), MPI_DOUBLE_PRECISION, MPI_MIN, dom%comm, e)
+    call MPI_Allreduce(a, hi, size(a), MPI_DOUBLE_PRECISION, MPI_MAX, dom%comm, e)
+  end subroutine range_across
+
+  !> x becomes the smallest x over the ranks, and `tag` and `id` the values of the rank that
+  !> holds it (the lowest such rank on a tie): a minimum and what set it, the same
+  !> everywhere.  Collective.
+  subroutine min_with_facts(dom, x, tag, id)
+    type(domain_t), intent(in) :: dom
+    real(dp), intent(inout) :: x
+    integer, intent(inout) :: tag
+    integer(i8), intent(inout) :: id
+    real(dp) :: pair(2), best(2)
+    integer :: e, owner
+    if (dom%nranks == 1) return
+    pair = [x, real(dom%rank, dp)]
+    call MPI_Allreduce(pair, best, 1, MPI_2DOUBLE_PRECISION, MPI_MINLOC, dom%comm, e)
+    x = best(1)
+    owner = nint(best(2))
+    call MPI_Bcast(tag, 1, MPI_INTEGER, owner, dom%comm, e)
+    call MPI_Bcast(id, 1, MPI_INTEGER8, owner, dom%comm, e)
+  end subroutine min_with_facts
 
   real(dp) function max_across(dom, x)
     type(domain_t), intent(in) :: dom

@@ -16,7 +16,7 @@ module asph_gravity
   use asph_sheets, only: sheet_accelerations
   implicit none
   private
-  public :: gravity_t, gravity_start, gravity_accelerations, gravity_release
+  public :: gravity_t, gravity_start, gravity_accelerations, gravity_release, gravity_mesh_layout
 
   type :: gravity_t
     type(pm_t) :: pm
@@ -100,6 +100,21 @@ contains
     end associate
     grav%evaluations = grav%evaluations + 1
   end subroutine gravity_accelerations
+
+  !> What the decomposition takes from the solver: `cells`, the mesh points per axis (0 with
+  !> no mesh), which the particles' cell order follows; and with a mesh distributed over the
+  !> ranks (PM in 2D and 3D: FFTW-MPI slabs) `planes(0:nranks-1)`, each rank's first mesh
+  !> plane along the slab axis, so that a rank's particles deposit into its own planes
+  !> (PHYSICS.md §9.5).  `planes` stays unallocated when the slabs are the engine's choice.
+  subroutine gravity_mesh_layout(grav, cells, planes)
+    type(gravity_t), intent(in) :: grav
+    integer, intent(out) :: cells
+    integer, allocatable, intent(out) :: planes(:)
+    cells = 0
+    if (.not. grav%pm%ready) return
+    cells = grav%pm%n
+    if (grav%pm%distributed) planes = grav%pm%start_all
+  end subroutine gravity_mesh_layout
 
   subroutine gravity_release(grav)
     type(gravity_t), intent(inout) :: grav

@@ -27,17 +27,16 @@ module asph_integrator
                           impose_volume_and_limits, ideal_h_blend, max_strain_rate
   use asph_viscosity, only: inverts_within
   use asph_particles, only: allocate_gas_extras, allocate_bins
-  use asph_domain, only: min_across, max_across, all_across, agree_on_error, set_slabs
+  use asph_domain, only: min_across, max_across, all_across, agree_on_error, set_slabs, sum_across, &
+                         range_across, min_with_facts
   use asph_exchange, only: migrate_gas, migrate_dm, build_halo, refresh_halo, keep_owned_gas, keep_owned_dm, &
                            dm_outside_slab, refresh_halo_ints
-  use mpi_f08, only: MPI_Allreduce, MPI_Bcast, MPI_DOUBLE_PRECISION, MPI_MIN, MPI_MAX, MPI_SUM, MPI_INTEGER, &
-                     MPI_INTEGER8, MPI_2DOUBLE_PRECISION, MPI_MINLOC
   use asph_checks, only: check_gas, check_dm, check_neighbours, check_clamps, is_pinned, step_context, &
                          state_error
   use asph_timers, only: timer_start, timer_stop, PH_NEIGHBOURS, PH_DENSITY, PH_FORCES, &
                          PH_INTEGRATE, PH_CHECKS, PH_TIMESTEP, PH_SMOOTHING, PH_GRAVITY
   use asph_cosmology, only: eds_tau, eds_a, eds_kick, eds_hubble_tau
-  use asph_gravity, only: gravity_start, gravity_accelerations
+  use asph_gravity, only: gravity_start, gravity_accelerations, gravity_mesh_layout
   use asph_timebins, only: timeline_open, bin_ticks, w_at, bin_for_step, sync_bin, max_neighbour_bin
   implicit none
   private
@@ -114,15 +113,19 @@ contains
   !> each rank keeps its own particles, in cell order (asph_exchange).
   subroutine share_out(s)
     type(state_t), intent(inout) :: s
-    integer :: nd
+    integer :: nd, cells
+    integer, allocatable :: planes(:)
     nd = s%cfg%ndim
-    if (s%grav%pm%ready .and. s%grav%pm%distributed) then
-      call set_slabs(s%dom, nd, s%cfg%box%size(nd), s%cfg%box%periodic, s%grav%pm%start_all, s%grav%pm%n)
-      s%order_cells = s%grav%pm%n
+    call gravity_mesh_layout(s%grav, cells, planes)
+    if (allocated(planes)) then
+      call set_slabs(s%dom, nd, s%cfg%box%size(nd), s%cfg%box%periodic, planes, cells)
     else
       call set_slabs(s%dom, nd, s%cfg%box%size(nd), s%cfg%box%periodic)
+    end if
+    if (cells > 0) then
+      s%order_cells = cells
+    else
       s%order_cells = max(1, nint(real(max(1, s%n_gas_total + s%n_dm_total), dp)**(1.0_dp/nd)))
-      if (s%grav%pm%ready) s%order_cells = s%grav%pm%n
     end if
     if (allocated(s%gas%m)) then
       call keep_owned_gas(s%dom, nd, s%gas)
@@ -141,7 +144,6 @@ contains
     type(state_t), intent(in) :: s
     integer, intent(out) :: ierr
     real(dp) :: f(4), lo(4), hi(4)
-    integer :: e
     ierr = 0
     if (s%dom%nranks == 1) return
     f = 0.0_dp
@@ -149,8 +151,7 @@ contains
     f(2) = s%dm%n
     if (s%gas%n > 0) f(3) = sum(s%gas%m) + sum(s%gas%x)
     if (s%dm%n > 0) f(4) = sum(s%dm%m) + sum(s%dm%x)
-    call MPI_Allreduce(f, lo, 4, MPI_DOUBLE_PRECISION, MPI_MIN, s%dom%comm, e)
-    call MPI_Allreduce(f, hi, 4, MPI_DOUBLE_PRECISION, MPI_MAX, s%dom%comm, e)
+    call range_across(s%dom, f, lo, hi)
     if (any(lo /= hi)) call raise_error(ERR_INPUT, 'the MPI ranks loaded different particles: every rank '// &
                                         'must load the same initial conditions (the engine shares them out)', ierr)
   end subroutine check_same_particles_everywhere
@@ -880,13 +881,12 @@ contains
   subroutine check_pinned(s, ierr)
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
-    integer :: i, mine, total, e
+    integer :: i, mine, total
     mine = 0
     do i = 1, s%gas%n
       if (is_pinned(s, i)) mine = mine + 1
     end do
-    total = mine
-    if (s%dom%nranks > 1) call MPI_Allreduce(mine, total, 1, MPI_INTEGER, MPI_SUM, s%dom%comm, e)
+    total = sum_across(s%dom, mine)
     call check_clamps(s, total, .not. s%forces_ready, ierr)
     if (s%dom%nranks > 1 .and. ierr /= 0 .and. mine == 0) ierr = 0   ! a rank that holds one names it
     call agree_on_error(s%dom, ierr)
@@ -1112,8 +1112,8 @@ contains
   !> names it).  Collective.
   real(dp) function compute_timestep(s) result(dt)
     type(state_t), intent(inout) :: s
-    integer :: i, crit, crit_i, who, e
-    real(dp) :: dt_i, pair(2), best(2)
+    integer :: i, crit, crit_i, who
+    real(dp) :: dt_i
     integer(i8) :: id
     call timer_start(s%timers, PH_TIMESTEP)
     dt = huge(1.0_dp)
@@ -1138,13 +1138,7 @@ contains
     id = -1
     if (who > 0) id = s%gas%id(who)
     if (who < 0) id = s%dm%id(-who)
-    if (s%dom%nranks > 1) then
-      pair = [dt, real(s%dom%rank, dp)]
-      call MPI_Allreduce(pair, best, 1, MPI_2DOUBLE_PRECISION, MPI_MINLOC, s%dom%comm, e)
-      dt = best(1)
-      call MPI_Bcast(crit, 1, MPI_INTEGER, nint(best(2)), s%dom%comm, e)
-      call MPI_Bcast(id, 1, MPI_INTEGER8, nint(best(2)), s%dom%comm, e)
-    end if
+    call min_with_facts(s%dom, dt, crit, id)
     s%dt_criterion = ''
     if (crit > 0) s%dt_criterion = criterion_names(crit)
     s%dt_particle = id
