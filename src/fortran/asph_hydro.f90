@@ -1,11 +1,11 @@
 !> The SPH sums (namelist group `&hydro`): density, and the momentum and energy
 !> equations with artificial viscosity, over one list of pairs (PHYSICS.md §2.2-2.5).
 !>
-!> The loop is written once.  The flavour supplies the pair kernel
-!> W_ij = (W_i(x_ij) + W_j(x_ij))/2 and its gradient: SPH with a scalar h
-!> (W_i = C_D h_i^-D exp(-r^2/h_i^2), grad = -2 W_i x/h_i^2), ASPH with the metric M_i
-!> (W_i = C_D sqrt(det M_i) exp(-x^T M_i x), grad = -2 W_i M_i x, §3.1).  Both gradients
-!> are antisymmetric in i <-> j, so every pair force conserves momentum exactly.
+!> The loop is written once.  The flavour (asph_flavour, selected by `kind`) supplies the
+!> pair kernel W_ij = (W_i(x_ij) + W_j(x_ij))/2, its gradient and the viscosity's mu: SPH
+!> with a scalar h (W_i = C_D h_i^-D exp(-r^2/h_i^2), grad = -2 W_i x/h_i^2), ASPH with the
+!> metric M_i (W_i = C_D sqrt(det M_i) exp(-x^T M_i x), grad = -2 W_i M_i x, §3.1).  Both
+!> gradients are antisymmetric in i <-> j, so every pair force conserves momentum exactly.
 !>
 !> Slab decomposition: the pair list holds every pair with at least one of this rank's
 !> particles (1..gas%n), the others being halo copies; the sums are complete for the own
@@ -17,18 +17,19 @@ module asph_hydro
   use asph_box, only: box_t, min_image
   use asph_particles, only: gas_t
   use asph_neighbours, only: pairs_t
-  use asph_kernel, only: kernel_norm, kernel_w, kernel_w_grad_factor
+  use asph_physics, only: HYDRO_SPH
+  use asph_flavour, only: flavour_kernel_constants, flavour_pair_w, flavour_pair_gradient, flavour_pair_mu
   use asph_viscosity, only: viscosity_params_t, monaghan_pi, balsara_factor
-  use asph_matrix, only: inverse, sym_quadratic
+  use asph_matrix, only: inverse
   implicit none
   private
   public :: hydro_params_t, read_hydro_nml, write_hydro_nml, density_sum, force_sum, equation_of_state, &
-            force_options_t, aniso_pair_gradient
+            force_options_t
 
   !> What the force loop computes besides the forces (set by the integrator from the
   !> scene's physics: only what is needed is done).
   type :: force_options_t
-    logical :: aniso = .false.     !< ASPH kernel (metric) instead of scalar h
+    integer :: flavour = HYDRO_SPH !< the hydro flavour (physics_t%hydro_kind): its pair kernel
     logical :: viscous = .true.    !< any artificial viscosity
     logical :: switched = .false.  !< viscosity only for pairs with a particle's switch on
     logical :: heat_switched = .false.  !< a pair's viscous heat to the switched-on particle(s) only
@@ -83,18 +84,18 @@ contains
   !> rho_i = sum_j m_j W_ij, self term included (eq. 2.3).  With `active` (time bins) only
   !> the active particles' densities are summed (the pairs with an active particle); the
   !> others keep theirs (predicted by the integrator).
-  subroutine density_sum(box, gas, pairs, aniso, active)
+  subroutine density_sum(box, gas, pairs, flavour, active)
     type(box_t), intent(in) :: box
     type(gas_t), intent(inout) :: gas
     type(pairs_t), intent(in) :: pairs
-    logical, intent(in) :: aniso
+    integer, intent(in) :: flavour
     logical, intent(in), optional :: active(:)
-    integer :: k, i, j, d, ndim
-    real(dp) :: dx(max_dim), r2, w
+    integer :: k, i, j, ndim
+    real(dp) :: dx(max_dim), w
     real(dp), allocatable :: norm_h(:), inv_h2(:), rho_kept(:)
 
     ndim = box%ndim
-    call kernel_constants(ndim, gas, aniso, norm_h, inv_h2)
+    call flavour_kernel_constants(flavour, ndim, gas, norm_h, inv_h2)
     if (present(active)) rho_kept = gas%rho
     gas%rho = 0.0_dp
     dx = 0.0_dp
@@ -105,44 +106,13 @@ contains
         if (.not. (active(i) .or. active(j))) cycle
       end if
       call min_image(box, gas%x(:, i), gas%x(:, j), dx)
-      if (aniso) then
-        w = 0.5_dp*(kernel_w(sym_quadratic(ndim, gas%metric(:, :, i), dx), norm_h(i), 1.0_dp) + &
-                    kernel_w(sym_quadratic(ndim, gas%metric(:, :, j), dx), norm_h(j), 1.0_dp))
-      else
-        r2 = 0.0_dp
-        do d = 1, ndim
-          r2 = r2 + dx(d)*dx(d)
-        end do
-        w = 0.5_dp*(kernel_w(r2, norm_h(i), inv_h2(i)) + kernel_w(r2, norm_h(j), inv_h2(j)))
-      end if
+      w = flavour_pair_w(flavour, ndim, gas, i, j, dx, norm_h, inv_h2)
       gas%rho(i) = gas%rho(i) + gas%m(j)*w
       gas%rho(j) = gas%rho(j) + gas%m(i)*w
     end do
     gas%rho = gas%rho + gas%m*norm_h      ! self term W_i(0)
     if (present(active)) where (.not. active) gas%rho = rho_kept
   end subroutine density_sum
-
-  !> Per particle: C_D/h^D and 1/h^2 (SPH), or C_D sqrt(det M) (ASPH; inv_h2 unused).
-  subroutine kernel_constants(ndim, gas, aniso, norm_h, inv_h2)
-    use asph_matrix, only: determinant
-    integer, intent(in) :: ndim
-    type(gas_t), intent(in) :: gas
-    logical, intent(in) :: aniso
-    real(dp), allocatable, intent(out) :: norm_h(:), inv_h2(:)
-    integer :: i
-    real(dp) :: cnorm
-    cnorm = kernel_norm(ndim)
-    allocate(norm_h(size(gas%m)), inv_h2(size(gas%m)))
-    if (aniso) then
-      do i = 1, size(gas%m)
-        norm_h(i) = cnorm*sqrt(determinant(ndim, gas%metric(:, :, i)))
-      end do
-      inv_h2 = 1.0_dp
-    else
-      norm_h = cnorm/gas%h**ndim
-      inv_h2 = 1.0_dp/gas%h**2
-    end if
-  end subroutine kernel_constants
 
   !> M x for a small matrix, into the first ndim entries of y
   pure subroutine matvec(ndim, m, x, y)
@@ -157,19 +127,6 @@ contains
       end do
     end do
   end subroutine matvec
-
-  !> grad_i W_ij = (grad W_i + grad W_j)/2 = -(W_i M_i + W_j M_j) x_ij of the ASPH pair kernel
-  !> (eq. 3.2; grad W_i = -2 W_i M_i x, §3.1), given W_i and W_j at x_ij.  The force loop's
-  !> gradient; asph_api exposes it so that the unit test checks this very routine.
-  pure subroutine aniso_pair_gradient(ndim, m_i, m_j, wi, wj, dx, gw)
-    integer, intent(in) :: ndim
-    real(dp), intent(in) :: m_i(ndim, ndim), m_j(ndim, ndim), wi, wj, dx(max_dim)
-    real(dp), intent(out) :: gw(max_dim)
-    real(dp) :: mx_i(max_dim), mx_j(max_dim)
-    call matvec(ndim, m_i, dx, mx_i)
-    call matvec(ndim, m_j, dx, mx_j)
-    gw = -(wi*mx_i + wj*mx_j)
-  end subroutine aniso_pair_gradient
 
   !> P = (gamma - 1) rho u and c = sqrt(gamma P / rho) for energies u.
   pure subroutine equation_of_state(p, rho, u, pres, cs)
@@ -200,12 +157,12 @@ contains
     integer :: k, i, j, a, b, ndim, nall
     real(dp) :: dx(max_dim), dv(max_dim), gw(max_dim), eta_i(max_dim), eta_j(max_dim), binv(max_dim, max_dim)
     real(dp) :: dvh(max_dim), vdotx_h, xg, vg
-    real(dp) :: r2, wi, wj, g, vdotx, vdotg, q2i, q2j, mu_s, pi_ij, mu, fi, fj, common, vi, vj, share, dtc
+    real(dp) :: r2, wi, wj, vdotx, vdotg, q2i, q2j, mu_s, pi_ij, mu, fi, fj, common, vi, vj, share, dtc
     real(dp), allocatable :: norm_h(:), inv_h2(:), p_rho2(:), bmat(:, :, :), cmat(:, :, :), limiter(:)
-    logical :: ok, pair_viscous
+    logical :: ok, pair_viscous, touching
 
     ndim = box%ndim
-    call kernel_constants(ndim, gas, opt%aniso, norm_h, inv_h2)
+    call flavour_kernel_constants(opt%flavour, ndim, gas, norm_h, inv_h2)
     nall = size(gas%m)                      ! own particles and halo copies
     allocate(p_rho2(nall))
     p_rho2 = gas%pres/gas%rho**2
@@ -244,20 +201,9 @@ contains
         vdotx = vdotx + dv(a)*dx(a)
       end do
       ! the pair kernel's gradient grad_i W_ij = gw (eq. 2.2 / 3.2)
-      if (opt%aniso) then
-        q2i = sym_quadratic(ndim, gas%metric(:, :, i), dx)
-        q2j = sym_quadratic(ndim, gas%metric(:, :, j), dx)
-        wi = kernel_w(q2i, norm_h(i), 1.0_dp)
-        wj = kernel_w(q2j, norm_h(j), 1.0_dp)
-        if (wi == 0.0_dp .and. wj == 0.0_dp) cycle
-        call aniso_pair_gradient(ndim, gas%metric(:, :, i), gas%metric(:, :, j), wi, wj, dx, gw)
-      else
-        wi = kernel_w(r2, norm_h(i), inv_h2(i))
-        wj = kernel_w(r2, norm_h(j), inv_h2(j))
-        g = 0.5_dp*(kernel_w_grad_factor(wi, inv_h2(i)) + kernel_w_grad_factor(wj, inv_h2(j)))
-        if (g == 0.0_dp) cycle
-        gw(1:ndim) = g*dx(1:ndim)
-      end if
+      call flavour_pair_gradient(opt%flavour, ndim, gas, i, j, dx, r2, norm_h, inv_h2, q2i, q2j, wi, wj, gw, &
+                                 touching)
+      if (.not. touching) cycle
 
       vdotg = 0.0_dp
       do a = 1, ndim
@@ -273,13 +219,7 @@ contains
       ! anisotropic kernel pair can approach (v.x < 0) with v.grad W < 0, whose "heat" would cool
       if (pair_viscous .and. vdotx_h < 0.0_dp .and. vdotg > 0.0_dp) then
         dvh = dv + opt%hubble*dx
-        if (opt%aniso) then      ! mu in eta space, averaged over the two kernels (eq. 3.2)
-          call matvec(ndim, gas%gmap(:, :, i), dx, eta_i)
-          call matvec(ndim, gas%gmap(:, :, j), dx, eta_j)
-          mu_s = 0.5_dp*(dot_product(dvh, eta_i)/(q2i + vp%eps2) + dot_product(dvh, eta_j)/(q2j + vp%eps2))
-        else
-          mu_s = 0.5_dp*(gas%h(i) + gas%h(j))*vdotx_h/(r2 + vp%eps2*(0.5_dp*(gas%h(i) + gas%h(j)))**2)
-        end if
+        mu_s = flavour_pair_mu(opt%flavour, ndim, gas, i, j, dx, dvh, vdotx_h, r2, q2i, q2j, vp%eps2)
         call monaghan_pi(vp, mu_s, 0.5_dp*(gas%cs(i) + gas%cs(j)), 0.5_dp*(gas%rho(i) + gas%rho(j)), pi_ij, mu)
         if (opt%balsara) pi_ij = pi_ij*0.5_dp*(limiter(i) + limiter(j))
         gas%mu_max(i) = max(gas%mu_max(i), mu)

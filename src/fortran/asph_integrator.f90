@@ -20,11 +20,11 @@ module asph_integrator
   use asph_state, only: state_t
   use asph_box, only: wrap_or_reflect, box_volume
   use asph_kernel, only: eta_max
-  use asph_neighbours, only: build_pairs, pairs_still_complete, max_displacement2, count_reuse
-  use asph_smoothing, only: h_from_density, predict_h
+  use asph_neighbours, only: max_displacement2, count_reuse
   use asph_hydro, only: density_sum, force_sum, equation_of_state, force_options_t
-  use asph_htensor, only: resolve_asph_limits, metric_from_h, derive_shape, evolve_metric, &
-                          impose_volume_and_limits, ideal_h_blend, max_strain_rate
+  use asph_flavour, only: flavour_check_limits, flavour_start, flavour_clamps, flavour_needs_gradient, &
+                          flavour_predict_smoothing, flavour_update_smoothing, flavour_timestep, flavour_support, &
+                          flavour_pairs_complete, flavour_build_pairs
   use asph_viscosity, only: inverts_within
   use asph_particles, only: allocate_gas_extras, allocate_bins
   use asph_domain, only: min_across, max_across, all_across, agree_on_error, set_slabs, sum_across, &
@@ -69,21 +69,13 @@ contains
     if (ierr /= 0) return
     if (has_gas(s)) then
       s%rho_bar_gas = sum(s%gas%m)/box_volume(s%cfg%box)
-      fresh_tensors = aniso(s) .and. .not. allocated(s%gas%metric)
-      call allocate_gas_extras(s%gas, s%cfg%ndim, aniso(s), needs_gradient(s), switched(s), &
-                               aniso(s) .and. s%cfg%asph%ideal_h_weight > 0.0_dp, &
+      fresh_tensors = .not. allocated(s%gas%metric)     ! no tensors given with the particles
+      call allocate_gas_extras(s%gas, s%cfg%ndim, s%cfg%phys%anisotropic, needs_gradient(s), switched(s), &
+                               s%cfg%phys%anisotropic .and. s%cfg%asph%ideal_h_weight > 0.0_dp, &
                                s%cfg%phys%gravitating)
-      if (aniso(s)) then
-        call resolve_asph_limits(s%cfg%asph, s%cfg%box%size(1:s%cfg%ndim))
-        call check_asph_limits(s, ierr)
-        if (ierr /= 0) return
-        if (fresh_tensors) then      ! no tensors given with the particles: start isotropic
-          do it = 1, s%gas%n
-            s%gas%metric(:, :, it) = metric_from_h(s%cfg%ndim, s%gas%h(it))
-          end do
-        end if
-        call update_shapes(s)
-      end if
+      call flavour_check_limits(flavour(s), s%cfg%box, s%cfg%smoothing, s%cfg%asph, s%n_gas_total, ierr)
+      if (ierr /= 0) return
+      call flavour_start(flavour(s), s%cfg%ndim, fresh_tensors, s%gas)
       s%gas%vf = s%gas%v
       s%gas%uf = s%gas%u
     end if
@@ -468,11 +460,7 @@ contains
         call new_dm_steps(s, ierr)
         return
       end if
-      if (aniso(s)) then
-        reach = eta_max*s%gas%h_hi
-      else
-        reach = eta_max*s%gas%h
-      end if
+      reach = eta_max*flavour_support(flavour(s), s%gas)
       allocate(kmax(size(s%gas%m)), all_gas(size(s%gas%m)))
       all_gas = .true.
       call refresh_halo_ints(s%dom, n, s%halo, s%gas%tbin)
@@ -757,12 +745,7 @@ contains
     call timer_start(s%timers, PH_NEIGHBOURS)
     d2max = max_across(s%dom, max_displacement2(s%cfg%box, s%gas%x, s%pairs))
     local = s%cfg%time%timestep == 'bins'    ! the sharper, local test (the global step keeps its own)
-    if (aniso(s)) then            ! pairs inside either ellipsoid |G x| < 3 (1 + skin)
-      ok = pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h_hi, s%pairs, d2max, &
-                                s%gas%gmap, s%gas%h_lo, local=local)
-    else
-      ok = pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h, s%pairs, d2max, local=local)
-    end if
+    ok = flavour_pairs_complete(flavour(s), s%cfg%box, s%cfg%neighbours, s%gas, eta_max, s%pairs, d2max, local)
     if (all_across(s%dom, ok)) then
       call count_reuse(s%pairs)
       call timer_stop(s%timers, PH_NEIGHBOURS)
@@ -771,18 +754,9 @@ contains
     eta_cut = eta_max*(1.0_dp + s%cfg%neighbours%skin)
     if (s%dom%nranks > 1 .or. s%cfg%time%timestep /= 'bins') &
       call migrate_gas(s%dom, s%cfg%ndim, s%cfg%box%size, s%order_cells, s%gas)
-    if (aniso(s)) then
-      radius = eta_cut*s%gas%h_hi(1:s%gas%n)
-    else
-      radius = eta_cut*s%gas%h(1:s%gas%n)
-    end if
-    call build_halo(s%dom, s%cfg%ndim, radius, s%gas, s%halo)
-    if (aniso(s)) then
-      call build_pairs(s%cfg%box, s%gas%x, eta_cut*s%gas%h_hi, 1, size(s%gas%m), s%pairs, ierr, s%gas%metric, &
-                       eta_cut, s%gas%n)
-    else
-      call build_pairs(s%cfg%box, s%gas%x, eta_cut*s%gas%h, 1, size(s%gas%m), s%pairs, ierr, n_owned=s%gas%n)
-    end if
+    radius = eta_cut*flavour_support(flavour(s), s%gas)
+    call build_halo(s%dom, s%cfg%ndim, radius(1:s%gas%n), s%gas, s%halo)
+    call flavour_build_pairs(flavour(s), s%cfg%box, s%gas, eta_cut, s%pairs, ierr)
     call agree_on_error(s%dom, ierr)
     call timer_stop(s%timers, PH_NEIGHBOURS)
   end subroutine ensure_pairs
@@ -799,7 +773,7 @@ contains
     real(dp), intent(in) :: dt
     integer, intent(out) :: ierr
     logical, intent(in), optional :: bins
-    integer :: i, n
+    integer :: n
     logical :: by_bins
     ierr = 0
     n = s%gas%n
@@ -807,15 +781,7 @@ contains
     if (present(bins)) by_bins = bins
     if (dt > 0.0_dp) then
       call timer_start(s%timers, PH_SMOOTHING)
-      if (aniso(s)) then          ! M <- E^T M E with the last velocity gradient (eq. 3.3)
-        do i = 1, n
-          call evolve_metric(s%cfg%ndim, dt, s%gas%sigma(:, :, i), s%gas%metric(:, :, i))
-          call derive_shape(s%cfg%ndim, s%gas%metric(:, :, i), s%gas%gmap(:, :, i), s%gas%h_lo(i), &
-                            s%gas%h_hi(i), s%gas%h(i))
-        end do
-      else
-        call predict_h(s%cfg%smoothing, s%cfg%ndim, dt, s%gas%divv(1:n), s%gas%h(1:n))
-      end if
+      call flavour_predict_smoothing(flavour(s), s%cfg%ndim, s%cfg%smoothing, dt, s%gas)
       if (by_bins) then
         where (s%gas%ti_end(1:n) /= s%tl%ti) s%gas%rho(1:n) = s%gas%rho(1:n)*exp(-dt*s%gas%divv(1:n))
       end if
@@ -858,21 +824,22 @@ contains
     if (present(bins)) then
       if (bins) then              ! after the refresh: the halo copies' steps are current
         active = active_gas(s)
-        call density_sum(s%cfg%box, s%gas, s%pairs, aniso(s), active)
-        call smoothing_from_density(s, active)
+        call density_sum(s%cfg%box, s%gas, s%pairs, flavour(s), active)
+        call flavour_update_smoothing(flavour(s), s%cfg%ndim, s%cfg%smoothing, s%cfg%asph, s%rho_bar_gas, &
+                                      s%gas, active)
         call timer_stop(s%timers, PH_DENSITY)
         return
       end if
     end if
-    call density_sum(s%cfg%box, s%gas, s%pairs, aniso(s))
+    call density_sum(s%cfg%box, s%gas, s%pairs, flavour(s))
     call check_neighbours(s, .not. s%forces_ready, ierr)
     call agree_on_error(s%dom, ierr)
     if (ierr /= 0) then
       call timer_stop(s%timers, PH_DENSITY)
       return
     end if
-    call smoothing_from_density(s)
-    if (aniso(s)) call check_pinned(s, ierr)
+    call flavour_update_smoothing(flavour(s), s%cfg%ndim, s%cfg%smoothing, s%cfg%asph, s%rho_bar_gas, s%gas)
+    if (flavour_clamps(flavour(s))) call check_pinned(s, ierr)
     call timer_stop(s%timers, PH_DENSITY)
   end subroutine density_pass
 
@@ -891,37 +858,6 @@ contains
     if (s%dom%nranks > 1 .and. ierr /= 0 .and. mine == 0) ierr = 0   ! a rank that holds one names it
     call agree_on_error(s%dom, ierr)
   end subroutine check_pinned
-
-  !> ASPH's limits once resolved from the box (input errors, before any step): h_min
-  !> below h_max, and h_max at least the smoothing length of the mean density,
-  !> h_factor (V/N)^(1/D); below it every kernel would be pinned at h_max.
-  subroutine check_asph_limits(s, ierr)
-    type(state_t), intent(in) :: s
-    integer, intent(out) :: ierr
-    real(dp) :: h_mean
-    character(len=msg_len) :: text
-    ierr = 0
-    if (s%cfg%asph%h_min > s%cfg%asph%h_max) then
-      write(text, '(a,es11.4e3,a,es11.4e3,a)') 'scene group &asph: h_min = ', s%cfg%asph%h_min, &
-        ' exceeds h_max = ', s%cfg%asph%h_max, ' (h_max = 0: the smallest box side / 8)'
-      call raise_error(ERR_INPUT, trim(text), ierr)
-      return
-    end if
-    h_mean = s%cfg%smoothing%h_factor*(box_volume(s%cfg%box)/max(1, s%n_gas_total))**(1.0_dp/s%cfg%ndim)
-    if (s%cfg%asph%h_max < h_mean) then
-      write(text, '(a,es11.4e3,a,es11.4e3,a)') 'scene group &asph: h_max = ', s%cfg%asph%h_max, &
-        ' is below the smoothing length at the mean density, h_factor (V/N)^(1/D) = ', h_mean, &
-        ': every kernel would be pinned at h_max'
-      call raise_error(ERR_INPUT, trim(text), ierr)
-      return
-    end if
-    if (s%cfg%asph%h_min > h_mean) then
-      write(text, '(a,es11.4e3,a,es11.4e3,a)') 'scene group &asph: h_min = ', s%cfg%asph%h_min, &
-        ' exceeds the smoothing length at the mean density, h_factor (V/N)^(1/D) = ', h_mean, &
-        ': every kernel would be pinned at h_min'
-      call raise_error(ERR_INPUT, trim(text), ierr)
-    end if
-  end subroutine check_asph_limits
 
   !> The halo takes its owners' values (densities, tensors, switches), the pair list is
   !> checked, and the forces of the own particles are summed.
@@ -946,7 +882,7 @@ contains
       return
     end if
     call equation_of_state(s%cfg%hydro, s%gas%rho, s%gas%uf, s%gas%pres, s%gas%cs)
-    opt%aniso = aniso(s)
+    opt%flavour = flavour(s)
     opt%viscous = s%cfg%phys%viscous
     opt%switched = switched(s)
     opt%heat_switched = opt%switched .and. s%cfg%visc%heating == 'switched'
@@ -975,45 +911,6 @@ contains
     end if
     call timer_stop(s%timers, PH_FORCES)
   end subroutine force_pass
-
-  !> After a density sum: SPH h from the density rule; ASPH the tensor's volume from the
-  !> density (and the optional ideal-H nudge), the limits, and the derived shapes.
-  subroutine smoothing_from_density(s, active)
-    type(state_t), intent(inout) :: s
-    logical, intent(in), optional :: active(:)
-    integer :: i, n
-    real(dp), allocatable :: h_new(:)
-    if (.not. aniso(s)) then
-      n = s%gas%n
-      if (present(active)) then   ! the active particles only; the others keep the carried h
-        h_new = s%gas%h(1:n)
-        call h_from_density(s%cfg%smoothing, s%cfg%ndim, s%gas%m(1:n), s%gas%rho(1:n), s%rho_bar_gas, h_new)
-        where (active(1:n)) s%gas%h(1:n) = h_new
-        return
-      end if
-      call h_from_density(s%cfg%smoothing, s%cfg%ndim, s%gas%m(1:n), s%gas%rho(1:n), s%rho_bar_gas, s%gas%h(1:n))
-      return
-    end if
-    do i = 1, s%gas%n
-      if (present(active)) then
-        if (.not. active(i)) cycle
-      end if
-      if (allocated(s%gas%psi)) call ideal_h_blend(s%cfg%asph, s%cfg%ndim, s%gas%psi(:, :, i), s%gas%metric(:, :, i))
-      call impose_volume_and_limits(s%cfg%asph, s%cfg%ndim, s%cfg%smoothing%h_factor, s%gas%m(i), s%gas%rho(i), &
-                                    s%gas%metric(:, :, i), s%gas%gmap(:, :, i), s%gas%h_lo(i), s%gas%h_hi(i), &
-                                    s%gas%h(i))
-    end do
-  end subroutine smoothing_from_density
-
-  !> G = M^(1/2), the shortest/longest principal lengths, and h = their geometric mean.
-  subroutine update_shapes(s)
-    type(state_t), intent(inout) :: s
-    integer :: i
-    do i = 1, s%gas%n
-      call derive_shape(s%cfg%ndim, s%gas%metric(:, :, i), s%gas%gmap(:, :, i), s%gas%h_lo(i), s%gas%h_hi(i), &
-                        s%gas%h(i))
-    end do
-  end subroutine update_shapes
 
   !> Paper I's switch (PHYSICS.md §4.1): on while the kernel would invert within the
   !> horizon, or a pair would cross within a step; held for switch_hold steps.
@@ -1056,10 +953,11 @@ contains
     if (t_ref <= 0.0_dp) t_ref = 10.0_dp*s%cfg%time%t_end
   end function switch_reference_time
 
-  logical function aniso(s)
+  !> The hydro flavour (asph_flavour selects on it): HYDRO_SPH or HYDRO_ASPH.
+  integer function flavour(s)
     type(state_t), intent(in) :: s
-    aniso = s%cfg%phys%anisotropic
-  end function aniso
+    flavour = s%cfg%phys%hydro_kind
+  end function flavour
 
   logical function switched(s)
     type(state_t), intent(in) :: s
@@ -1068,7 +966,8 @@ contains
 
   logical function needs_gradient(s)
     type(state_t), intent(in) :: s
-    needs_gradient = aniso(s) .or. switched(s) .or. (s%cfg%visc%balsara .and. s%cfg%phys%viscous)
+    needs_gradient = flavour_needs_gradient(flavour(s)) .or. switched(s) .or. &
+                     (s%cfg%visc%balsara .and. s%cfg%phys%viscous)
   end function needs_gradient
 
   subroutine report_bad_energy(s, ierr)
@@ -1146,8 +1045,9 @@ contains
   end function compute_timestep
 
   !> The timestep criteria of gas particle i, all in one place (PHYSICS.md §1.5): the
-  !> Courant step with the viscous signal speed, the force step, for ASPH the tensor-change
-  !> step (no axis changes by more than ~C_H per step), the expansion step
+  !> Courant step with the viscous signal speed, the force step, the flavour's own step
+  !> (asph_flavour's flavour_timestep: for ASPH the tensor-change step, no axis changes by
+  !> more than ~C_H per step; its length h, ASPH's shortest axis), the expansion step
   !> Delta ln a <= dlna_max, and with reflecting walls the wall step: a particle moving
   !> toward the wall of an axis at speed v_n at distance d limits the step to
   !> cfl max(d, h)/v_n (the wall is a boundary no signal speed sees, and cold gas flowing
@@ -1159,7 +1059,7 @@ contains
     type(state_t), intent(in) :: s
     integer, intent(in) :: i
     integer, intent(out), optional :: crit
-    real(dp) :: signal, amag, alpha, beta, h, rate, a, vn, dist
+    real(dp) :: signal, amag, alpha, beta, h, dt_flavour, a, vn, dist
     integer :: d, c
     a = 1.0_dp
     if (expanding(s)) a = s%t
@@ -1169,8 +1069,7 @@ contains
       alpha = s%cfg%visc%alpha
       beta = s%cfg%visc%beta
     end if
-    h = s%gas%h(i)
-    if (aniso(s)) h = s%gas%h_lo(i)      ! the shortest axis sets the step
+    call flavour_timestep(flavour(s), s%cfg%ndim, s%cfg%asph, s%gas, i, h, dt_flavour)   ! h: ASPH's shortest axis
     signal = s%gas%cs(i) + 1.2_dp*(alpha*s%gas%cs(i) + beta*s%gas%mu_max(i))
     dt_i = huge(1.0_dp)
     c = 0
@@ -1181,10 +1080,7 @@ contains
       amag = sqrt(sum(s%gas%acc(:, i)**2))
     end if
     if (amag > 0.0_dp) call take(s%cfg%time%force_coeff*sqrt(h/amag), C_FORCE)
-    if (aniso(s)) then
-      rate = max_strain_rate(s%cfg%ndim, s%gas%sigma(:, :, i))
-      if (rate > 0.0_dp) call take(s%cfg%asph%tensor_coeff/rate, C_TENSOR)
-    end if
+    if (dt_flavour < huge(1.0_dp)) call take(dt_flavour, C_TENSOR)   ! the flavour's own (ASPH: tensor change)
     if (.not. s%cfg%box%periodic) then
       do d = 1, s%cfg%ndim              ! the wall it moves toward: x = 0 or x = L
         vn = abs(s%gas%v(d, i))

@@ -26,6 +26,7 @@ core_sources = files(
   'asph_pm.f90',
   'asph_sheets.f90',
   'asph_gravity.f90',
+  'asph_flavour.f90',
   'asph_hydro.f90',
   'asph_clock.f90',
   'asph_scene.f90',
