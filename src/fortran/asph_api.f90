@@ -382,12 +382,12 @@ contains
   !> The ASPH pair kernel W_ij = (W_i + W_j)/2, W_k(x) = C_D sqrt(det M_k) exp(-x^T M_k x), and
   !> its gradient grad_i W_ij at n separations x = x_i - x_j, for metrics M_i = mi, M_j = mj
   !> (mi = mj: one particle's kernel), evaluated as the force loop does (the gradient is
-  !> asph_flavour's aniso_pair_gradient); tests against quadrature and finite differences.
+  !> asph_hydro's aniso_pair_gradient, asph_flavour_pairs.inc); tests against quadrature and finite differences.
   subroutine api_kernel_aniso(ndim, n, x, mi, mj, w, grad)
     use asph_kinds, only: max_dim
     use asph_kernel, only: kernel_norm, kernel_w
     use asph_matrix, only: determinant, sym_quadratic
-    use asph_flavour, only: aniso_pair_gradient
+    use asph_hydro, only: aniso_pair_gradient
     integer(c_int), intent(in) :: ndim, n
     real(c_double), intent(in) :: x(ndim, n), mi(ndim, ndim), mj(ndim, ndim)
     real(c_double), intent(out) :: w(n), grad(ndim, n)

@@ -17,14 +17,15 @@ module asph_hydro
   use asph_box, only: box_t, min_image
   use asph_particles, only: gas_t
   use asph_neighbours, only: pairs_t
-  use asph_physics, only: HYDRO_SPH
-  use asph_flavour, only: flavour_kernel_constants, flavour_pair_w, flavour_pair_gradient, flavour_pair_mu
+  use asph_physics, only: HYDRO_SPH, HYDRO_ASPH
+  use asph_flavour, only: flavour_kernel_constants
+  use asph_kernel, only: kernel_w, kernel_w_grad_factor
   use asph_viscosity, only: viscosity_params_t, monaghan_pi, balsara_factor
-  use asph_matrix, only: inverse
+  use asph_matrix, only: inverse, sym_quadratic
   implicit none
   private
   public :: hydro_params_t, read_hydro_nml, write_hydro_nml, density_sum, force_sum, equation_of_state, &
-            force_options_t
+            force_options_t, aniso_pair_gradient
 
   !> What the force loop computes besides the forces (set by the integrator from the
   !> scene's physics: only what is needed is done).
@@ -113,20 +114,6 @@ contains
     gas%rho = gas%rho + gas%m*norm_h      ! self term W_i(0)
     if (present(active)) where (.not. active) gas%rho = rho_kept
   end subroutine density_sum
-
-  !> M x for a small matrix, into the first ndim entries of y
-  pure subroutine matvec(ndim, m, x, y)
-    integer, intent(in) :: ndim
-    real(dp), intent(in) :: m(ndim, ndim), x(max_dim)
-    real(dp), intent(out) :: y(max_dim)
-    integer :: a, b
-    y = 0.0_dp
-    do b = 1, ndim
-      do a = 1, ndim
-        y(a) = y(a) + m(a, b)*x(b)
-      end do
-    end do
-  end subroutine matvec
 
   !> P = (gamma - 1) rho u and c = sqrt(gamma P / rho) for energies u.
   pure subroutine equation_of_state(p, rho, u, pres, cs)
@@ -331,4 +318,6 @@ contains
     end do
   end subroutine add_direction
 
+  ! the flavour's pair interactions (flavour_pair_w, flavour_pair_gradient, flavour_pair_mu)
+  include 'asph_flavour_pairs.inc'
 end module asph_hydro

@@ -38,9 +38,18 @@ def test_the_integrator_never_asks_which_flavour_runs() -> None:
     assert not re.search(r"%(h_lo|h_hi|gmap)\b", text), "the integrator reads a flavour's fields"
 
 
+def flavour_text() -> str:
+    """asph_flavour and its pair interactions (asph_flavour_pairs.inc, included by asph_hydro)."""
+    inc = [p for p in FORTRAN.rglob("asph_flavour_pairs.inc")]
+    assert len(inc) == 1, inc
+    pairs = "\n".join(line.split("!", 1)[0] for line in inc[0].read_text().splitlines())
+    return source("asph_flavour") + "\n" + pairs
+
+
 def test_the_pair_loops_take_their_geometry_from_the_flavour() -> None:
     text = source("asph_hydro")
     assert "asph_flavour" in used_modules(text)
+    assert re.search(r"^\s*include\s+'asph_flavour_pairs\.inc'", text, re.M)
     for name in ("flavour_pair_w", "flavour_pair_gradient", "flavour_pair_mu", "flavour_kernel_constants"):
         assert re.search(rf"\b{name}\s*\(", text), name
     assert not re.search(r"\baniso\b", text, re.I)
@@ -49,7 +58,7 @@ def test_the_pair_loops_take_their_geometry_from_the_flavour() -> None:
 def test_every_flavour_procedure_selects_each_kind() -> None:
     # each procedure that branches names ASPH and falls back to SPH (case default), so a new
     # HYDRO_ value must be added case by case (DESIGN.md's list of what a flavour provides)
-    text = source("asph_flavour")
+    text = flavour_text()
     bodies = re.findall(r"^\s*(?:pure\s+|logical\s+|real\(dp\)\s+)*(?:subroutine|function)\s+(\w+)(.*?)"
                         r"^\s*end\s+(?:subroutine|function)", text, re.M | re.S | re.I)
     names = {name for name, _ in bodies}
