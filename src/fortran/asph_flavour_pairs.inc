@@ -10,7 +10,8 @@
   pure real(dp) function flavour_pair_w(kind, ndim, gas, i, j, dx, norm_h, inv_h2) result(w)
     integer, intent(in) :: kind, ndim, i, j
     type(gas_t), intent(in) :: gas
-    real(dp), intent(in) :: dx(max_dim), norm_h(:), inv_h2(:)
+    real(dp), intent(in) :: dx(max_dim)
+    real(dp), intent(in), contiguous :: norm_h(:), inv_h2(:)
     real(dp) :: r2
     integer :: d
     select case (kind)
@@ -34,7 +35,8 @@
                                         touching)
     integer, intent(in) :: kind, ndim, i, j
     type(gas_t), intent(in) :: gas
-    real(dp), intent(in) :: dx(max_dim), r2, norm_h(:), inv_h2(:)
+    real(dp), intent(in) :: dx(max_dim), r2
+    real(dp), intent(in), contiguous :: norm_h(:), inv_h2(:)
     real(dp), intent(out) :: q2i, q2j, wi, wj
     real(dp), intent(inout) :: gw(max_dim)
     logical, intent(out) :: touching
