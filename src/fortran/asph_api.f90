@@ -8,7 +8,7 @@ module asph_api
             api_timers, api_phase_names, api_error_message, api_error_facts, api_write_resolved, api_pairs, &
             api_physics, api_release, api_kernel, api_find_pairs, &
             api_load_tensors, api_get_tensors, api_kernel_aniso, api_evolve_metric, api_inverts_within, &
-            api_decomposition, api_bins, api_get_bins
+            api_decomposition, api_bins, api_get_bins, api_next_warning, api_warning_counts, api_warning_summary
 
 contains
 
@@ -280,10 +280,41 @@ contains
     use asph_session, only: sim
     use asph_state, only: state_t
     use asph_gravity, only: gravity_release
+    use asph_warnings, only: reset_warnings
+    use asph_checks, only: reset_pace
     type(state_t) :: fresh
     call gravity_release(sim%grav)     ! FFTW plans and buffers first; then every array
     sim = fresh
+    call reset_warnings()              ! a new run's warnings and pace record
+    call reset_pace()
   end subroutine api_release
+
+  !> The oldest warning line waiting to be printed (got = 0: none; asph_warnings).
+  subroutine api_next_warning(text, got)
+    use asph_warnings, only: next_warning_line
+    character(len=512), intent(out) :: text
+    integer(c_int), intent(out) :: got
+    logical :: have
+    call next_warning_line(text, have)
+    got = merge(1, 0, have)
+  end subroutine api_next_warning
+
+  !> Warnings raised so far (every occurrence) and the kinds among them.
+  subroutine api_warning_counts(total, nkinds)
+    use asph_warnings, only: warning_total, warning_kinds
+    integer(8), intent(out) :: total
+    integer(c_int), intent(out) :: nkinds
+    total = warning_total()
+    nkinds = warning_kinds()
+  end subroutine api_warning_counts
+
+  !> Kind k's summary line: 'kind: N times (steps a-b); first: <message>'.
+  subroutine api_warning_summary(k, text)
+    use asph_warnings, only: warning_summary
+    integer(c_int), intent(in) :: k
+    character(len=512), intent(out) :: text
+    text = warning_summary(int(k))
+  end subroutine api_warning_summary
   !> The engine's kernel W(r, h) and gradient factor g (grad W = g x) at r^2 = r2(k),
   !> for tests against independent quadrature.
   subroutine api_kernel(ndim, n, r2, h, w, g)

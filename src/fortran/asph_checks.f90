@@ -8,9 +8,11 @@ module asph_checks
   use asph_errors, only: ERR_STATE, ERR_INPUT, raise_error, error_facts_t, set_error_facts
   use asph_state, only: state_t
   use asph_kernel, only: kernel_norm
+  use asph_warnings, only: warn
   implicit none
   private
   public :: check_gas, check_dm, check_neighbours, check_clamps, is_pinned, step_context, state_error
+  public :: check_pace, reset_pace, check_dt_floor
 
   !> A particle whose own kernel centre gives more than this share of its summed density
   !> has, in effect, no neighbours (on a lattice at the default h_factor = 1.2 the share is
@@ -19,6 +21,25 @@ module asph_checks
   !> More than this fraction of the gas with a principal length at h_min or h_max: the
   !> clamps, not the density, set the kernels (the answer is the clamp's, not the physics').
   real(dp), parameter :: pinned_fraction_max = 0.5_dp
+  !> More than this fraction at a clamp (but not more than pinned_fraction_max): a warning.
+  real(dp), parameter :: pinned_fraction_warn = 0.1_dp
+
+  !> The pace check: the steps to the run's end projected from the last pace_window steps,
+  !> against what the first pace_window steps projected.
+  integer, parameter :: pace_window = 16
+  !> Projections below this many steps never warn (a short run's pace is not a concern).
+  real(dp), parameter :: pace_min_steps = 1000.0_dp
+
+  !> The pace record of the run (one run per process, like asph_errors' error record; the
+  !> same on every rank: it sees only the global clock).  reset_pace starts a new one.
+  type :: pace_t
+    logical :: started = .false.
+    integer(i8) :: step0 = 0              !< the step at which the record started
+    integer(i8) :: last_step = -1         !< the last step seen
+    real(dp) :: predicted = 0.0_dp        !< steps to the end the first window projected (0: not yet)
+    real(dp) :: w_hist(0:pace_window - 1) = 0.0_dp   !< w at the last pace_window steps (a ring)
+  end type pace_t
+  type(pace_t) :: pace
 
 contains
 
@@ -224,7 +245,15 @@ contains
     integer :: i
     character(len=msg_len) :: text
     ierr = 0
-    if (real(n_pinned_all, dp) <= pinned_fraction_max*real(max(1, s%n_gas_total), dp)) return
+    if (real(n_pinned_all, dp) <= pinned_fraction_max*real(max(1, s%n_gas_total), dp)) then
+      if (real(n_pinned_all, dp) > pinned_fraction_warn*real(max(1, s%n_gas_total), dp) .and. .not. initial) then
+        write(text, '(a,i0,a,i0,a,es11.4e3,a,es11.4e3,a)') ': ', n_pinned_all, ' of ', s%n_gas_total, &
+          ' gas particles have a principal length at a clamp (&asph h_min = ', s%cfg%asph%h_min, ', h_max = ', &
+          s%cfg%asph%h_max, '): there the clamps, not the density, set the kernels'
+        call warn('kernels at a clamp', s%step + 1, step_context(s, .true.)//trim(text))   ! inside a step
+      end if
+      return
+    end if
     do i = 1, s%gas%n
       if (is_pinned(s, i)) exit
     end do
@@ -238,6 +267,76 @@ contains
                 .true.)
   end subroutine check_clamps
 
+
+  !> The run's pace, before each step (both integrators; collective quantities only, so it
+  !> needs no communication): w is the integration variable now (t, or tau), w_end its value
+  !> at the run's end (&time t_end).  Projected from the last pace_window steps, the run
+  !> needs P = (steps so far) + (w_end - w)/(mean step of the window) steps; P0 is that
+  !> projection after the first window.  Warns (asph_warnings) when P exceeds &time
+  !> slow_factor x P0 (a run far slower than its own start predicted: a timestep that keeps
+  !> shrinking) and when the steps taken plus those projected exceed &time max_steps (a
+  !> run that will stop on its budget: better said now than hours later).
+  subroutine check_pace(s, w, w_end)
+    type(state_t), intent(in) :: s
+    real(dp), intent(in) :: w, w_end
+    integer(i8) :: k
+    real(dp) :: old, mean_dt, projected, remaining
+    character(len=msg_len) :: text
+    if (.not. pace%started .or. s%step < pace%last_step) then
+      pace = pace_t(started=.true., step0=s%step, last_step=s%step - 1)
+    end if
+    if (s%step == pace%last_step) return          ! seen (a new evolve call at the same step)
+    pace%last_step = s%step
+    k = s%step - pace%step0
+    old = pace%w_hist(mod(k, int(pace_window, i8)))     ! w at step k - pace_window
+    pace%w_hist(mod(k, int(pace_window, i8))) = w
+    if (k < pace_window .or. .not. (w_end > w)) return
+    mean_dt = (w - old)/pace_window
+    if (.not. (mean_dt > 0.0_dp)) return
+    remaining = (w_end - w)/mean_dt
+    projected = real(k, dp) + remaining
+    if (pace%predicted == 0.0_dp) pace%predicted = projected
+    if (s%cfg%time%slow_factor > 0.0_dp .and. projected > pace_min_steps .and. &
+        projected > s%cfg%time%slow_factor*pace%predicted) then
+      write(text, '(a,es10.3e3,a,es10.3e3,a,es10.3e3,a,f0.1,a,es10.3e3,a,es9.2e3,a)') &
+        ': at the pace of the last 16 steps (mean dt ', mean_dt, ') the run needs ', projected, &
+        ' steps to t_end = ', s%cfg%time%t_end, ', ', projected/pace%predicted, 'x the ', pace%predicted, &
+        ' its first steps predicted (&time slow_factor = ', s%cfg%time%slow_factor, '): a shrinking timestep'
+      call warn('slow run', s%step, step_context(s, .false.)//trim(text))
+    end if
+    if (real(s%step, dp) + remaining > real(s%cfg%time%max_steps, dp)) then
+      write(text, '(a,es10.3e3,a,es10.3e3,a,i0,a)') ': at the pace of the last 16 steps (mean dt ', mean_dt, &
+        ') the run needs ', real(s%step, dp) + remaining, ' steps in all to t_end, beyond &time max_steps = ', &
+        s%cfg%time%max_steps, ' (it will stop there)'
+      call warn('step budget', s%step, step_context(s, .false.)//trim(text))
+    end if
+  end subroutine check_pace
+
+  !> A new run's pace record (the next check_pace starts it).
+  subroutine reset_pace()
+    pace = pace_t()
+  end subroutine reset_pace
+
+  !> Time bins: a particle's own step dt (set by its `criterion`) below the floor (&time
+  !> dt_min_fraction of the output interval, as the global step's floor): a collapsing
+  !> timestep, a state error naming the particle, its step and the criterion.
+  subroutine check_dt_floor(s, kind, id, dt, criterion, floor, ierr)
+    type(state_t), intent(inout) :: s
+    character(len=*), intent(in) :: kind, criterion
+    integer(i8), intent(in) :: id
+    real(dp), intent(in) :: dt, floor
+    integer, intent(out) :: ierr
+    character(len=msg_len) :: text
+    ierr = 0
+    if (.not. (dt < floor)) return
+    s%dt_try = dt
+    s%dt_criterion = criterion
+    s%dt_particle = id
+    write(text, '(a,i0,a,es11.4e3,a,es11.4e3,a,es9.2e3,a)') ': '//kind//' particle id ', id, ' needs dt = ', &
+      dt, ' (its '//trim(criterion)//' criterion), below the floor ', floor, ' (&time dt_min_fraction = ', &
+      s%cfg%time%dt_min_fraction, ' of the output interval): a collapsing timestep'
+    call state_error(s, step_context(s, .true.)//trim(text), id, 'timestep', ierr, .true.)
+  end subroutine check_dt_floor
 
   !> A principal length at h_min or h_max (to round-off).
   logical function is_pinned(s, i)

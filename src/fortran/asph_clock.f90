@@ -26,6 +26,9 @@ module asph_clock
     integer :: max_bins = 30                   !< bins: the deepest bin (the timeline's resolution)
     real(dp) :: dt_max = 0.0_dp                !< bins: the longest step (t, or tau with expansion); 0: to the next output
     logical :: bin_limiter = .true.            !< bins: the neighbour limiter and wake-up (off only to show why)
+    !> A warning when the steps to t_end projected from the last few steps exceed this
+    !> many times what the first steps projected (asph_checks' check_pace); 0: never.
+    real(dp) :: slow_factor = 100.0_dp
   end type time_params_t
 
 contains
@@ -34,13 +37,13 @@ contains
     integer, intent(in) :: unit
     type(time_params_t), intent(inout) :: p
     integer, intent(out) :: ierr
-    real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff, a_start, dt_min_fraction, dt_max
+    real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff, a_start, dt_min_fraction, dt_max, slow_factor
     integer :: max_steps, ios, k, nout, max_bins
     character(len=8) :: timestep
     logical :: bin_limiter
     character(len=msg_len) :: iom
     namelist /time/ t_end, outputs, cfl, force_coeff, max_steps, a_start, dt_min_fraction, timestep, max_bins, &
-                    dt_max, bin_limiter
+                    dt_max, bin_limiter, slow_factor
     t_end = p%t_end
     bin_limiter = p%bin_limiter
     timestep = p%timestep
@@ -52,6 +55,7 @@ contains
     max_steps = p%max_steps
     a_start = p%a_start
     dt_min_fraction = p%dt_min_fraction
+    slow_factor = p%slow_factor
     ierr = 0
     rewind(unit)
     read(unit, nml=time, iostat=ios, iomsg=iom)
@@ -71,6 +75,10 @@ contains
     end if
     if (.not. (dt_min_fraction >= 0.0_dp .and. dt_min_fraction < 1.0_dp)) then
       call raise_error(ERR_INPUT, 'scene group &time: dt_min_fraction must lie in [0, 1)', ierr)
+      return
+    end if
+    if (.not. (slow_factor >= 0.0_dp)) then
+      call raise_error(ERR_INPUT, 'scene group &time: slow_factor must be >= 0 (0: no pace warning)', ierr)
       return
     end if
     if (max_steps < 1) then
@@ -103,18 +111,18 @@ contains
       return
     end if
     p = time_params_t(t_end, outputs, cfl, force_coeff, max_steps, a_start, dt_min_fraction, timestep, max_bins, &
-                      dt_max, bin_limiter)
+                      dt_max, bin_limiter, slow_factor)
   end subroutine read_time_nml
 
   subroutine write_time_nml(unit, p)
     integer, intent(in) :: unit
     type(time_params_t), intent(in) :: p
-    real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff, a_start, dt_min_fraction, dt_max
+    real(dp) :: t_end, outputs(max_outputs), cfl, force_coeff, a_start, dt_min_fraction, dt_max, slow_factor
     integer :: max_steps, max_bins
     character(len=8) :: timestep
     logical :: bin_limiter
     namelist /time/ t_end, outputs, cfl, force_coeff, max_steps, a_start, dt_min_fraction, timestep, max_bins, &
-                    dt_max, bin_limiter
+                    dt_max, bin_limiter, slow_factor
     t_end = p%t_end
     bin_limiter = p%bin_limiter
     timestep = p%timestep
@@ -126,6 +134,7 @@ contains
     max_steps = p%max_steps
     a_start = p%a_start
     dt_min_fraction = p%dt_min_fraction
+    slow_factor = p%slow_factor
     write(unit, nml=time)
   end subroutine write_time_nml
 

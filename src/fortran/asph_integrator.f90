@@ -33,7 +33,7 @@ module asph_integrator
   use mpi_f08, only: MPI_Allreduce, MPI_Bcast, MPI_DOUBLE_PRECISION, MPI_MIN, MPI_MAX, MPI_SUM, MPI_INTEGER, &
                      MPI_INTEGER8, MPI_2DOUBLE_PRECISION, MPI_MINLOC
   use asph_checks, only: check_gas, check_dm, check_neighbours, check_clamps, is_pinned, step_context, &
-                         state_error
+                         state_error, check_pace, check_dt_floor
   use asph_timers, only: timer_start, timer_stop, PH_NEIGHBOURS, PH_DENSITY, PH_FORCES, &
                          PH_INTEGRATE, PH_CHECKS, PH_TIMESTEP, PH_SMOOTHING, PH_GRAVITY
   use asph_cosmology, only: eds_tau, eds_a, eds_kick, eds_hubble_tau
@@ -220,6 +220,7 @@ contains
     integer, intent(out) :: ierr
     character(len=msg_len) :: text
     ierr = 0
+    call check_pace(s, w_now(s), w_of_t(s, s%cfg%time%t_end))      ! warnings only
     if (s%step < s%cfg%time%max_steps) return
     write(text, '(a,i0,a)') ': the run reached max_steps = ', s%cfg%time%max_steps, &
       ' (raise &time max_steps, or look for a collapsing timestep)'
@@ -436,19 +437,24 @@ contains
     integer, allocatable :: kmax(:)
     logical, allocatable :: active(:), all_gas(:)
     real(dp), allocatable :: reach(:)
-    real(dp) :: w, w_mid, w_beg, kh, kg, kh_old, kg_old, w_mid_old
+    real(dp) :: w, w_mid, w_beg, kh, kg, kh_old, kg_old, w_mid_old, dt_i, floor
     logical :: gravity
+    integer :: crit
     ierr = 0
     call timer_start(s%timers, PH_TIMESTEP)
     gravity = s%cfg%phys%gravity /= 'none'
     ti = s%tl%ti
     w = w_at(s%tl, real(ti, dp))
+    floor = bins_dt_floor(s)
     if (has_gas(s)) then
       n = s%gas%n
       active = s%gas%ti_end == ti      ! own and halo copies (refreshed by the force pass)
       do i = 1, n
         if (.not. active(i)) cycle
-        kb = bin_for_step(s%tl, gas_timestep(s, i))
+        dt_i = gas_timestep(s, i, crit)
+        call check_dt_floor(s, 'gas', s%gas%id(i), dt_i, criterion_names(max(1, crit)), floor, ierr)
+        if (ierr /= 0) exit
+        kb = bin_for_step(s%tl, dt_i)
         if (kb > s%tl%max_bins) then
           call report_too_deep(s, 'gas', s%gas%id(i), gas_timestep(s, i), ierr)
           exit
@@ -530,9 +536,9 @@ contains
   subroutine new_dm_steps(s, ierr)
     type(state_t), intent(inout) :: s
     integer, intent(inout) :: ierr
-    integer :: i, kb
+    integer :: i, kb, crit
     integer(i8) :: ti
-    real(dp) :: w, w_mid, kh, kg
+    real(dp) :: w, w_mid, kh, kg, dt_i
     if (ierr /= 0 .or. .not. allocated(s%dm%m)) return
     call timer_start(s%timers, PH_TIMESTEP)
     ti = s%tl%ti
@@ -540,7 +546,11 @@ contains
     if (allocated(s%dm%m)) then
       do i = 1, s%dm%n
         if (s%dm%ti_end(i) /= ti) cycle
-        kb = bin_for_step(s%tl, dm_timestep(s, i))
+        dt_i = dm_timestep(s, i, crit)
+        call check_dt_floor(s, 'dark-matter', s%dm%id(i), dt_i, criterion_names(max(1, crit)), bins_dt_floor(s), &
+                            ierr)
+        if (ierr /= 0) exit
+        kb = bin_for_step(s%tl, dt_i)
         if (kb > s%tl%max_bins) then
           call report_too_deep(s, 'dark-matter', s%dm%id(i), dm_timestep(s, i), ierr)
           exit
@@ -1105,6 +1115,16 @@ contains
       floor = s%cfg%time%dt_min_fraction*(t_target - t_prev)
     end if
   end function dt_floor
+
+  !> Time bins: the floor of a particle's own step, dt_floor of the output interval that
+  !> ends at the present block's end (t_target, or dt_max ahead of its start).
+  real(dp) function bins_dt_floor(s) result(floor)
+    type(state_t), intent(in) :: s
+    real(dp) :: t_end_block
+    t_end_block = s%tl%w0 + s%tl%dw
+    if (expanding(s)) t_end_block = eds_a(t_end_block)
+    floor = dt_floor(s, t_end_block)
+  end function bins_dt_floor
 
   !> The global step: the smallest step any particle's criteria allow (gas_timestep,
   !> dm_timestep; PHYSICS.md §1.5), the same on every rank.  s%dt_criterion and

@@ -478,6 +478,7 @@ contains
     end do
     call attr_int64(g, 'NeighbourListBuilds', int(s%pairs%builds, int64), err)
     call attr_int64(g, 'NeighbourListReuses', int(s%pairs%total_reuses, int64), err)
+    call write_warnings(g, err)
     if (crash) then
       f = last_error_facts()
       call attr_int32(g, 'CrashDump', 1, err)
@@ -497,6 +498,26 @@ contains
       call attr_int64s(g, 'TimeBinHistogramDM', int(bin_histogram(s%cfg%time%max_bins, dm%tbin(1:dm%n)), int64), err)
     call h5_close_group(g, err)
   end subroutine write_code
+
+  !> /Code WarningCount (every occurrence so far) and Warnings (one line per kind, or
+  !> 'none'): the run's non-fatal anomalies (asph_warnings).
+  subroutine write_warnings(g, err)
+    use asph_warnings, only: warning_total, warning_kinds, warning_summary
+    integer(hid_t), intent(in) :: g
+    integer, intent(inout) :: err
+    character(len=msg_len), allocatable :: lines(:)
+    integer :: k
+    call attr_int64(g, 'WarningCount', int(warning_total(), int64), err)
+    if (warning_kinds() == 0) then
+      call attr_string(g, 'Warnings', 'none', err)
+      return
+    end if
+    allocate(lines(warning_kinds()))
+    do k = 1, size(lines)
+      lines(k) = warning_summary(k)
+    end do
+    call attr_strings(g, 'Warnings', lines, err)
+  end subroutine write_warnings
 
   subroutine write_gas(file, s, gas, err)
     integer(hid_t), intent(in) :: file

@@ -120,7 +120,8 @@ contains
       wall0 = MPI_Wtime()
       steps0 = int(s%step)
       do
-        call evolve(s, times(k), 100000, reached, ierr)
+        call evolve(s, times(k), 1000, reached, ierr)
+        if (rank == 0) call print_warnings()
         if (ierr /= 0 .or. reached) exit
       end do
       if (ierr == ERR_STATE) call write_crash_dump(out_dir, scene_text)   ! then check() exits with 3
@@ -145,6 +146,7 @@ contains
         write(output_unit, '(2x,a12,f12.4)') phase_names(k), tmax(k)
       end do
       flush(output_unit)
+      call print_warning_summary()
     end if
   end subroutine main
 
@@ -172,6 +174,33 @@ contains
     call raise_error(ERR_STATE, trim(message), dummy)    ! the state error stands
     call set_error_facts(facts)
   end subroutine write_crash_dump
+
+  !> The warnings raised since the last call (asph_warnings; rate-limited there), one line
+  !> each on stderr.
+  subroutine print_warnings()
+    use asph_warnings, only: next_warning_line
+    character(len=msg_len) :: line
+    logical :: got
+    do
+      call next_warning_line(line, got)
+      if (.not. got) exit
+      write(error_unit, '(a)') 'asphpm: warning: '//trim(line)
+    end do
+    flush(error_unit)
+  end subroutine print_warnings
+
+  !> At the end: how many warnings of each kind the run raised (also in every snapshot's
+  !> /Code Warnings).
+  subroutine print_warning_summary()
+    use asph_warnings, only: warning_total, warning_kinds, warning_summary
+    integer :: k
+    if (warning_total() == 0) return
+    write(error_unit, '(a,i0,a)') 'asphpm: the run raised ', warning_total(), ' warnings:'
+    do k = 1, warning_kinds()
+      write(error_unit, '(2x,a)') trim(warning_summary(k))
+    end do
+    flush(error_unit)
+  end subroutine print_warning_summary
 
   !> Seconds with three decimals and a leading zero.
   function seconds(x) result(text)

@@ -3,6 +3,7 @@
 core_sources = files(
   'asph_kinds.f90',
   'asph_errors.f90',
+  'asph_warnings.f90',
   'asph_text.f90',
   'asph_timers.f90',
   'asph_box.f90',

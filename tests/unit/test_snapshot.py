@@ -324,7 +324,8 @@ def test_asphpm_layout_equals_h5py_writer(fortran_run: dict[str, Any]) -> None:
                             code={"Version": __version__, "GitRevision": revision,
                                   "timers": {k: 0.0 for k in s.timers},
                                   "NeighbourListBuilds": s.code["NeighbourListBuilds"],
-                                  "NeighbourListReuses": s.code["NeighbourListReuses"]})
+                                  "NeighbourListReuses": s.code["NeighbourListReuses"],
+                                  "WarningCount": s.code["WarningCount"], "Warnings": s.code["Warnings"]})
     a, b = describe(fortran), describe(python)
     assert sorted(a) == sorted(b), (sorted(set(a) - set(b)), sorted(set(b) - set(a)))
     for key in sorted(a):

@@ -111,6 +111,8 @@ class Run:
         code.update({f"Timer_{k}": v for k, v in self.sim.timers().items()})
         pairs = self.sim.pairs()
         code.update({"NeighbourListBuilds": np.int64(pairs["builds"]), "NeighbourListReuses": np.int64(pairs["reuses"])})
+        total, lines = self.sim.warnings()          # the run's non-fatal anomalies (asph_warnings)
+        code.update({"WarningCount": np.int64(total), "Warnings": list(lines) if lines else "none"})
         if bins and self.scene["time"]["timestep"] == "bins":    # particles per bin 0..max_bins
             gas_bins, dm_bins = self.sim.time_bins()
             nbins = int(self.scene["time"]["max_bins"]) + 1

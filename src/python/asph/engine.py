@@ -214,6 +214,7 @@ class Simulation:
         """
         while True:
             reached, ierr = self.ext.asph_api.api_evolve(float(target), int(chunk))
+            self._emit_warnings()
             self._raise(ierr, f"evolving to t = {target}")
             yield self.time
             if reached:
@@ -227,6 +228,29 @@ class Simulation:
     @property
     def steps(self) -> int:
         return int(self.ext.asph_api.api_clock()[2])
+
+    # -- warnings ------------------------------------------------------------------
+    #: Called with each new warning line (rate-limited by the engine); None: printed on
+    #: stderr as ``asph: warning: ...`` by rank 0.
+    on_warning: Any = None
+
+    def _emit_warnings(self) -> None:
+        import sys
+        while True:
+            text, got = self.ext.asph_api.api_next_warning()
+            if not got:
+                return
+            line = _text(text)
+            if self.on_warning is not None:
+                self.on_warning(line)
+            elif self.comm.Get_rank() == 0:
+                print(f"asph: warning: {line}", file=sys.stderr, flush=True)
+
+    def warnings(self) -> tuple[int, list[str]]:
+        """The warnings raised so far: every occurrence counted, and one line per kind
+        ('kind: N times (steps a-b); first: <message>'), as /Code WarningCount, Warnings."""
+        total, nkinds = self.ext.asph_api.api_warning_counts()
+        return int(total), [_text(self.ext.asph_api.api_warning_summary(k + 1)) for k in range(int(nkinds))]
 
     # -- diagnostics ---------------------------------------------------------------
     def timers(self) -> dict[str, float]:

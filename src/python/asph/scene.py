@@ -113,7 +113,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "max_steps": Key("int", 10_000_000, "the run stops with an error after this many steps"),
         "dt_min_fraction": Key("float", 1e-6, "the run stops (exit 3, a crash dump) when a step falls below "
                                "this fraction of the output interval being integrated (a collapsing "
-                               "timestep); 0: no floor"),
+                               "timestep; with timestep = 'bins' a particle's own step); 0: no floor"),
+        "slow_factor": Key("float", 100.0, "a warning (in the log and the snapshots' /Code Warnings) when the "
+                           "steps to t_end projected from the last 16 steps exceed this many times what the "
+                           "first 16 steps projected (a timestep that keeps shrinking; projections under "
+                           "1000 steps never warn); 0: no such warning"),
         "a_start": Key("float", 0.0, "expansion = 'eds' only (required there): the scale factor of the initial "
                        "conditions; snapshots' Time is a, Redshift 1/a - 1"),
         "timestep": Key("str", "global", "'global': one step for every particle (the smallest of all criteria); "
