@@ -1,6 +1,6 @@
 """The stability suite (issue 14; docs/stability.md): each case of asph.stability run small
 and its numbers held within their bounds against the exact answers (asph.reference.noh,
-asph.reference.riemann, the homologous compression's 1/(1 - t)).  `asph check --stability`
+asph.reference.riemann, asph.reference.sedov, the homologous compression's 1/(1 - t)).  `asph check --stability`
 prints the same table.  The measured numbers are in docs/stability.md and in each case's
 bounds in asph/stability.py."""
 from __future__ import annotations
@@ -37,4 +37,4 @@ def test_the_command_prints_the_table() -> None:
     assert proc.returncode == 0, proc.stderr + proc.stdout
     assert "noh1d_wall" in proc.stdout and "post-shock density" in proc.stdout
     assert "4 of 4 cases within their bounds" in proc.stdout
-    assert "sedov2d / sedov3d" in proc.stdout       # the place kept for the Sedov cases
+    assert "pancake1d to 10 a_c" in proc.stdout     # the rows kept for the cases not met

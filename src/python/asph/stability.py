@@ -285,6 +285,51 @@ def error_measure(scene: Scene, out: Outcome) -> dict[str, float]:
             "dt": float(e.dt or 0.0)}
 
 
+# ----------------------------------------------------------------------------- Sedov
+def sedov_scene(name: str, ndim: int, n_side: int, t_end: float, timestep: str, hydro: str = "sph",
+                h_factor: float | None = None) -> str:
+    box = ", ".join(["1.0"] * ndim)
+    smoothing = f"&smoothing h_factor = {h_factor!r} /\n" if h_factor is not None else ""
+    return (f"&scene name = '{name}' ndim = {ndim} ic = 'sedov' /\n&box size = {box} periodic = .true. /\n"
+            f"&physics hydro = '{hydro}' viscosity = 'monaghan' /\n" + smoothing +
+            f"&time t_end = {t_end!r} cfl = 0.15 timestep = '{timestep}' /\n&sedov n_side = {n_side} /\n")
+
+
+def sedov_measure(scene: Scene, out: Outcome) -> dict[str, float]:
+    """The shock radius (asph.analysis.blast_shock_radius: the midpoint of the binned
+    density's peak and its outer half-way point) over the self-similar R(t)
+    (asph.reference.sedov), the total energy's drift against the exact initial energy
+    (E + u_background M: the IC shares E exactly), the smallest u over the background's
+    (no negative energy), and the peak density (reported; (gamma + 1)/(gamma - 1) = 4 behind
+    an ideal shock, lower where the jump is smoothed)."""
+    from .analysis import blast_shock_radius
+    from .reference.sedov import shock_radius
+    sd = scene["sedov"]
+    gas = out.gas
+    gamma = scene["hydro"]["gamma"]
+    r_ref = float(shock_radius(scene.ndim, gamma, sd["energy"], sd["rho0"], out.t))
+    volume = float(np.prod(scene["box"]["size"][:scene.ndim]))
+    e0 = sd["energy"] + sd["u_background"] * sd["rho0"] * volume
+    e = float(np.sum(gas.m * (0.5 * np.sum(gas.v**2, axis=1) + gas.u)))
+    values = {"shock radius / exact": blast_shock_radius(scene, gas.x, gas.rho) / r_ref,
+              "energy drift dE/E": e / e0 - 1.0,
+              "min u / u_background": float(gas.u.min()) / sd["u_background"],
+              "peak density": float(gas.rho.max())}
+    if out.tensors is not None:
+        values["max aspect ratio"] = float(np.max(out.tensors["h_max"] / out.tensors["h_min"]))
+    return values
+
+
+def sedov_metrics(r_tol: float, asph: bool = False) -> tuple[Metric, ...]:
+    ms = [Metric("shock radius / exact", 1.0, 1.0 - r_tol, 1.0 + r_tol),
+          Metric("energy drift dE/E", 0.0, -1e-3, 1e-3),
+          Metric("min u / u_background", 1.0, lo=0.5),     # u <= 0 would stop the run (exit 3)
+          Metric("peak density", 4.0)]
+    if asph:
+        ms.append(Metric("max aspect ratio", math.nan, hi=1000.0 * (1 + 1e-9)))
+    return tuple(ms)
+
+
 # ----------------------------------------------------------------- extreme anisotropy
 def compression_particles(scene: Scene):
     """A 2D lattice of n x n particles (unit box, unit density) in the homologous flow
@@ -372,6 +417,21 @@ def cases(quick: bool = False) -> list[Case]:
                          Metric("right shock position", x_shock, x_shock - 0.01, x_shock + 0.01),
                          Metric("particle order kept", 1.0, 1.0, 1.0)),
                         shock_tube_measure))
+    # Sedov-Taylor blasts (E = 1 in cold gas, u = 1e-6: Mach ~ 10^3 at the shock), global
+    # step and time bins; measured numbers: docs/stability.md
+    out.append(Case("sedov2d_global", "Sedov 2D, SPH, 32^2 particles, global step, t = 0.06",
+                    sedov_scene("sedov2d_global", 2, 32, 0.06, "global"), sedov_metrics(0.06), sedov_measure))
+    out.append(Case("sedov2d_bins", "Sedov 2D, SPH, 32^2 particles, time bins, t = 0.06",
+                    sedov_scene("sedov2d_bins", 2, 32, 0.06, "bins"), sedov_metrics(0.06), sedov_measure))
+    out.append(Case("sedov2d_asph_bins", "Sedov 2D, ASPH, 32^2 particles, time bins, t = 0.06",
+                    sedov_scene("sedov2d_asph_bins", 2, 32, 0.06, "bins", hydro="asph"), sedov_metrics(0.06, asph=True),
+                    sedov_measure))
+    out.append(Case("sedov3d_global", "Sedov 3D, SPH, 16^3 particles (h_factor 1.0), global step, t = 0.03",
+                    sedov_scene("sedov3d_global", 3, 16, 0.03, "global", h_factor=1.0), sedov_metrics(0.06),
+                    sedov_measure, slow=True))
+    out.append(Case("sedov3d_bins", "Sedov 3D, SPH, 16^3 particles (h_factor 1.0), time bins, t = 0.03",
+                    sedov_scene("sedov3d_bins", 3, 16, 0.03, "bins", h_factor=1.0), sedov_metrics(0.06),
+                    sedov_measure, slow=True))
     out.append(Case("compress1000_asph", "ASPH 2D, cold gas compressed 1000x along x (homologous), 32^2",
                     "&scene name = 'compress1000' ndim = 2 /\n&box size = 1.0, 1.0 periodic = .true. /\n"
                     "&physics hydro = 'asph' viscosity = 'none' /\n&time t_end = 0.999 /\n",
@@ -394,9 +454,8 @@ def cases(quick: bool = False) -> list[Case]:
     return out
 
 
-#: Cases of issue 14 that belong to another part of the code; their rows are kept here.
-PENDING = [("sedov2d / sedov3d", "ic = 'sedov' and its self-similar reference come with the Sedov work"),
-           ("pancake1d to 10 a_c", "measured, not fixed: 6 (ASPH) / 19 (SPH) sheets cross; docs/stability.md"),
+#: Cases of issue 14 not in the suite (they do not meet the issue's bounds); their rows are kept here.
+PENDING = [("pancake1d to 10 a_c", "measured, not fixed: 6 (ASPH) / 19 (SPH) sheets cross; docs/stability.md"),
            ("pancake2d tilted to 5 a_c", "measured, not met: along-plane v 0.22 of normal at 5 a_c; docs/stability.md")]
 
 
