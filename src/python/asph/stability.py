@@ -538,16 +538,22 @@ def planar_noh(overrides: tuple[str, ...] = (), times: tuple[float, ...] = (0.3,
 
 # --------------------------------------------------------------------------------- caustics
 def pancake1d_crossings(method: str = "asph", n_side: int = 128,
-                        stops: tuple[float, ...] = (2.0, 5.0, 10.0)) -> list[dict[str, float]]:
+                        stops: tuple[float, ...] = (2.0, 5.0, 10.0),
+                        sets: tuple[str, ...] = ()) -> list[dict[str, float]]:
     """Paper I's 1D pancake (runs/pancake1d.nml; method 'asph': ASPH + shock tracking, 'sph':
-    SPH + Monaghan + pseudo3d h) to the given a/a_c: per stop the steps and the number of
-    neighbouring gas sheets out of Lagrangian order (a crossing; the periodic seam aside)."""
+    SPH + Monaghan + pseudo3d h; `sets`: further scene overrides) to the given a/a_c: per
+    stop the steps, the number of neighbouring gas sheets out of Lagrangian order (a
+    crossing; the periodic seam aside), and where the crossings lie: the largest distance
+    from the centre in units of the particle's h, and the largest switch state among the
+    crossing particles (shock tracking: 0 means the viscosity was off there)."""
     from .driver import Run
     a_c = 1.0 / 7.0
+    extra = sets
     sets = [f"zeldovich.n_side={n_side}", f"time.t_end={max(stops) * a_c!r}",
             "time.outputs=" + ", ".join(repr(s * a_c) for s in stops)]
     if method == "sph":
         sets += ["physics.hydro='sph'", "physics.viscosity='monaghan'", "smoothing.h_rule='pseudo3d'"]
+    sets += list(extra)
     from pathlib import Path
     scene = Scene.read(Path(__file__).resolve().parents[3] / "runs" / "pancake1d.nml", sets)
     run = Run(scene)
@@ -556,10 +562,15 @@ def pancake1d_crossings(method: str = "asph", n_side: int = 128,
         for s in stops:
             run.sim.evolve_to(s * a_c)
             g = run.sim.gas()
-            x = g.x[np.argsort(g.ids), 0]             # ids follow the lattice (Lagrangian) order
+            order = np.argsort(g.ids)                 # ids follow the lattice (Lagrangian) order
+            x = g.x[order, 0]
             d = np.diff(x)
-            rows.append({"a_over_ac": s, "steps": run.sim.steps,
-                         "crossings": int(np.sum(d < 0.0) - np.sum(d < -0.5))})
+            bad = np.nonzero((d < 0.0) & (d > -0.5))[0]
+            where = np.abs(x[bad] - scene["zeldovich"]["centre"][0]) / g.h[order][bad]
+            switch = np.maximum(g.viscosity_on[order][bad], g.viscosity_on[order][bad + 1])
+            rows.append({"a_over_ac": s, "steps": run.sim.steps, "crossings": int(bad.size),
+                         "max distance / h": float(where.max()) if bad.size else math.nan,
+                         "max switch": float(switch.max()) if bad.size else math.nan})
     finally:
         run.close()
     return rows
