@@ -455,7 +455,9 @@ def cases(quick: bool = False) -> list[Case]:
 
 
 #: Cases of issue 14 not in the suite (they do not meet the issue's bounds); their rows are kept here.
-PENDING = [("pancake1d to 10 a_c", "measured, not fixed: 6 (ASPH) / 19 (SPH) sheets cross; docs/stability.md"),
+PENDING = [("pancake1d to 10 a_c", "measured, not fixed: 4-6 (ASPH: switch off at late shocks) / 15-19 (SPH: "
+                                   "pseudo3d h at the centre) sheets cross; none with switch_horizon 1.0; "
+                                   "docs/stability.md"),
            ("pancake2d tilted to 5 a_c", "measured, not met: along-plane v 0.22 of normal at 5 a_c; docs/stability.md")]
 
 
