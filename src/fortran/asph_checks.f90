@@ -9,10 +9,14 @@ module asph_checks
   use asph_state, only: state_t
   use asph_kernel, only: kernel_norm
   use asph_warnings, only: warn
+  use asph_box, only: min_image
+  use asph_kernel, only: kernel_w
+  use asph_matrix, only: sym_eigen
+  use mpi_f08, only: MPI_Allreduce, MPI_INTEGER, MPI_SUM, MPI_2DOUBLE_PRECISION, MPI_MINLOC
   implicit none
   private
   public :: check_gas, check_dm, check_neighbours, check_clamps, is_pinned, step_context, state_error
-  public :: check_pace, reset_pace, check_dt_floor
+  public :: check_pace, reset_pace, check_dt_floor, check_sampling
 
   !> A particle whose own kernel centre gives more than this share of its summed density
   !> has, in effect, no neighbours (on a lattice at the default h_factor = 1.2 the share is
@@ -23,6 +27,17 @@ module asph_checks
   real(dp), parameter :: pinned_fraction_max = 0.5_dp
   !> More than this fraction at a clamp (but not more than pinned_fraction_max): a warning.
   real(dp), parameter :: pinned_fraction_warn = 0.1_dp
+
+  !> The sampling check (SPH in 2D/3D): a particle whose kernel's second moment over its
+  !> neighbours, along its worst axis, is below this fraction of the continuum's h^2/2 spans
+  !> too few particles across that axis (on a lattice compressed 4x along x: 0.55 at
+  !> h_factor 1.2, h/Delta_y = 0.58, which is unstable; 0.95 at 1.6; 0.99 at 2.0 and on an
+  !> isotropic lattice at the h_factor floor 0.9; docs/stability.md).
+  real(dp), parameter :: sampling_min = 0.8_dp
+  !> More than this fraction of the gas under-sampled: a warning.
+  real(dp), parameter :: sampled_fraction_warn = 0.1_dp
+  !> The sampling check runs every this many steps (it is a pair loop of its own).
+  integer, parameter :: sampling_every = 10
 
   !> The pace check: the steps to the run's end projected from the last pace_window steps,
   !> against what the first pace_window steps projected.
@@ -337,6 +352,62 @@ contains
       s%cfg%time%dt_min_fraction, ' of the output interval): a collapsing timestep'
     call state_error(s, step_context(s, .true.)//trim(text), id, 'timestep', ierr, .true.)
   end subroutine check_dt_floor
+
+  !> SPH (isotropic kernel) in 2D/3D, before a density sum (the positions drifted, the
+  !> halo refreshed, the densities those of the last sum), every sampling_every steps: the
+  !> second moment of each particle's kernel over its neighbours' volumes, Q_i = sum_j
+  !> (m_j/rho_j) W(x_ij, h_i) x_ij x_ij^T, whose continuum value is (h_i^2/2) I for the
+  !> Gaussian (PHYSICS.md §2.1; the volumes make it independent of density gradients).  Its smallest eigenvalue over h_i^2/2 measures how well the kernel
+  !> spans the particles along its worst axis: a lattice compressed along one axis keeps
+  !> its spacing along the others while h follows the density, and below ~0.7 spacings the
+  !> lattice goes unstable from round-off (the 2D planar Noh, docs/stability.md).  More
+  !> than sampled_fraction_warn of the gas below sampling_min is a warning, naming the
+  !> worst particle.  Collective.
+  subroutine check_sampling(s, pairs_i, pairs_j, n_pairs)
+    type(state_t), intent(in) :: s
+    integer, intent(in) :: pairs_i(:), pairs_j(:), n_pairs
+    integer :: k, i, j, nd, n, n_bad, n_bad_all, e
+    real(dp), allocatable :: q(:, :, :)
+    real(dp) :: dx(3), r2, wi, wj, lam(3), vec(3, 3), ratio, worst(2), worst_all(2)
+    character(len=msg_len) :: text
+    nd = s%cfg%ndim
+    if (nd < 2 .or. allocated(s%gas%h_lo) .or. mod(s%step, int(sampling_every, i8)) /= 0) return
+    n = s%gas%n
+    allocate(q(nd, nd, size(s%gas%m)))
+    q = 0.0_dp
+    dx = 0.0_dp
+    do k = 1, n_pairs
+      i = pairs_i(k)
+      j = pairs_j(k)
+      call min_image(s%cfg%box, s%gas%x(:, i), s%gas%x(:, j), dx(1:nd))
+      r2 = sum(dx(1:nd)**2)
+      wi = kernel_w(r2, 1.0_dp/s%gas%h(i)**nd, 1.0_dp/s%gas%h(i)**2)   ! C_D cancels in the ratio below
+      wj = kernel_w(r2, 1.0_dp/s%gas%h(j)**nd, 1.0_dp/s%gas%h(j)**2)
+      q(:, :, i) = q(:, :, i) + s%gas%m(j)/s%gas%rho(j)*wi*spread(dx(1:nd), 2, nd)*spread(dx(1:nd), 1, nd)
+      q(:, :, j) = q(:, :, j) + s%gas%m(i)/s%gas%rho(i)*wj*spread(dx(1:nd), 2, nd)*spread(dx(1:nd), 1, nd)
+    end do
+    n_bad = 0
+    worst = [huge(1.0_dp), -1.0_dp]
+    do i = 1, n
+      call sym_eigen(nd, q(:, :, i), lam(1:nd), vec(1:nd, 1:nd))
+      ratio = kernel_norm(nd)*lam(1)/(0.5_dp*s%gas%h(i)**2)
+      if (ratio < sampling_min) n_bad = n_bad + 1
+      if (ratio < worst(1)) worst = [ratio, real(s%gas%id(i), dp)]
+    end do
+    n_bad_all = n_bad
+    worst_all = worst
+    if (s%dom%nranks > 1) then
+      call MPI_Allreduce(n_bad, n_bad_all, 1, MPI_INTEGER, MPI_SUM, s%dom%comm, e)
+      call MPI_Allreduce(worst, worst_all, 1, MPI_2DOUBLE_PRECISION, MPI_MINLOC, s%dom%comm, e)
+    end if
+    if (real(n_bad_all, dp) <= sampled_fraction_warn*real(max(1, s%n_gas_total), dp)) return
+    write(text, '(a,i0,a,i0,a,f4.2,a,i0,a,f5.3,a)') ': ', n_bad_all, ' of ', s%n_gas_total, &
+      ' gas particles have an isotropic kernel whose second moment along one axis is below ', sampling_min, &
+      ' of the continuum''s (worst: particle id ', nint(worst_all(2), i8), ', ', worst_all(1), &
+      '): the kernel spans too few particles across a compressed axis, where a particle lattice is unstable '// &
+      '(raise h_factor to ~0.9 C^(1/D) for a compression C, or use ASPH; docs/stability.md)'
+    call warn('kernel under-sampled', s%step + 1, step_context(s, .true.)//trim(text))
+  end subroutine check_sampling
 
   !> A principal length at h_min or h_max (to round-off).
   logical function is_pinned(s, i)

@@ -33,7 +33,7 @@ module asph_integrator
   use mpi_f08, only: MPI_Allreduce, MPI_Bcast, MPI_DOUBLE_PRECISION, MPI_MIN, MPI_MAX, MPI_SUM, MPI_INTEGER, &
                      MPI_INTEGER8, MPI_2DOUBLE_PRECISION, MPI_MINLOC
   use asph_checks, only: check_gas, check_dm, check_neighbours, check_clamps, is_pinned, step_context, &
-                         state_error, check_pace, check_dt_floor
+                         state_error, check_pace, check_dt_floor, check_sampling
   use asph_timers, only: timer_start, timer_stop, PH_NEIGHBOURS, PH_DENSITY, PH_FORCES, &
                          PH_INTEGRATE, PH_CHECKS, PH_TIMESTEP, PH_SMOOTHING, PH_GRAVITY
   use asph_cosmology, only: eds_tau, eds_a, eds_kick, eds_hubble_tau
@@ -863,6 +863,7 @@ contains
     logical, allocatable :: active(:)
     call refresh_and_check_pairs(s, ierr)
     if (ierr /= 0) return
+    if (s%forces_ready) call check_sampling(s, s%pairs%i, s%pairs%j, s%pairs%n)   ! a warning only
     call timer_start(s%timers, PH_DENSITY)
     if (present(bins)) then
       if (bins) then              ! after the refresh: the halo copies' steps are current

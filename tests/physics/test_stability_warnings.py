@@ -113,3 +113,20 @@ def test_the_time_bins_stop_on_a_step_below_the_floor() -> None:
 def test_a_bad_slow_factor_is_refused(tmp_path: Path) -> None:
     proc = cli_run(tmp_path, "sod1d.nml", "time.slow_factor=-1")
     assert proc.returncode == 2 and "slow_factor must be >= 0" in proc.stderr
+
+
+@pytest.mark.parametrize("h_factor,compression,warns", [(1.2, 4, True), (2.0, 4, False), (0.9, 1, False)])
+def test_an_isotropic_kernel_too_thin_across_a_compressed_axis_warns(h_factor: float, compression: int,
+                                                                      warns: bool) -> None:
+    # the static lattice of docs/stability.md (spacing Delta/C x Delta, at rest): its kernel's
+    # second moment along y over the continuum's h^2/2 is 0.550 at h_factor 1.2 and C = 4
+    # (h/Delta_y = 0.58: unstable, v grows ~e^60t from round-off), 0.995 at 2.0 (stable),
+    # 0.988 on the isotropic lattice at the h_factor floor 0.9; the warning's bound is 0.8
+    from asph.stability import static_lattice
+    row = static_lattice(h_factor, compression, times=(0.1,))[0]
+    total, kinds = row["warnings"]
+    if warns:
+        assert total >= 2 and kinds[0].startswith("kernel under-sampled: ")
+        assert "2304 of 2304 gas particles" in kinds[0] and ", 0.550)" in kinds[0]
+    else:
+        assert total == 0

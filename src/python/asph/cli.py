@@ -237,6 +237,9 @@ def _run(args: argparse.Namespace, write_only_inputs: bool) -> int:
         print(f"asph: snapshots: {', '.join(str(p) for p in result.snapshots)}")
         if result.figure is not None:
             print(f"asph: figure: {result.figure}")
+        total, kinds = run.sim.warnings()          # also in every snapshot's /Code Warnings
+        if total:
+            print(f"asph: the run raised {total} warnings:\n" + "\n".join(f"  {k}" for k in kinds), file=sys.stderr)
     run.close()
     return 0
 

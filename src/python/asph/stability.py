@@ -478,8 +478,8 @@ def static_lattice(h_factor: float, compression: float, hydro: str = "sph", shap
     """A periodic 2D lattice at rest, compressed `compression` x along x (12 rows along y of
     spacing 1/48, rho = compression, u = 0.5): nothing drives it, so any velocity grows from
     round-off.  `shaped` (ASPH): start from H = h_factor diag(dx, dy), the kernel of the
-    lattice, instead of an isotropic one.  Returns, per time, the rms velocity and the
-    density range (docs/stability.md)."""
+    lattice, instead of an isotropic one.  Returns, per time, the rms velocity, the
+    density range and the run's warnings (count, one line per kind; docs/stability.md)."""
     from .engine import Simulation
     from .ic.particles import GasParticles
     ny, d = 12, 0.25 / 12
@@ -492,6 +492,7 @@ def static_lattice(h_factor: float, compression: float, hydro: str = "sph", shap
     scene = Scene.from_text(f"&scene ndim = 2 /\n&box size = 1.0, 0.25 /\n&physics hydro = '{hydro}' /\n"
                             f"&smoothing h_factor = {h_factor!r} /\n&time t_end = {max(times)!r} /\n")
     sim = Simulation(scene)
+    sim.on_warning = lambda line: None        # counted in the rows, not printed
     h = np.full(n, h_factor * np.sqrt(m[0] / compression))
     sim.load_gas(GasParticles(x=x, v=np.zeros_like(x), m=m, u=np.full(n, 0.5), h=h,
                               ids=np.arange(1, n + 1, dtype=np.int64)))
@@ -507,7 +508,7 @@ def static_lattice(h_factor: float, compression: float, hydro: str = "sph", shap
             g = sim.gas()
             rows.append({"t": t, "steps": sim.steps, "v_rms": float(np.sqrt(np.mean(np.sum(g.v**2, axis=1)))),
                          "rho_min": float(g.rho.min()), "rho_max": float(g.rho.max()),
-                         "h_over_dy": float(np.mean(g.h)) / d})
+                         "h_over_dy": float(np.mean(g.h)) / d, "warnings": sim.warnings()})
     finally:
         sim.close()
     return rows
