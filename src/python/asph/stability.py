@@ -474,7 +474,7 @@ def main(quick: bool = False) -> int:
 
 # ------------------------------------------------------ the planar instability's experiments
 def static_lattice(h_factor: float, compression: float, hydro: str = "sph", shaped: bool = False,
-                   times: tuple[float, ...] = (0.2, 0.5, 1.0)) -> list[dict[str, float]]:
+                   times: tuple[float, ...] = (0.2, 0.5, 1.0), comm: object | None = None) -> list[dict[str, float]]:
     """A periodic 2D lattice at rest, compressed `compression` x along x (12 rows along y of
     spacing 1/48, rho = compression, u = 0.5): nothing drives it, so any velocity grows from
     round-off.  `shaped` (ASPH): start from H = h_factor diag(dx, dy), the kernel of the
@@ -491,7 +491,7 @@ def static_lattice(h_factor: float, compression: float, hydro: str = "sph", shap
     m = np.full(n, compression * 0.25 / n)
     scene = Scene.from_text(f"&scene ndim = 2 /\n&box size = 1.0, 0.25 /\n&physics hydro = '{hydro}' /\n"
                             f"&smoothing h_factor = {h_factor!r} /\n&time t_end = {max(times)!r} /\n")
-    sim = Simulation(scene)
+    sim = Simulation(scene, comm)
     sim.on_warning = lambda line: None        # counted in the rows, not printed
     h = np.full(n, h_factor * np.sqrt(m[0] / compression))
     sim.load_gas(GasParticles(x=x, v=np.zeros_like(x), m=m, u=np.full(n, 0.5), h=h,
