@@ -60,6 +60,7 @@ class Outcome:
     gas: object | None = None
     tensors: dict[str, np.ndarray] | None = None
     error: FortranError | None = None
+    warnings: tuple[int, list[str]] = (0, [])             # the run's warnings (count, one line per kind)
 
 
 @dataclass
@@ -89,6 +90,7 @@ def run_case(case: Case) -> CaseResult:
         else:
             sim = Simulation(scene)
             sim.load_gas(case.particles(scene))
+        sim.on_warning = lambda line: None          # summarised in the table instead
         sim.evolve_to(float(scene["time"]["t_end"]))
         out.gas = sim.gas()
         if scene["physics"]["hydro"] == "asph":
@@ -101,6 +103,7 @@ def run_case(case: Case) -> CaseResult:
         if sim is not None:
             out.t = sim.time
             out.steps = sim.steps
+            out.warnings = sim.warnings()
             sim.close()
     out.wall = time.perf_counter() - start
     return CaseResult(case=case, values=case.measure(scene, out), outcome=out)
@@ -118,7 +121,9 @@ def print_table(results: list[CaseResult], pending: list[tuple[str, str]] | None
             exact = "" if math.isnan(m.exact) else f"{m.exact:.5g}"
             print(f"{r.case.name:22s} {m.name:26s} {v:12.5g} {exact:>10s} {bound:>22s}  "
                   f"{'yes' if m.holds(v) else 'NO'}")
-        print(f"{'':22s} ({r.case.what}; {r.outcome.steps} steps, {r.outcome.wall:.1f} s)")
+        count, kinds = r.outcome.warnings
+        warned = f", {count} warnings: " + "; ".join(k.split(":")[0] for k in kinds) if count else ""
+        print(f"{'':22s} ({r.case.what}; {r.outcome.steps} steps, {r.outcome.wall:.1f} s{warned})")
     for name, why in pending or []:
         print(f"{name:22s} {'(not in the suite yet)':26s} {why}")
 
