@@ -366,7 +366,7 @@ contains
   subroutine check_sampling(s, pairs_i, pairs_j, n_pairs)
     type(state_t), intent(in) :: s
     integer, intent(in) :: pairs_i(:), pairs_j(:), n_pairs
-    integer :: k, i, j, nd, n, n_bad, n_bad_all, e
+    integer :: k, i, j, nd, n, n_bad, n_bad_all, e, a, b
     real(dp), allocatable :: q(:, :, :)
     real(dp) :: dx(3), r2, wi, wj, lam(3), vec(3, 3), ratio, worst(2), worst_all(2)
     character(len=msg_len) :: text
@@ -383,8 +383,14 @@ contains
       r2 = sum(dx(1:nd)**2)
       wi = kernel_w(r2, 1.0_dp/s%gas%h(i)**nd, 1.0_dp/s%gas%h(i)**2)   ! C_D cancels in the ratio below
       wj = kernel_w(r2, 1.0_dp/s%gas%h(j)**nd, 1.0_dp/s%gas%h(j)**2)
-      q(:, :, i) = q(:, :, i) + s%gas%m(j)/s%gas%rho(j)*wi*spread(dx(1:nd), 2, nd)*spread(dx(1:nd), 1, nd)
-      q(:, :, j) = q(:, :, j) + s%gas%m(i)/s%gas%rho(i)*wj*spread(dx(1:nd), 2, nd)*spread(dx(1:nd), 1, nd)
+      wi = wi*s%gas%m(j)/s%gas%rho(j)
+      wj = wj*s%gas%m(i)/s%gas%rho(i)
+      do b = 1, nd
+        do a = 1, nd
+          q(a, b, i) = q(a, b, i) + wi*dx(a)*dx(b)
+          q(a, b, j) = q(a, b, j) + wj*dx(a)*dx(b)
+        end do
+      end do
     end do
     n_bad = 0
     worst = [huge(1.0_dp), -1.0_dp]
