@@ -60,6 +60,7 @@ class Outcome:
     gas: object | None = None
     tensors: dict[str, np.ndarray] | None = None
     error: FortranError | None = None
+    warnings: tuple[int, list[str]] = (0, [])             # the run's warnings (count, one line per kind)
 
 
 @dataclass
@@ -89,6 +90,7 @@ def run_case(case: Case) -> CaseResult:
         else:
             sim = Simulation(scene)
             sim.load_gas(case.particles(scene))
+        sim.on_warning = lambda line: None          # summarised in the table instead
         sim.evolve_to(float(scene["time"]["t_end"]))
         out.gas = sim.gas()
         if scene["physics"]["hydro"] == "asph":
@@ -101,6 +103,7 @@ def run_case(case: Case) -> CaseResult:
         if sim is not None:
             out.t = sim.time
             out.steps = sim.steps
+            out.warnings = sim.warnings()
             sim.close()
     out.wall = time.perf_counter() - start
     return CaseResult(case=case, values=case.measure(scene, out), outcome=out)
@@ -118,7 +121,9 @@ def print_table(results: list[CaseResult], pending: list[tuple[str, str]] | None
             exact = "" if math.isnan(m.exact) else f"{m.exact:.5g}"
             print(f"{r.case.name:22s} {m.name:26s} {v:12.5g} {exact:>10s} {bound:>22s}  "
                   f"{'yes' if m.holds(v) else 'NO'}")
-        print(f"{'':22s} ({r.case.what}; {r.outcome.steps} steps, {r.outcome.wall:.1f} s)")
+        count, kinds = r.outcome.warnings
+        warned = f", {count} warnings: " + "; ".join(k.split(":")[0] for k in kinds) if count else ""
+        print(f"{'':22s} ({r.case.what}; {r.outcome.steps} steps, {r.outcome.wall:.1f} s{warned})")
     for name, why in pending or []:
         print(f"{name:22s} {'(not in the suite yet)':26s} {why}")
 
@@ -285,6 +290,51 @@ def error_measure(scene: Scene, out: Outcome) -> dict[str, float]:
             "dt": float(e.dt or 0.0)}
 
 
+# ----------------------------------------------------------------------------- Sedov
+def sedov_scene(name: str, ndim: int, n_side: int, t_end: float, timestep: str, hydro: str = "sph",
+                h_factor: float | None = None) -> str:
+    box = ", ".join(["1.0"] * ndim)
+    smoothing = f"&smoothing h_factor = {h_factor!r} /\n" if h_factor is not None else ""
+    return (f"&scene name = '{name}' ndim = {ndim} ic = 'sedov' /\n&box size = {box} periodic = .true. /\n"
+            f"&physics hydro = '{hydro}' viscosity = 'monaghan' /\n" + smoothing +
+            f"&time t_end = {t_end!r} cfl = 0.15 timestep = '{timestep}' /\n&sedov n_side = {n_side} /\n")
+
+
+def sedov_measure(scene: Scene, out: Outcome) -> dict[str, float]:
+    """The shock radius (asph.analysis.blast_shock_radius: the midpoint of the binned
+    density's peak and its outer half-way point) over the self-similar R(t)
+    (asph.reference.sedov), the total energy's drift against the exact initial energy
+    (E + u_background M: the IC shares E exactly), the smallest u over the background's
+    (no negative energy), and the peak density (reported; (gamma + 1)/(gamma - 1) = 4 behind
+    an ideal shock, lower where the jump is smoothed)."""
+    from .analysis import blast_shock_radius
+    from .reference.sedov import shock_radius
+    sd = scene["sedov"]
+    gas = out.gas
+    gamma = scene["hydro"]["gamma"]
+    r_ref = float(shock_radius(scene.ndim, gamma, sd["energy"], sd["rho0"], out.t))
+    volume = float(np.prod(scene["box"]["size"][:scene.ndim]))
+    e0 = sd["energy"] + sd["u_background"] * sd["rho0"] * volume
+    e = float(np.sum(gas.m * (0.5 * np.sum(gas.v**2, axis=1) + gas.u)))
+    values = {"shock radius / exact": blast_shock_radius(scene, gas.x, gas.rho) / r_ref,
+              "energy drift dE/E": e / e0 - 1.0,
+              "min u / u_background": float(gas.u.min()) / sd["u_background"],
+              "peak density": float(gas.rho.max())}
+    if out.tensors is not None:
+        values["max aspect ratio"] = float(np.max(out.tensors["h_max"] / out.tensors["h_min"]))
+    return values
+
+
+def sedov_metrics(r_tol: float, asph: bool = False) -> tuple[Metric, ...]:
+    ms = [Metric("shock radius / exact", 1.0, 1.0 - r_tol, 1.0 + r_tol),
+          Metric("energy drift dE/E", 0.0, -1e-3, 1e-3),
+          Metric("min u / u_background", 1.0, lo=0.5),     # u <= 0 would stop the run (exit 3)
+          Metric("peak density", 4.0)]
+    if asph:
+        ms.append(Metric("max aspect ratio", math.nan, hi=1000.0 * (1 + 1e-9)))
+    return tuple(ms)
+
+
 # ----------------------------------------------------------------- extreme anisotropy
 def compression_particles(scene: Scene):
     """A 2D lattice of n x n particles (unit box, unit density) in the homologous flow
@@ -372,6 +422,21 @@ def cases(quick: bool = False) -> list[Case]:
                          Metric("right shock position", x_shock, x_shock - 0.01, x_shock + 0.01),
                          Metric("particle order kept", 1.0, 1.0, 1.0)),
                         shock_tube_measure))
+    # Sedov-Taylor blasts (E = 1 in cold gas, u = 1e-6: Mach ~ 10^3 at the shock), global
+    # step and time bins; measured numbers: docs/stability.md
+    out.append(Case("sedov2d_global", "Sedov 2D, SPH, 32^2 particles, global step, t = 0.06",
+                    sedov_scene("sedov2d_global", 2, 32, 0.06, "global"), sedov_metrics(0.06), sedov_measure))
+    out.append(Case("sedov2d_bins", "Sedov 2D, SPH, 32^2 particles, time bins, t = 0.06",
+                    sedov_scene("sedov2d_bins", 2, 32, 0.06, "bins"), sedov_metrics(0.06), sedov_measure))
+    out.append(Case("sedov2d_asph_bins", "Sedov 2D, ASPH, 32^2 particles, time bins, t = 0.06",
+                    sedov_scene("sedov2d_asph_bins", 2, 32, 0.06, "bins", hydro="asph"), sedov_metrics(0.06, asph=True),
+                    sedov_measure))
+    out.append(Case("sedov3d_global", "Sedov 3D, SPH, 16^3 particles (h_factor 1.0), global step, t = 0.03",
+                    sedov_scene("sedov3d_global", 3, 16, 0.03, "global", h_factor=1.0), sedov_metrics(0.06),
+                    sedov_measure, slow=True))
+    out.append(Case("sedov3d_bins", "Sedov 3D, SPH, 16^3 particles (h_factor 1.0), time bins, t = 0.03",
+                    sedov_scene("sedov3d_bins", 3, 16, 0.03, "bins", h_factor=1.0), sedov_metrics(0.06),
+                    sedov_measure, slow=True))
     out.append(Case("compress1000_asph", "ASPH 2D, cold gas compressed 1000x along x (homologous), 32^2",
                     "&scene name = 'compress1000' ndim = 2 /\n&box size = 1.0, 1.0 periodic = .true. /\n"
                     "&physics hydro = 'asph' viscosity = 'none' /\n&time t_end = 0.999 /\n",
@@ -394,9 +459,10 @@ def cases(quick: bool = False) -> list[Case]:
     return out
 
 
-#: Cases of issue 14 that belong to another part of the code; their rows are kept here.
-PENDING = [("sedov2d / sedov3d", "ic = 'sedov' and its self-similar reference come with the Sedov work"),
-           ("pancake1d to 10 a_c", "measured, not fixed: 6 (ASPH) / 19 (SPH) sheets cross; docs/stability.md"),
+#: Cases of issue 14 not in the suite (they do not meet the issue's bounds); their rows are kept here.
+PENDING = [("pancake1d to 10 a_c", "measured, not fixed: 4-6 (ASPH: switch off at late shocks) / 15-19 (SPH: "
+                                   "pseudo3d h at the centre) sheets cross; none with switch_horizon 1.0; "
+                                   "docs/stability.md"),
            ("pancake2d tilted to 5 a_c", "measured, not met: along-plane v 0.22 of normal at 5 a_c; docs/stability.md")]
 
 
@@ -413,12 +479,12 @@ def main(quick: bool = False) -> int:
 
 # ------------------------------------------------------ the planar instability's experiments
 def static_lattice(h_factor: float, compression: float, hydro: str = "sph", shaped: bool = False,
-                   times: tuple[float, ...] = (0.2, 0.5, 1.0)) -> list[dict[str, float]]:
+                   times: tuple[float, ...] = (0.2, 0.5, 1.0), comm: object | None = None) -> list[dict[str, float]]:
     """A periodic 2D lattice at rest, compressed `compression` x along x (12 rows along y of
     spacing 1/48, rho = compression, u = 0.5): nothing drives it, so any velocity grows from
     round-off.  `shaped` (ASPH): start from H = h_factor diag(dx, dy), the kernel of the
-    lattice, instead of an isotropic one.  Returns, per time, the rms velocity and the
-    density range (docs/stability.md)."""
+    lattice, instead of an isotropic one.  Returns, per time, the rms velocity, the
+    density range and the run's warnings (count, one line per kind; docs/stability.md)."""
     from .engine import Simulation
     from .ic.particles import GasParticles
     ny, d = 12, 0.25 / 12
@@ -430,7 +496,8 @@ def static_lattice(h_factor: float, compression: float, hydro: str = "sph", shap
     m = np.full(n, compression * 0.25 / n)
     scene = Scene.from_text(f"&scene ndim = 2 /\n&box size = 1.0, 0.25 /\n&physics hydro = '{hydro}' /\n"
                             f"&smoothing h_factor = {h_factor!r} /\n&time t_end = {max(times)!r} /\n")
-    sim = Simulation(scene)
+    sim = Simulation(scene, comm)
+    sim.on_warning = lambda line: None        # counted in the rows, not printed
     h = np.full(n, h_factor * np.sqrt(m[0] / compression))
     sim.load_gas(GasParticles(x=x, v=np.zeros_like(x), m=m, u=np.full(n, 0.5), h=h,
                               ids=np.arange(1, n + 1, dtype=np.int64)))
@@ -446,7 +513,7 @@ def static_lattice(h_factor: float, compression: float, hydro: str = "sph", shap
             g = sim.gas()
             rows.append({"t": t, "steps": sim.steps, "v_rms": float(np.sqrt(np.mean(np.sum(g.v**2, axis=1)))),
                          "rho_min": float(g.rho.min()), "rho_max": float(g.rho.max()),
-                         "h_over_dy": float(np.mean(g.h)) / d})
+                         "h_over_dy": float(np.mean(g.h)) / d, "warnings": sim.warnings()})
     finally:
         sim.close()
     return rows
@@ -479,16 +546,22 @@ def planar_noh(overrides: tuple[str, ...] = (), times: tuple[float, ...] = (0.3,
 
 # --------------------------------------------------------------------------------- caustics
 def pancake1d_crossings(method: str = "asph", n_side: int = 128,
-                        stops: tuple[float, ...] = (2.0, 5.0, 10.0)) -> list[dict[str, float]]:
+                        stops: tuple[float, ...] = (2.0, 5.0, 10.0),
+                        sets: tuple[str, ...] = ()) -> list[dict[str, float]]:
     """Paper I's 1D pancake (runs/pancake1d.nml; method 'asph': ASPH + shock tracking, 'sph':
-    SPH + Monaghan + pseudo3d h) to the given a/a_c: per stop the steps and the number of
-    neighbouring gas sheets out of Lagrangian order (a crossing; the periodic seam aside)."""
+    SPH + Monaghan + pseudo3d h; `sets`: further scene overrides) to the given a/a_c: per
+    stop the steps, the number of neighbouring gas sheets out of Lagrangian order (a
+    crossing; the periodic seam aside), and where the crossings lie: the largest distance
+    from the centre in units of the particle's h, and the largest switch state among the
+    crossing particles (shock tracking: 0 means the viscosity was off there)."""
     from .driver import Run
     a_c = 1.0 / 7.0
+    extra = sets
     sets = [f"zeldovich.n_side={n_side}", f"time.t_end={max(stops) * a_c!r}",
             "time.outputs=" + ", ".join(repr(s * a_c) for s in stops)]
     if method == "sph":
         sets += ["physics.hydro='sph'", "physics.viscosity='monaghan'", "smoothing.h_rule='pseudo3d'"]
+    sets += list(extra)
     from pathlib import Path
     scene = Scene.read(Path(__file__).resolve().parents[3] / "runs" / "pancake1d.nml", sets)
     run = Run(scene)
@@ -497,10 +570,15 @@ def pancake1d_crossings(method: str = "asph", n_side: int = 128,
         for s in stops:
             run.sim.evolve_to(s * a_c)
             g = run.sim.gas()
-            x = g.x[np.argsort(g.ids), 0]             # ids follow the lattice (Lagrangian) order
+            order = np.argsort(g.ids)                 # ids follow the lattice (Lagrangian) order
+            x = g.x[order, 0]
             d = np.diff(x)
-            rows.append({"a_over_ac": s, "steps": run.sim.steps,
-                         "crossings": int(np.sum(d < 0.0) - np.sum(d < -0.5))})
+            bad = np.nonzero((d < 0.0) & (d > -0.5))[0]
+            where = np.abs(x[bad] - scene["zeldovich"]["centre"][0]) / g.h[order][bad]
+            switch = np.maximum(g.viscosity_on[order][bad], g.viscosity_on[order][bad + 1])
+            rows.append({"a_over_ac": s, "steps": run.sim.steps, "crossings": int(bad.size),
+                         "max distance / h": float(where.max()) if bad.size else math.nan,
+                         "max switch": float(switch.max()) if bad.size else math.nan})
     finally:
         run.close()
     return rows
