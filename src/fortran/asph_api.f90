@@ -8,7 +8,7 @@ module asph_api
             api_timers, api_phase_names, api_error_message, api_error_facts, api_write_resolved, api_pairs, &
             api_physics, api_release, api_kernel, api_find_pairs, &
             api_load_tensors, api_get_tensors, api_kernel_aniso, api_evolve_metric, api_inverts_within, &
-            api_decomposition, api_bins, api_get_bins
+            api_decomposition, api_bins, api_get_bins, api_field_count, api_field_info, api_get_field
 
 contains
 
@@ -113,9 +113,96 @@ contains
     rho = g%rho(1:n)
     pres = g%pres(1:n)
     dudt = g%dudt(1:n)
-    visc_on = g%visc_on(1:n)
+    visc_on = 0.0_c_double           ! the switch exists only with shock tracking
+    if (allocated(g%visc_on)) visc_on = g%visc_on(1:n)
     ids = g%id(1:n)
   end subroutine api_get_gas
+
+  !> The rows of asph_particles' field tables: gas (part 0) and dark matter (part 1).
+  subroutine api_field_count(ngas, ndm)
+    use asph_particles, only: gas_fields, dm_fields
+    integer(c_int), intent(out) :: ngas, ndm
+    ngas = size(gas_fields)
+    ndm = size(dm_fields)
+  end subroutine api_field_count
+
+  !> Row k (1-based) of a field table (part 0 gas, 1 dark matter): the component's name, its
+  !> components (1 one, 2 ndim, 3 ndim^2), its type (1 real, 2 integer, 3 integer(8)), the
+  !> predicate that allocates it (its name), whether a checkpoint needs it, its snapshot
+  !> dataset ('' none), unit exponents, scale-factor exponent a_exp + a_exp_gamma*gamma,
+  !> description; and for this run whether the predicate holds (`needed`, the time bins'
+  !> fields once a step has been taken) and whether this rank holds it (`allocated`).  Local.
+  subroutine api_field_info(part, k, name, comps, kind, need, run_state, dataset, dims, a_exp, a_exp_gamma, &
+                            description, needed, is_allocated)
+    use asph_session, only: sim
+    use asph_state, only: run_field_needs
+    use asph_particles, only: gas_fields, dm_fields, field_spec_t, need_names, gas_field_allocated, &
+                              dm_field_allocated, N_NEEDS
+    integer(c_int), intent(in) :: part, k
+    character(len=20), intent(out) :: name, need, dataset
+    integer(c_int), intent(out) :: comps, kind, run_state, dims(5), needed, is_allocated
+    real(c_double), intent(out) :: a_exp, a_exp_gamma
+    character(len=240), intent(out) :: description
+    type(field_spec_t) :: f
+    logical :: on(N_NEEDS), exists
+    on = run_field_needs(sim%cfg, sim%step > 0)
+    if (part == 0) then
+      f = gas_fields(k)
+      exists = sim%cfg%phys%gas
+      is_allocated = merge(1, 0, gas_field_allocated(sim%gas, int(k)))
+    else
+      f = dm_fields(k)
+      exists = sim%cfg%phys%dark_matter
+      is_allocated = merge(1, 0, dm_field_allocated(sim%dm, int(k)))
+    end if
+    name = f%name
+    comps = f%comps
+    kind = f%kind
+    need = need_names(f%need)
+    run_state = merge(1, 0, f%run_state)
+    dataset = f%dataset
+    dims = f%dims
+    a_exp = f%a_exp
+    a_exp_gamma = f%a_exp_gamma
+    description = f%description
+    needed = merge(1, 0, exists .and. on(f%need))
+  end subroutine api_field_info
+
+  !> Field k of a table (part 0 gas, 1 dark matter) of every particle in the loaded order,
+  !> nwords per particle (from api_field_info's comps): reals as they are, integers as reals,
+  !> integer(8) bit for bit (read them back as int64); zeros when the field is not allocated.
+  !> Collective once the run has started.
+  subroutine api_get_field(part, k, nwords, n, values)
+    use asph_session, only: session_gas, session_dm
+    use asph_particles, only: gas_t, dm_t, field_view_t, gas_view, dm_view
+    integer(c_int), intent(in) :: part, k, nwords, n
+    real(c_double), intent(out) :: values(nwords, n)
+    type(gas_t), target :: g
+    type(dm_t), target :: d
+    type(field_view_t) :: v
+    integer :: i, w
+    values = 0.0_c_double
+    if (n == 0) return
+    if (part == 0) then
+      call session_gas(g)
+      v = gas_view(g, int(k))
+    else
+      call session_dm(d)
+      v = dm_view(d, int(k))
+    end if
+    if (associated(v%r)) then
+      if (size(v%r, 1) == nwords) values = v%r(:, 1:n)
+    else if (associated(v%i)) then
+      if (size(v%i, 1) == nwords) values = real(v%i(:, 1:n), c_double)
+    else if (associated(v%l)) then
+      if (size(v%l, 1) /= nwords) return
+      do i = 1, n
+        do w = 1, nwords
+          values(w, i) = transfer(v%l(w, i), 1.0_c_double)
+        end do
+      end do
+    end if
+  end subroutine api_get_field
 
   !> This rank's share of the slab decomposition: its own gas, its halo copies, its own
   !> dark matter, its slab [slab_lo, slab_hi) along the slab axis (1-based axis), and how
@@ -326,7 +413,7 @@ contains
   !> principal smoothing lengths); call after api_load_gas, before the first evolve.
   subroutine api_load_tensors(ndim, n, h, ierr)
     use asph_session, only: sim
-    use asph_particles, only: allocate_gas_extras
+    use asph_particles, only: allocate_gas_fields, N_NEEDS, NEED_ASPH
     use asph_matrix, only: sym_eigen, sym_function
     use asph_errors, only: raise_error, ERR_INPUT
     integer(c_int), intent(in) :: ndim, n
@@ -334,13 +421,16 @@ contains
     integer(c_int), intent(out) :: ierr
     real(c_double) :: lam(ndim), vec(ndim, ndim)
     integer :: i, e
+    logical :: tensors(N_NEEDS)
     ierr = 0
     if (n /= sim%gas%n .or. ndim /= sim%cfg%ndim .or. .not. sim%cfg%phys%anisotropic) then
       call raise_error(ERR_INPUT, 'smoothing tensors need hydro = ''asph'' and one tensor per gas particle', e)
       ierr = e
       return
     end if
-    call allocate_gas_extras(sim%gas, int(ndim), .true., .false., .false., .false.)
+    tensors = .false.
+    tensors(NEED_ASPH) = .true.             ! the ASPH fields only; the rest come at the start
+    call allocate_gas_fields(sim%gas, int(ndim), tensors)
     do i = 1, n
       call sym_eigen(int(ndim), 0.5_c_double*(h(:, :, i) + transpose(h(:, :, i))), lam, vec)
       if (.not. (minval(lam) > 0.0_c_double)) then
@@ -368,7 +458,8 @@ contains
     sigma = 0.0_c_double
     h_lo = g%h(1:n)
     h_hi = g%h(1:n)
-    visc_on = g%visc_on(1:n)
+    visc_on = 0.0_c_double
+    if (allocated(g%visc_on)) visc_on = g%visc_on(1:n)
     if (allocated(g%metric)) then
       do i = 1, n
         h(:, :, i) = length_tensor(int(ndim), g%metric(:, :, i))

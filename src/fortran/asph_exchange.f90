@@ -10,13 +10,15 @@
 !> * gathering: every particle on every rank, in the loaded order (`seq`), for snapshots,
 !>   the Python driver and diagnostics.
 !>
-!> A record is one particle's every allocated array packed into real(dp) words (integers
-!> by bit copy with transfer), so what is moved is exactly what the physics allocated.
+!> A record is one particle's every allocated field packed into real(dp) words (integers
+!> as reals, integer(i8) by bit copy with transfer), in the order of asph_particles' field
+!> table, so what is moved is exactly what the physics allocated.
 module asph_exchange
   use mpi_f08
   use asph_kinds, only: dp, i8
   use asph_domain, only: domain_t, owner_of, slab_distance
-  use asph_particles, only: gas_t, dm_t, resize_gas, resize_dm, allocate_gas_like, allocate_dm, allocate_bins
+  use asph_particles, only: gas_t, dm_t, resize_gas, resize_dm, allocate_gas_like, allocate_dm_like, &
+                            gas_fields, dm_fields, field_view_t, gas_view, dm_view, field_index
   use asph_sort, only: sort_by_keys
   implicit none
   private
@@ -32,145 +34,129 @@ module asph_exchange
     integer :: nsend = 0, nrecv = 0
   end type halo_t
 
+  !> Where each allocated field sits in a record (views of the store's arrays: made again
+  !> after the store is resized).
+  type :: record_layout_t
+    type(field_view_t), allocatable :: views(:)
+    integer, allocatable :: off(:)           !< words before the field (-1: not allocated)
+    integer :: words = 0                     !< words of a record
+    integer :: x0 = 0                        !< the word where the position starts
+  end type record_layout_t
+
 contains
 
   ! ------------------------------------------------------------------ records
 
-  integer function gas_record_size(gas, nd) result(k)
-    type(gas_t), intent(in) :: gas
-    integer, intent(in) :: nd
-    k = 2 + 4*nd + 11
-    if (allocated(gas%gacc)) k = k + nd
-    if (allocated(gas%metric)) k = k + 2*nd*nd + 2
-    if (allocated(gas%sigma)) k = k + nd*nd
-    if (allocated(gas%visc_hold)) k = k + 2
-    if (allocated(gas%psi)) k = k + nd*nd
-    if (allocated(gas%tbin)) k = k + 3
-  end function gas_record_size
+  !> The words of a record: every allocated field of the store (asph_particles' table), in
+  !> the table's order; reals as they are, integers as reals (exact), integer(i8) by bit copy.
+  subroutine gas_layout(gas, lay)
+    type(gas_t), intent(inout), target :: gas
+    type(record_layout_t), intent(out) :: lay
+    integer :: k
+    allocate(lay%views(size(gas_fields)), lay%off(size(gas_fields)))
+    do k = 1, size(gas_fields)
+      lay%views(k) = gas_view(gas, k)
+    end do
+    call place_words(lay, field_index(gas_fields, 'x'))
+  end subroutine gas_layout
 
-  subroutine pack_gas(gas, nd, i, rec)
-    type(gas_t), intent(in) :: gas
-    integer, intent(in) :: nd, i
-    real(dp), intent(out) :: rec(:)
-    integer :: p
-    p = 0
-    call put([transfer(gas%seq(i), 1.0_dp), transfer(gas%id(i), 1.0_dp)])
-    call put(gas%x(:, i))
-    call put(gas%v(:, i))
-    call put(gas%vf(:, i))
-    call put(gas%acc(:, i))
-    call put([gas%m(i), gas%u(i), gas%uf(i), gas%rho(i), gas%h(i), gas%dudt(i), gas%divv(i), &
-              gas%pres(i), gas%cs(i), gas%mu_max(i), gas%visc_on(i)])
-    if (allocated(gas%gacc)) call put(gas%gacc(:, i))
-    if (allocated(gas%metric)) then
-      call put(reshape(gas%metric(:, :, i), [nd*nd]))
-      call put(reshape(gas%gmap(:, :, i), [nd*nd]))
-      call put([gas%h_lo(i), gas%h_hi(i)])
-    end if
-    if (allocated(gas%sigma)) call put(reshape(gas%sigma(:, :, i), [nd*nd]))
-    if (allocated(gas%visc_hold)) call put([real(gas%visc_hold(i), dp), gas%approach(i)])
-    if (allocated(gas%psi)) call put(reshape(gas%psi(:, :, i), [nd*nd]))
-    if (allocated(gas%tbin)) call put([real(gas%tbin(i), dp), transfer(gas%ti_beg(i), 1.0_dp), &
-                                       transfer(gas%ti_end(i), 1.0_dp)])
-  contains
-    subroutine put(vals)
-      real(dp), intent(in) :: vals(:)
-      rec(p + 1:p + size(vals)) = vals
-      p = p + size(vals)
-    end subroutine put
-  end subroutine pack_gas
+  subroutine dm_layout(dm, lay)
+    type(dm_t), intent(inout), target :: dm
+    type(record_layout_t), intent(out) :: lay
+    integer :: k
+    allocate(lay%views(size(dm_fields)), lay%off(size(dm_fields)))
+    do k = 1, size(dm_fields)
+      lay%views(k) = dm_view(dm, k)
+    end do
+    call place_words(lay, field_index(dm_fields, 'x'))
+  end subroutine dm_layout
 
-  subroutine unpack_gas(gas, nd, i, rec)
-    type(gas_t), intent(inout) :: gas
-    integer, intent(in) :: nd, i
-    real(dp), intent(in) :: rec(:)
-    integer :: p
-    p = 2
-    gas%seq(i) = transfer(rec(1), 1_i8)
-    gas%id(i) = transfer(rec(2), 1_i8)
-    gas%x(:, i) = take(nd)
-    gas%v(:, i) = take(nd)
-    gas%vf(:, i) = take(nd)
-    gas%acc(:, i) = take(nd)
-    gas%m(i) = rec(p + 1)
-    gas%u(i) = rec(p + 2)
-    gas%uf(i) = rec(p + 3)
-    gas%rho(i) = rec(p + 4)
-    gas%h(i) = rec(p + 5)
-    gas%dudt(i) = rec(p + 6)
-    gas%divv(i) = rec(p + 7)
-    gas%pres(i) = rec(p + 8)
-    gas%cs(i) = rec(p + 9)
-    gas%mu_max(i) = rec(p + 10)
-    gas%visc_on(i) = rec(p + 11)
-    p = p + 11
-    if (allocated(gas%gacc)) gas%gacc(:, i) = take(nd)
-    if (allocated(gas%metric)) then
-      gas%metric(:, :, i) = reshape(take(nd*nd), [nd, nd])
-      gas%gmap(:, :, i) = reshape(take(nd*nd), [nd, nd])
-      gas%h_lo(i) = rec(p + 1)
-      gas%h_hi(i) = rec(p + 2)
-      p = p + 2
-    end if
-    if (allocated(gas%sigma)) gas%sigma(:, :, i) = reshape(take(nd*nd), [nd, nd])
-    if (allocated(gas%visc_hold)) then
-      gas%visc_hold(i) = nint(rec(p + 1))
-      gas%approach(i) = rec(p + 2)
-      p = p + 2
-    end if
-    if (allocated(gas%psi)) gas%psi(:, :, i) = reshape(take(nd*nd), [nd, nd])
-    if (allocated(gas%tbin)) then
-      gas%tbin(i) = nint(rec(p + 1))
-      gas%ti_beg(i) = transfer(rec(p + 2), 1_i8)
-      gas%ti_end(i) = transfer(rec(p + 3), 1_i8)
-      p = p + 3
-    end if
-  contains
-    function take(k) result(vals)
-      integer, intent(in) :: k
-      real(dp) :: vals(k)
-      vals = rec(p + 1:p + k)
-      p = p + k
-    end function take
-  end subroutine unpack_gas
+  !> Each allocated field's offset in the record; seq (the table's first row) is word 1.
+  subroutine place_words(lay, kx)
+    type(record_layout_t), intent(inout) :: lay
+    integer, intent(in) :: kx
+    integer :: k
+    lay%words = 0
+    lay%off = -1
+    do k = 1, size(lay%views)
+      if (view_words(lay%views(k)) == 0) cycle
+      lay%off(k) = lay%words
+      lay%words = lay%words + view_words(lay%views(k))
+    end do
+    lay%x0 = lay%off(kx) + 1
+  end subroutine place_words
 
-  integer pure function dm_record_size(dm, nd) result(k)
-    type(dm_t), intent(in) :: dm
-    integer, intent(in) :: nd
-    k = 3 + 3*nd
-    if (allocated(dm%tbin)) k = k + 3
-  end function dm_record_size
+  pure integer function view_words(v) result(w)
+    type(field_view_t), intent(in) :: v
+    w = 0
+    if (associated(v%r)) w = size(v%r, 1)
+    if (associated(v%i)) w = size(v%i, 1)
+    if (associated(v%l)) w = size(v%l, 1)
+  end function view_words
 
-  subroutine pack_dm(dm, nd, i, rec)
-    type(dm_t), intent(in) :: dm
-    integer, intent(in) :: nd, i
-    real(dp), intent(out) :: rec(:)
-    rec(1) = transfer(dm%seq(i), 1.0_dp)
-    rec(2) = transfer(dm%id(i), 1.0_dp)
-    rec(3) = dm%m(i)
-    rec(4:3 + nd) = dm%x(:, i)
-    rec(4 + nd:3 + 2*nd) = dm%v(:, i)
-    rec(4 + 2*nd:3 + 3*nd) = dm%acc(:, i)
-    if (allocated(dm%tbin)) rec(4 + 3*nd:6 + 3*nd) = [real(dm%tbin(i), dp), transfer(dm%ti_beg(i), 1.0_dp), &
-                                                      transfer(dm%ti_end(i), 1.0_dp)]
-  end subroutine pack_dm
+  !> rec(:, k) = the record of particle idx(k).
+  subroutine pack_records(lay, idx, rec)
+    type(record_layout_t), intent(in) :: lay
+    integer, intent(in) :: idx(:)
+    real(dp), intent(out) :: rec(:, :)
+    integer :: f, k, w, o
+    do f = 1, size(lay%views)
+      o = lay%off(f)
+      if (o < 0) cycle
+      associate (v => lay%views(f))
+        if (associated(v%r)) then
+          do k = 1, size(idx)
+            rec(o + 1:o + size(v%r, 1), k) = v%r(:, idx(k))
+          end do
+        else if (associated(v%i)) then
+          do k = 1, size(idx)
+            rec(o + 1:o + size(v%i, 1), k) = real(v%i(:, idx(k)), dp)
+          end do
+        else
+          do k = 1, size(idx)
+            do w = 1, size(v%l, 1)
+              rec(o + w, k) = transfer(v%l(w, idx(k)), 1.0_dp)
+            end do
+          end do
+        end if
+      end associate
+    end do
+  end subroutine pack_records
 
-  subroutine unpack_dm(dm, nd, i, rec)
-    type(dm_t), intent(inout) :: dm
-    integer, intent(in) :: nd, i
-    real(dp), intent(in) :: rec(:)
-    dm%seq(i) = transfer(rec(1), 1_i8)
-    dm%id(i) = transfer(rec(2), 1_i8)
-    dm%m(i) = rec(3)
-    dm%x(:, i) = rec(4:3 + nd)
-    dm%v(:, i) = rec(4 + nd:3 + 2*nd)
-    dm%acc(:, i) = rec(4 + 2*nd:3 + 3*nd)
-    if (allocated(dm%tbin)) then
-      dm%tbin(i) = nint(rec(4 + 3*nd))
-      dm%ti_beg(i) = transfer(rec(5 + 3*nd), 1_i8)
-      dm%ti_end(i) = transfer(rec(6 + 3*nd), 1_i8)
-    end if
-  end subroutine unpack_dm
+  !> Particle dest(k) takes the record rec(:, k).
+  subroutine unpack_records(lay, dest, rec)
+    type(record_layout_t), intent(in) :: lay
+    integer, intent(in) :: dest(:)
+    real(dp), intent(in) :: rec(:, :)
+    type(field_view_t) :: v                  ! a copy of the view: its pointers write the store
+    integer :: f, k, w, o
+    do f = 1, size(lay%views)
+      o = lay%off(f)
+      if (o < 0) cycle
+      v = lay%views(f)
+      if (associated(v%r)) then
+        do k = 1, size(dest)
+          v%r(:, dest(k)) = rec(o + 1:o + size(v%r, 1), k)
+        end do
+      else if (associated(v%i)) then
+        do k = 1, size(dest)
+          v%i(:, dest(k)) = nint(rec(o + 1:o + size(v%i, 1), k))
+        end do
+      else
+        do k = 1, size(dest)
+          do w = 1, size(v%l, 1)
+            v%l(w, dest(k)) = transfer(rec(o + w, k), 1_i8)
+          end do
+        end do
+      end if
+    end do
+  end subroutine unpack_records
+
+  pure function count_up(n) result(idx)
+    integer, intent(in) :: n
+    integer :: idx(n), i
+    idx = [(i, i = 1, n)]
+  end function count_up
 
   ! ------------------------------------------------------------------ migration
 
@@ -180,49 +166,48 @@ contains
     type(domain_t), intent(in) :: dom
     integer, intent(in) :: nd, nb
     real(dp), intent(in) :: box_size(:)
-    type(gas_t), intent(inout) :: gas
+    type(gas_t), intent(inout), target :: gas
     real(dp), allocatable :: sbuf(:, :), rbuf(:, :)
     integer, allocatable :: dest(:), order(:)
-    integer :: nrec, nrecv, i
-    nrec = gas_record_size(gas, nd)
+    type(record_layout_t) :: lay
+    integer :: nrecv, i
     allocate(dest(gas%n))
     do i = 1, gas%n
       dest(i) = owner_of(dom, gas%x(dom%axis, i))
     end do
-    allocate(sbuf(nrec, gas%n))
-    do i = 1, gas%n
-      call pack_gas(gas, nd, i, sbuf(:, i))
-    end do
+    call gas_layout(gas, lay)
+    allocate(sbuf(lay%words, gas%n))
+    call pack_records(lay, count_up(gas%n), sbuf)
     call route_records(dom, sbuf, dest, rbuf)
     nrecv = size(rbuf, 2)
-    call cell_order(rbuf, 3, nd, box_size, nb, order)     ! x starts at word 3
+    call cell_order(rbuf, lay%x0, nd, box_size, nb, order)
     call resize_gas(gas, nrecv, 0)
-    do i = 1, nrecv
-      call unpack_gas(gas, nd, i, rbuf(:, order(i)))
-    end do
+    call gas_layout(gas, lay)
+    call unpack_records(lay, count_up(nrecv), rbuf(:, order))
   end subroutine migrate_gas
 
   subroutine migrate_dm(dom, nd, box_size, nb, dm)
     type(domain_t), intent(in) :: dom
     integer, intent(in) :: nd, nb
     real(dp), intent(in) :: box_size(:)
-    type(dm_t), intent(inout) :: dm
+    type(dm_t), intent(inout), target :: dm
     real(dp), allocatable :: sbuf(:, :), rbuf(:, :)
     integer, allocatable :: dest(:), order(:)
-    integer :: nrec, nrecv, i
-    nrec = dm_record_size(dm, nd)
-    allocate(dest(dm%n), sbuf(nrec, dm%n))
+    type(record_layout_t) :: lay
+    integer :: nrecv, i
+    allocate(dest(dm%n))
     do i = 1, dm%n
       dest(i) = owner_of(dom, dm%x(dom%axis, i))
-      call pack_dm(dm, nd, i, sbuf(:, i))
     end do
+    call dm_layout(dm, lay)
+    allocate(sbuf(lay%words, dm%n))
+    call pack_records(lay, count_up(dm%n), sbuf)
     call route_records(dom, sbuf, dest, rbuf)
     nrecv = size(rbuf, 2)
-    call cell_order(rbuf, 4, nd, box_size, nb, order)     ! x starts at word 4
+    call cell_order(rbuf, lay%x0, nd, box_size, nb, order)
     call resize_dm(dm, nrecv)
-    do i = 1, nrecv
-      call unpack_dm(dm, nd, i, rbuf(:, order(i)))
-    end do
+    call dm_layout(dm, lay)
+    call unpack_records(lay, count_up(nrecv), rbuf(:, order))
   end subroutine migrate_dm
 
   !> Does any rank hold dark matter outside its slab?  Collective.
@@ -246,42 +231,37 @@ contains
   subroutine keep_owned_gas(dom, nd, gas)
     type(domain_t), intent(in) :: dom
     integer, intent(in) :: nd
-    type(gas_t), intent(inout) :: gas
+    type(gas_t), intent(inout), target :: gas
     real(dp), allocatable :: rec(:, :)
-    integer :: i, k, nrec
+    integer, allocatable :: mine(:)
+    type(record_layout_t) :: lay
+    integer :: i
     if (dom%nranks == 1) return
-    nrec = gas_record_size(gas, nd)
-    allocate(rec(nrec, gas%n))
-    k = 0
-    do i = 1, gas%n
-      if (owner_of(dom, gas%x(dom%axis, i)) /= dom%rank) cycle
-      k = k + 1
-      call pack_gas(gas, nd, i, rec(:, k))
-    end do
-    call resize_gas(gas, k, 0)
-    do i = 1, k
-      call unpack_gas(gas, nd, i, rec(:, i))
-    end do
+    mine = pack([(i, i = 1, gas%n)], [(owner_of(dom, gas%x(dom%axis, i)) == dom%rank, i = 1, gas%n)])
+    call gas_layout(gas, lay)
+    allocate(rec(lay%words, size(mine)))
+    call pack_records(lay, mine, rec)
+    call resize_gas(gas, size(mine), 0)
+    call gas_layout(gas, lay)
+    call unpack_records(lay, count_up(size(mine)), rec)
   end subroutine keep_owned_gas
 
   subroutine keep_owned_dm(dom, nd, dm)
     type(domain_t), intent(in) :: dom
     integer, intent(in) :: nd
-    type(dm_t), intent(inout) :: dm
+    type(dm_t), intent(inout), target :: dm
     real(dp), allocatable :: rec(:, :)
-    integer :: i, k
+    integer, allocatable :: mine(:)
+    type(record_layout_t) :: lay
+    integer :: i
     if (dom%nranks == 1) return
-    allocate(rec(dm_record_size(dm, nd), dm%n))
-    k = 0
-    do i = 1, dm%n
-      if (owner_of(dom, dm%x(dom%axis, i)) /= dom%rank) cycle
-      k = k + 1
-      call pack_dm(dm, nd, i, rec(:, k))
-    end do
-    call resize_dm(dm, k)
-    do i = 1, k
-      call unpack_dm(dm, nd, i, rec(:, i))
-    end do
+    mine = pack([(i, i = 1, dm%n)], [(owner_of(dom, dm%x(dom%axis, i)) == dom%rank, i = 1, dm%n)])
+    call dm_layout(dm, lay)
+    allocate(rec(lay%words, size(mine)))
+    call pack_records(lay, mine, rec)
+    call resize_dm(dm, size(mine))
+    call dm_layout(dm, lay)
+    call unpack_records(lay, count_up(size(mine)), rec)
   end subroutine keep_owned_dm
 
   !> Send record sbuf(:, i) to rank dest(i); rbuf: what arrives, by source rank in order.
@@ -410,21 +390,19 @@ contains
   subroutine refresh_halo(dom, nd, gas, halo)
     type(domain_t), intent(in) :: dom
     integer, intent(in) :: nd
-    type(gas_t), intent(inout) :: gas
+    type(gas_t), intent(inout), target :: gas
     type(halo_t), intent(in) :: halo
     real(dp), allocatable :: sbuf(:, :), rbuf(:, :)
+    type(record_layout_t) :: lay
     integer :: nrec, k, e
     if (dom%nranks == 1 .or. .not. allocated(halo%scnt)) return
-    nrec = gas_record_size(gas, nd)
+    call gas_layout(gas, lay)
+    nrec = lay%words
     allocate(sbuf(nrec, halo%nsend), rbuf(nrec, halo%nrecv))
-    do k = 1, halo%nsend
-      call pack_gas(gas, nd, halo%send_idx(k), sbuf(:, k))
-    end do
+    call pack_records(lay, halo%send_idx(1:halo%nsend), sbuf)
     call MPI_Alltoallv(sbuf, nrec*halo%scnt, nrec*halo%sdsp, MPI_DOUBLE_PRECISION, &
                        rbuf, nrec*halo%rcnt, nrec*halo%rdsp, MPI_DOUBLE_PRECISION, dom%comm, e)
-    do k = 1, halo%nrecv
-      call unpack_gas(gas, nd, gas%n + k, rbuf(:, k))
-    end do
+    call unpack_records(lay, [(gas%n + k, k = 1, halo%nrecv)], rbuf)
   end subroutine refresh_halo
 
   !> The halo copies' entries of a per-particle integer (1..n own, n+1.. halo) take their
@@ -450,39 +428,35 @@ contains
   subroutine gather_gas(dom, nd, gas, all)
     type(domain_t), intent(in) :: dom
     integer, intent(in) :: nd
-    type(gas_t), intent(in) :: gas
-    type(gas_t), intent(inout) :: all
+    type(gas_t), intent(inout), target :: gas
+    type(gas_t), intent(inout), target :: all
     real(dp), allocatable :: sbuf(:, :), rbuf(:, :)
-    integer :: nrec, i
-    nrec = gas_record_size(gas, nd)
-    allocate(sbuf(nrec, gas%n))
-    do i = 1, gas%n
-      call pack_gas(gas, nd, i, sbuf(:, i))
-    end do
+    type(record_layout_t) :: lay
+    integer :: i
+    call gas_layout(gas, lay)
+    allocate(sbuf(lay%words, gas%n))
+    call pack_records(lay, count_up(gas%n), sbuf)
     call gather_records(dom, sbuf, rbuf)
     call allocate_gas_like(all, gas, nd, size(rbuf, 2))
-    do i = 1, size(rbuf, 2)
-      call unpack_gas(all, nd, int(transfer(rbuf(1, i), 1_i8)), rbuf(:, i))
-    end do
+    call gas_layout(all, lay)
+    call unpack_records(lay, [(int(transfer(rbuf(1, i), 1_i8)), i = 1, size(rbuf, 2))], rbuf)   ! seq: word 1
   end subroutine gather_gas
 
   subroutine gather_dm(dom, nd, dm, all)
     type(domain_t), intent(in) :: dom
     integer, intent(in) :: nd
-    type(dm_t), intent(in) :: dm
-    type(dm_t), intent(inout) :: all
+    type(dm_t), intent(inout), target :: dm
+    type(dm_t), intent(inout), target :: all
     real(dp), allocatable :: sbuf(:, :), rbuf(:, :)
+    type(record_layout_t) :: lay
     integer :: i
-    allocate(sbuf(dm_record_size(dm, nd), dm%n))
-    do i = 1, dm%n
-      call pack_dm(dm, nd, i, sbuf(:, i))
-    end do
+    call dm_layout(dm, lay)
+    allocate(sbuf(lay%words, dm%n))
+    call pack_records(lay, count_up(dm%n), sbuf)
     call gather_records(dom, sbuf, rbuf)
-    call allocate_dm(all, nd, size(rbuf, 2))
-    if (allocated(dm%tbin)) call allocate_bins(size(rbuf, 2), all%tbin, all%ti_beg, all%ti_end)
-    do i = 1, size(rbuf, 2)
-      call unpack_dm(all, nd, int(transfer(rbuf(1, i), 1_i8)), rbuf(:, i))
-    end do
+    call allocate_dm_like(all, dm, nd, size(rbuf, 2))
+    call dm_layout(all, lay)
+    call unpack_records(lay, [(int(transfer(rbuf(1, i), 1_i8)), i = 1, size(rbuf, 2))], rbuf)   ! seq: word 1
   end subroutine gather_dm
 
   subroutine gather_records(dom, sbuf, rbuf)

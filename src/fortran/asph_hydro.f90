@@ -35,6 +35,7 @@ module asph_hydro
     logical :: balsara = .false.   !< Balsara shear limiter (needs gas%sigma)
     logical :: gradient = .false.  !< compute gas%sigma, the linearly exact velocity gradient
     logical :: moments = .false.   !< compute psi, the ideal-H second moments
+    logical :: divv = .true.       !< compute gas%divv (SPH's h prediction, the bins' density prediction)
     real(dp) :: dt_cross = 0.0_dp  !< flag pairs that would cross within this time (0: off)
     !> time bins: each particle's own step; a pair is flagged when it would cross within the
     !> longer of its two steps (or dt_cross)
@@ -224,8 +225,8 @@ contains
     if (opt%dt_cross > 0.0_dp) gas%approach = 0.0_dp
     gas%acc = 0.0_dp
     gas%dudt = 0.0_dp
-    gas%divv = 0.0_dp
-    gas%mu_max = 0.0_dp
+    if (opt%divv) gas%divv = 0.0_dp
+    if (opt%viscous) gas%mu_max = 0.0_dp     ! set only by viscous pairs below
     dv = 0.0_dp
     dx = 0.0_dp
     gw = 0.0_dp
@@ -305,8 +306,10 @@ contains
       fj = p_rho2(j) + (1.0_dp - share)*pi_ij
       gas%dudt(i) = gas%dudt(i) + gas%m(j)*fi*vdotg
       gas%dudt(j) = gas%dudt(j) + gas%m(i)*fj*vdotg
-      gas%divv(i) = gas%divv(i) - gas%m(j)*vdotg
-      gas%divv(j) = gas%divv(j) - gas%m(i)*vdotg
+      if (opt%divv) then
+        gas%divv(i) = gas%divv(i) - gas%m(j)*vdotg
+        gas%divv(j) = gas%divv(j) - gas%m(i)*vdotg
+      end if
 
       if (opt%gradient) then   ! B = -sum V_j x_ij (x) grad W, C = -sum V_j v_ij (x) grad W
         vi = gas%m(i)/gas%rho(i)
@@ -333,7 +336,7 @@ contains
         end if
       end if
     end do
-    gas%divv = gas%divv/gas%rho
+    if (opt%divv) gas%divv = gas%divv/gas%rho
     if (opt%gradient) then
       do i = 1, gas%n
         call inverse(ndim, bmat(:, :, i), binv(1:ndim, 1:ndim), ok, 1e-3_dp)
@@ -360,8 +363,8 @@ contains
     if (save) then
       kept%acc = gas%acc
       kept%dudt = gas%dudt
-      kept%divv = gas%divv
-      kept%mu_max = gas%mu_max
+      if (opt%divv) kept%divv = gas%divv
+      if (opt%viscous) kept%mu_max = gas%mu_max
       if (opt%gradient) kept%sigma = gas%sigma
       if (opt%dt_cross > 0.0_dp) kept%approach = gas%approach
       return
@@ -370,8 +373,8 @@ contains
       if (active(i)) cycle
       gas%acc(:, i) = kept%acc(:, i)
       gas%dudt(i) = kept%dudt(i)
-      gas%divv(i) = kept%divv(i)
-      gas%mu_max(i) = kept%mu_max(i)
+      if (opt%divv) gas%divv(i) = kept%divv(i)
+      if (opt%viscous) gas%mu_max(i) = kept%mu_max(i)
       if (opt%gradient) gas%sigma(:, :, i) = kept%sigma(:, :, i)
       if (opt%dt_cross > 0.0_dp) gas%approach(i) = kept%approach(i)
     end do

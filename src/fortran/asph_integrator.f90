@@ -17,7 +17,7 @@
 module asph_integrator
   use asph_kinds, only: dp, i8, msg_len, name_len
   use asph_errors, only: ERR_INPUT, raise_error
-  use asph_state, only: state_t
+  use asph_state, only: state_t, run_field_needs
   use asph_box, only: wrap_or_reflect, box_volume
   use asph_kernel, only: eta_max
   use asph_neighbours, only: build_pairs, pairs_still_complete, max_displacement2, count_reuse
@@ -26,7 +26,7 @@ module asph_integrator
   use asph_htensor, only: resolve_asph_limits, metric_from_h, derive_shape, evolve_metric, &
                           impose_volume_and_limits, ideal_h_blend, max_strain_rate
   use asph_viscosity, only: inverts_within
-  use asph_particles, only: allocate_gas_extras, allocate_bins
+  use asph_particles, only: allocate_gas_fields, allocate_dm_fields, N_NEEDS, NEED_DIVV
   use asph_domain, only: min_across, max_across, all_across, agree_on_error, set_slabs
   use asph_exchange, only: migrate_gas, migrate_dm, build_halo, refresh_halo, keep_owned_gas, keep_owned_dm, &
                            dm_outside_slab, refresh_halo_ints
@@ -71,9 +71,7 @@ contains
     if (has_gas(s)) then
       s%rho_bar_gas = sum(s%gas%m)/box_volume(s%cfg%box)
       fresh_tensors = aniso(s) .and. .not. allocated(s%gas%metric)
-      call allocate_gas_extras(s%gas, s%cfg%ndim, aniso(s), needs_gradient(s), switched(s), &
-                               aniso(s) .and. s%cfg%asph%ideal_h_weight > 0.0_dp, &
-                               s%cfg%phys%gravitating)
+      call allocate_gas_fields(s%gas, s%cfg%ndim, run_field_needs(s%cfg, .false.))
       if (aniso(s)) then
         call resolve_asph_limits(s%cfg%asph, s%cfg%box%size(1:s%cfg%ndim))
         call check_asph_limits(s, ierr)
@@ -294,12 +292,12 @@ contains
     if (s%cfg%time%dt_max > 0.0_dp) dw = min(dw, s%cfg%time%dt_max)
     call timeline_open(s%tl, w, dw, s%cfg%time%max_bins)
     if (has_gas(s)) then
-      if (.not. allocated(s%gas%tbin)) call allocate_bins(size(s%gas%m), s%gas%tbin, s%gas%ti_beg, s%gas%ti_end)
+      call allocate_gas_fields(s%gas, s%cfg%ndim, run_field_needs(s%cfg, .true.))
       s%gas%ti_end = 0              ! all active at tick 0
       s%gas%ti_beg = 0
     end if
     if (allocated(s%dm%m)) then
-      if (.not. allocated(s%dm%tbin)) call allocate_bins(size(s%dm%m), s%dm%tbin, s%dm%ti_beg, s%dm%ti_end)
+      call allocate_dm_fields(s%dm, s%cfg%ndim, run_field_needs(s%cfg, .true.))
       s%dm%ti_end = 0
       s%dm%ti_beg = 0
     end if
@@ -932,7 +930,7 @@ contains
     logical, intent(in), optional :: bins
     type(force_options_t) :: opt
     integer :: n, i
-    logical :: by_bins
+    logical :: by_bins, needs(N_NEEDS)
     by_bins = .false.
     if (present(bins)) by_bins = bins
     call refresh_and_check_pairs(s, ierr)
@@ -953,6 +951,8 @@ contains
     opt%balsara = s%cfg%visc%balsara .and. opt%viscous
     opt%gradient = needs_gradient(s)
     opt%moments = allocated(s%gas%psi)
+    needs = run_field_needs(s%cfg, .false.)
+    opt%divv = needs(NEED_DIVV)
     if (opt%switched) opt%dt_cross = max(dt, s%dt)
     if (opt%switched .and. by_bins) then      ! each particle's own step (own and halo copies)
       allocate(opt%dt_own(size(s%gas%m)))
@@ -1177,7 +1177,11 @@ contains
     end if
     h = s%gas%h(i)
     if (aniso(s)) h = s%gas%h_lo(i)      ! the shortest axis sets the step
-    signal = s%gas%cs(i) + 1.2_dp*(alpha*s%gas%cs(i) + beta*s%gas%mu_max(i))
+    if (s%cfg%phys%viscous) then         ! mu_max exists only with a viscosity
+      signal = s%gas%cs(i) + 1.2_dp*(alpha*s%gas%cs(i) + beta*s%gas%mu_max(i))
+    else
+      signal = s%gas%cs(i) + 1.2_dp*(alpha*s%gas%cs(i))
+    end if
     dt_i = huge(1.0_dp)
     c = 0
     call take(s%cfg%time%cfl*h/signal, C_COURANT)

@@ -550,7 +550,7 @@ contains
 
   !> ASPH: the IC file's length tensors H become the metrics M = H^-2.
   subroutine read_tensors(file, ndim, n, s, ierr, err)
-    use asph_particles, only: allocate_gas_extras
+    use asph_particles, only: allocate_gas_fields, N_NEEDS, NEED_ASPH
     use asph_matrix, only: sym_eigen, sym_function
     integer(hid_t), intent(in) :: file
     integer, intent(in) :: ndim, n
@@ -559,10 +559,13 @@ contains
     real(dp), allocatable :: h(:, :, :)
     real(dp) :: lam(ndim), vec(ndim, ndim)
     integer :: i
+    logical :: tensors(N_NEEDS)
     allocate(h(ndim, ndim, n))
     call read_dset_reals3(file, 'PartType0/SmoothingTensor', h, err)
     if (err /= 0) return
-    call allocate_gas_extras(s%gas, ndim, .true., .false., .false., .false.)
+    tensors = .false.
+    tensors(NEED_ASPH) = .true.             ! the ASPH fields only; the rest come at the start
+    call allocate_gas_fields(s%gas, ndim, tensors)
     do i = 1, n
       call sym_eigen(ndim, 0.5_dp*(h(:, :, i) + transpose(h(:, :, i))), lam, vec)
       if (.not. (minval(lam) > 0.0_dp)) then

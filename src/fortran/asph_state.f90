@@ -4,7 +4,7 @@ module asph_state
   use asph_kinds, only: dp, i8, name_len
   use asph_scene, only: config_t
   use asph_domain, only: domain_t
-  use asph_particles, only: gas_t, dm_t
+  use asph_particles, only: gas_t, dm_t, field_needs, N_NEEDS
   use asph_neighbours, only: pairs_t
   use asph_timers, only: timers_t
   use asph_gravity, only: gravity_t
@@ -12,7 +12,7 @@ module asph_state
   use asph_timebins, only: timeline_t
   implicit none
   private
-  public :: state_t
+  public :: state_t, run_field_needs
 
   type :: state_t
     type(config_t) :: cfg
@@ -44,4 +44,16 @@ module asph_state
     integer :: n_gas_total = 0        !< gas particles on all ranks
     integer :: n_dm_total = 0         !< dark-matter particles on all ranks
   end type state_t
+
+contains
+
+  !> Which per-particle fields the run's physics allocates (asph_particles' NEED_*
+  !> predicates).  `blocks`: the time bins' first block has opened (their fields come with it).
+  pure function run_field_needs(cfg, blocks) result(on)
+    type(config_t), intent(in) :: cfg
+    logical, intent(in) :: blocks
+    logical :: on(N_NEEDS)
+    on = field_needs(cfg%phys, cfg%visc%balsara, cfg%asph%ideal_h_weight > 0.0_dp, &
+                     cfg%time%timestep == 'bins', blocks)
+  end function run_field_needs
 end module asph_state
