@@ -8,7 +8,7 @@ module asph_api
             api_timers, api_phase_names, api_error_message, api_error_facts, api_write_resolved, api_pairs, &
             api_physics, api_release, api_kernel, api_find_pairs, &
             api_load_tensors, api_get_tensors, api_kernel_aniso, api_evolve_metric, api_inverts_within, &
-            api_decomposition, api_bins, api_get_bins, api_field_count, api_field_info, api_get_field
+            api_decomposition, api_bins, api_get_bins, api_field_count, api_field_info, api_get_fields
 
 contains
 
@@ -168,41 +168,69 @@ contains
     needed = merge(1, 0, exists .and. on(f%need))
   end subroutine api_field_info
 
-  !> Field k of a table (part 0 gas, 1 dark matter) of every particle in the loaded order,
-  !> nwords per particle (from api_field_info's comps): reals as they are, integers as reals,
-  !> integer(8) bit for bit (read them back as int64); zeros when the field is not allocated.
-  !> Collective once the run has started.
-  subroutine api_get_field(part, k, nwords, n, values)
-    use asph_session, only: session_gas, session_dm
-    use asph_particles, only: gas_t, dm_t, field_view_t, gas_view, dm_view
-    integer(c_int), intent(in) :: part, k, nwords, n
+  !> Fields ks(1:nf) of a table (part 0 gas, 1 dark matter) of every particle in the loaded
+  !> order, one after another in the words of a particle (api_field_info's comps each): reals
+  !> as they are, integers as reals, integer(8) bit for bit (read them back as int64); zeros
+  !> for a field not allocated.  as_dataset = 1: the values its snapshot dataset stores (the
+  !> ASPH metric M as the length tensor H = M^(-1/2), as asph_snapshot writes it).  One
+  !> gather for all of them: collective once the run has started.
+  subroutine api_get_fields(part, nf, ks, as_dataset, nwords, n, values)
+    use asph_session, only: sim, session_gas, session_dm
+    use asph_particles, only: gas_t, dm_t, field_view_t, gas_view, dm_view, gas_fields
+    use asph_htensor, only: length_tensor
+    integer(c_int), intent(in) :: part, nf, ks(nf), as_dataset, nwords, n
     real(c_double), intent(out) :: values(nwords, n)
     type(gas_t), target :: g
     type(dm_t), target :: d
     type(field_view_t) :: v
-    integer :: i, w
+    integer :: f, i, w, nd, o, nw, words(3)
     values = 0.0_c_double
     if (n == 0) return
     if (part == 0) then
       call session_gas(g)
-      v = gas_view(g, int(k))
     else
       call session_dm(d)
-      v = dm_view(d, int(k))
     end if
-    if (associated(v%r)) then
-      if (size(v%r, 1) == nwords) values = v%r(:, 1:n)
-    else if (associated(v%i)) then
-      if (size(v%i, 1) == nwords) values = real(v%i(:, 1:n), c_double)
-    else if (associated(v%l)) then
-      if (size(v%l, 1) /= nwords) return
-      do i = 1, n
-        do w = 1, nwords
-          values(w, i) = transfer(v%l(w, i), 1.0_c_double)
+    nd = sim%cfg%ndim
+    words = [1, nd, nd*nd]              ! COMP_ONE, COMP_VEC, COMP_TEN
+    o = 0
+    do f = 1, nf
+      nw = words(gas_or_dm_comps(ks(f)))
+      if (part == 0) then
+        v = gas_view(g, int(ks(f)))
+      else
+        v = dm_view(d, int(ks(f)))
+      end if
+      if (o + nw > nwords) return
+      if (associated(v%r)) then
+        values(o + 1:o + nw, :) = v%r(:, 1:n)
+        if (part == 0 .and. as_dataset /= 0 .and. gas_fields(ks(f))%name == 'metric') then
+          do i = 1, n
+            values(o + 1:o + nw, i) = reshape(length_tensor(nd, reshape(v%r(:, i), [nd, nd])), [nw])
+          end do
+        end if
+      else if (associated(v%i)) then
+        values(o + 1:o + nw, :) = real(v%i(:, 1:n), c_double)
+      else if (associated(v%l)) then
+        do i = 1, n
+          do w = 1, nw
+            values(o + w, i) = transfer(v%l(w, i), 1.0_c_double)
+          end do
         end do
-      end do
-    end if
-  end subroutine api_get_field
+      end if
+      o = o + nw
+    end do
+  contains
+    integer function gas_or_dm_comps(k)
+      use asph_particles, only: dm_fields
+      integer(c_int), intent(in) :: k
+      if (part == 0) then
+        gas_or_dm_comps = gas_fields(k)%comps
+      else
+        gas_or_dm_comps = dm_fields(k)%comps
+      end if
+    end function gas_or_dm_comps
+  end subroutine api_get_fields
 
   !> This rank's share of the slab decomposition: its own gas, its halo copies, its own
   !> dark matter, its slab [slab_lo, slab_hi) along the slab axis (1-based axis), and how

@@ -40,6 +40,7 @@ module asph_particles
     integer :: need = NEED_ALWAYS
     logical :: run_state = .true.     !< a checkpoint must hold it (a restart continues bit for bit)
     character(len=20) :: dataset = '' !< '' : not written to snapshots
+    character(len=20) :: alias = ''   !< a second name of the dataset (SWIFT's plural, a hard link)
     integer :: dims(5) = 0
     real(dp) :: a_exp = 0.0_dp
     real(dp) :: a_exp_gamma = 0.0_dp
@@ -67,88 +68,88 @@ module asph_particles
   !> there).  Every field is run state today: gmap, h_lo and h_hi come from the metric's own
   !> eigen-decomposition (asph_htensor), which a recomputation would not reproduce bit for bit.
   type(field_spec_t), parameter, public :: gas_fields(*) = [ &
-    field_spec_t('seq', COMP_ONE, KIND_I8, NEED_ALWAYS, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('seq', COMP_ONE, KIND_I8, NEED_ALWAYS, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'place in the loaded set (1-based)'), &
-    field_spec_t('id', COMP_ONE, KIND_I8, NEED_ALWAYS, .true., 'ParticleIDs', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('id', COMP_ONE, KIND_I8, NEED_ALWAYS, .true., 'ParticleIDs', '', NODIM, 0.0_dp, 0.0_dp, &
                  'Unique particle identifiers'), &
-    field_spec_t('x', COMP_VEC, KIND_REAL, NEED_ALWAYS, .true., 'Coordinates', L1, 1.0_dp, 0.0_dp, &
+    field_spec_t('x', COMP_VEC, KIND_REAL, NEED_ALWAYS, .true., 'Coordinates', '', L1, 1.0_dp, 0.0_dp, &
                  'Comoving positions (proper in a static box)'//three), &
-    field_spec_t('v', COMP_VEC, KIND_REAL, NEED_ALWAYS, .true., 'Velocities', [1, 0, -1, 0, 0], -1.0_dp, 0.0_dp, &
+    field_spec_t('v', COMP_VEC, KIND_REAL, NEED_ALWAYS, .true., 'Velocities', '', [1, 0, -1, 0, 0], -1.0_dp, 0.0_dp, &
                  'Velocities dx/dt in a static box; in comoving runs the canonical momentum per unit mass '// &
                  'a^2 dx/dt'//three), &
-    field_spec_t('vf', COMP_VEC, KIND_REAL, NEED_ALWAYS, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('vf', COMP_VEC, KIND_REAL, NEED_ALWAYS, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'the velocity the forces see (KDK: predicted to the step''s end)'), &
-    field_spec_t('acc', COMP_VEC, KIND_REAL, NEED_ALWAYS, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('acc', COMP_VEC, KIND_REAL, NEED_ALWAYS, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'dv/dt of the last force evaluation'), &
-    field_spec_t('m', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., 'Masses', [0, 1, 0, 0, 0], 0.0_dp, 0.0_dp, &
+    field_spec_t('m', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., 'Masses', '', [0, 1, 0, 0, 0], 0.0_dp, 0.0_dp, &
                  'Particle masses'), &
-    field_spec_t('u', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., 'InternalEnergy', [2, 0, -2, 0, 0], -2.0_dp, &
+    field_spec_t('u', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., 'InternalEnergy', 'InternalEnergies', [2, 0, -2, 0, 0], -2.0_dp, &
                  0.0_dp, 'Specific internal energy u (comoving runs: a^2 times the proper value)'), &
-    field_spec_t('uf', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('uf', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'the internal energy the forces see'), &
-    field_spec_t('rho', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., 'Density', [-3, 1, 0, 0, 0], -3.0_dp, 0.0_dp, &
+    field_spec_t('rho', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., 'Density', 'Densities', [-3, 1, 0, 0, 0], -3.0_dp, 0.0_dp, &
                  'SPH density by kernel summation (comoving runs: a^3 times the proper value)'), &
-    field_spec_t('h', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., 'SmoothingLength', L1, 1.0_dp, 0.0_dp, &
+    field_spec_t('h', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., 'SmoothingLength', '', L1, 1.0_dp, 0.0_dp, &
                  'asph''s smoothing length h of the Gaussian kernel exp(-r^2/h^2), truncated at 3h (ASPH: '// &
                  'geometric mean of the axes); not GADGET''s support radius'), &
-    field_spec_t('dudt', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('dudt', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'du/dt of the last force evaluation'), &
-    field_spec_t('divv', COMP_ONE, KIND_REAL, NEED_DIVV, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('divv', COMP_ONE, KIND_REAL, NEED_DIVV, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'SPH estimate of div v (SPH h prediction; time bins: inactive density prediction)'), &
-    field_spec_t('pres', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., 'Pressure', [-1, 1, -2, 0, 0], 0.0_dp, &
+    field_spec_t('pres', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., 'Pressure', 'Pressures', [-1, 1, -2, 0, 0], 0.0_dp, &
                  -3.0_dp, 'Pressure (gamma - 1) rho u of the last force evaluation (comoving runs: a^(3 gamma) '// &
                  'times the proper value)'), &
-    field_spec_t('cs', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('cs', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'sound speed of the last force evaluation'), &
-    field_spec_t('mu_max', COMP_ONE, KIND_REAL, NEED_VISCOUS, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('mu_max', COMP_ONE, KIND_REAL, NEED_VISCOUS, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'largest viscous mu of the particle''s pairs (Courant)'), &
-    field_spec_t('visc_on', COMP_ONE, KIND_REAL, NEED_SWITCH, .true., 'ViscosityOn', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('visc_on', COMP_ONE, KIND_REAL, NEED_SWITCH, .true., 'ViscosityOn', '', NODIM, 0.0_dp, 0.0_dp, &
                  'Shock-tracking viscosity switch: 1 on, 0 off'), &
-    field_spec_t('gacc', COMP_VEC, KIND_REAL, NEED_GRAVITY, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('gacc', COMP_VEC, KIND_REAL, NEED_GRAVITY, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'gravity: g~ of the last evaluation'), &
-    field_spec_t('metric', COMP_TEN, KIND_REAL, NEED_ASPH, .true., 'SmoothingTensor', L1, 1.0_dp, 0.0_dp, &
+    field_spec_t('metric', COMP_TEN, KIND_REAL, NEED_ASPH, .true., 'SmoothingTensor', '', L1, 1.0_dp, 0.0_dp, &
                  'ASPH smoothing tensor H (length units, ndim x ndim per particle)'), &
-    field_spec_t('gmap', COMP_TEN, KIND_REAL, NEED_ASPH, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('gmap', COMP_TEN, KIND_REAL, NEED_ASPH, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'ASPH: G_i = M_i^(1/2), eta = G x'), &
-    field_spec_t('h_lo', COMP_ONE, KIND_REAL, NEED_ASPH, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('h_lo', COMP_ONE, KIND_REAL, NEED_ASPH, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'ASPH: shortest principal smoothing length'), &
-    field_spec_t('h_hi', COMP_ONE, KIND_REAL, NEED_ASPH, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('h_hi', COMP_ONE, KIND_REAL, NEED_ASPH, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'ASPH: longest principal smoothing length'), &
-    field_spec_t('sigma', COMP_TEN, KIND_REAL, NEED_GRADIENT, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('sigma', COMP_TEN, KIND_REAL, NEED_GRADIENT, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'velocity gradient dv^a/dx^b (ASPH, shock tracking, Balsara)'), &
-    field_spec_t('visc_hold', COMP_ONE, KIND_INT, NEED_SWITCH, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('visc_hold', COMP_ONE, KIND_INT, NEED_SWITCH, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'shock tracking: steps the switch stays on'), &
-    field_spec_t('approach', COMP_ONE, KIND_REAL, NEED_SWITCH, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('approach', COMP_ONE, KIND_REAL, NEED_SWITCH, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'shock tracking: 1 if a pair would cross within a step'), &
-    field_spec_t('psi', COMP_TEN, KIND_REAL, NEED_IDEAL_H, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('psi', COMP_TEN, KIND_REAL, NEED_IDEAL_H, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'ASPH ideal-H: second moments of neighbour directions'), &
-    field_spec_t('tbin', COMP_ONE, KIND_INT, NEED_BINS, .true., 'TimeBin', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('tbin', COMP_ONE, KIND_INT, NEED_BINS, .true., 'TimeBin', '', NODIM, 0.0_dp, 0.0_dp, &
                  'Time bin k of the step dt_max/2^k the particle is on (timestep = bins, docs/timebins.md)'), &
-    field_spec_t('ti_beg', COMP_ONE, KIND_I8, NEED_BINS, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('ti_beg', COMP_ONE, KIND_I8, NEED_BINS, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'time bins: start of the particle''s step on the block''s integer timeline'), &
-    field_spec_t('ti_end', COMP_ONE, KIND_I8, NEED_BINS, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('ti_end', COMP_ONE, KIND_I8, NEED_BINS, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'time bins: end of the particle''s step on the block''s integer timeline')]
 
   !> The dark-matter fields, in record order (seq first).
   type(field_spec_t), parameter, public :: dm_fields(*) = [ &
-    field_spec_t('seq', COMP_ONE, KIND_I8, NEED_ALWAYS, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('seq', COMP_ONE, KIND_I8, NEED_ALWAYS, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'place in the loaded set (1-based)'), &
-    field_spec_t('id', COMP_ONE, KIND_I8, NEED_ALWAYS, .true., 'ParticleIDs', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('id', COMP_ONE, KIND_I8, NEED_ALWAYS, .true., 'ParticleIDs', '', NODIM, 0.0_dp, 0.0_dp, &
                  'Unique particle identifiers'), &
-    field_spec_t('x', COMP_VEC, KIND_REAL, NEED_ALWAYS, .true., 'Coordinates', L1, 1.0_dp, 0.0_dp, &
+    field_spec_t('x', COMP_VEC, KIND_REAL, NEED_ALWAYS, .true., 'Coordinates', '', L1, 1.0_dp, 0.0_dp, &
                  'Comoving positions (proper in a static box)'//three), &
-    field_spec_t('v', COMP_VEC, KIND_REAL, NEED_ALWAYS, .true., 'Velocities', [1, 0, -1, 0, 0], -1.0_dp, 0.0_dp, &
+    field_spec_t('v', COMP_VEC, KIND_REAL, NEED_ALWAYS, .true., 'Velocities', '', [1, 0, -1, 0, 0], -1.0_dp, 0.0_dp, &
                  'Velocities dx/dt in a static box; in comoving runs the canonical momentum per unit mass '// &
                  'a^2 dx/dt'//three), &
-    field_spec_t('m', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., 'Masses', [0, 1, 0, 0, 0], 0.0_dp, 0.0_dp, &
+    field_spec_t('m', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., 'Masses', '', [0, 1, 0, 0, 0], 0.0_dp, 0.0_dp, &
                  'Particle masses'), &
-    field_spec_t('acc', COMP_VEC, KIND_REAL, NEED_ALWAYS, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('acc', COMP_VEC, KIND_REAL, NEED_ALWAYS, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'g~ of the last force evaluation'), &
-    field_spec_t('tbin', COMP_ONE, KIND_INT, NEED_BINS, .true., 'TimeBin', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('tbin', COMP_ONE, KIND_INT, NEED_BINS, .true., 'TimeBin', '', NODIM, 0.0_dp, 0.0_dp, &
                  'Time bin k of the step dt_max/2^k the particle is on (timestep = bins, docs/timebins.md)'), &
-    field_spec_t('ti_beg', COMP_ONE, KIND_I8, NEED_BINS, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('ti_beg', COMP_ONE, KIND_I8, NEED_BINS, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'time bins: start of the particle''s step on the block''s integer timeline'), &
-    field_spec_t('ti_end', COMP_ONE, KIND_I8, NEED_BINS, .true., '', NODIM, 0.0_dp, 0.0_dp, &
+    field_spec_t('ti_end', COMP_ONE, KIND_I8, NEED_BINS, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'time bins: end of the particle''s step on the block''s integer timeline')]
 
   type :: gas_t

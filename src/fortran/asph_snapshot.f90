@@ -17,7 +17,9 @@ module asph_snapshot
   use asph_errors, only: ERR_INPUT, ERR_IO, raise_error, last_error_message, last_error_facts, error_facts_t
   use asph_state, only: state_t
   use asph_scene, only: config_t, write_resolved_scene
-  use asph_particles, only: gas_t, dm_t, allocate_gas, allocate_dm
+  use asph_particles, only: gas_t, dm_t, allocate_gas, allocate_dm, gas_fields, dm_fields, field_spec_t, &
+                            field_view_t, gas_view, dm_view, COMP_VEC, COMP_TEN, FIELD_REAL => KIND_REAL, &
+                            FIELD_INT => KIND_INT
   use asph_physics, only: describe_physics
   use asph_cosmology, only: code_units_t, code_units
   use asph_timers, only: n_phases, phase_names
@@ -44,8 +46,9 @@ module asph_snapshot
   integer, parameter :: n_types = 6
 
   !> One particle dataset: unit exponents of (length, mass, time, current, temperature),
-  !> its scale-factor exponent in comoving runs, and its description.  The same table is
-  !> GAS_FIELDS in asph/snapshot.py.
+  !> its scale-factor exponent in comoving runs, and its description: a row of asph_particles'
+  !> field table, or one of the two datasets the writers derive.  The same table is
+  !> GAS_FIELDS in asph/snapshot.py (tests/unit/test_fields.py compares them).
   type :: field_t
     integer :: dims(5) = 0
     real(dp) :: a_exp = 0.0_dp
@@ -58,26 +61,21 @@ contains
     character(len=*), intent(in) :: name
     real(dp), intent(in) :: gamma
     type(field_t) :: f
-    character(len=*), parameter :: three = '3 columns, those beyond Header/Dimension are zero'
-    select case (name)
-    case ('Coordinates')
-      f = field_t([1, 0, 0, 0, 0], 1.0_dp, 'Comoving positions (proper in a static box); '//three)
-    case ('Velocities')
-      f = field_t([1, 0, -1, 0, 0], -1.0_dp, 'Velocities dx/dt in a static box; in comoving runs the '// &
-                  'canonical momentum per unit mass a^2 dx/dt; '//three)
-    case ('Masses')
-      f = field_t([0, 1, 0, 0, 0], 0.0_dp, 'Particle masses')
-    case ('ParticleIDs')
-      f = field_t([0, 0, 0, 0, 0], 0.0_dp, 'Unique particle identifiers')
-    case ('InternalEnergy')
-      f = field_t([2, 0, -2, 0, 0], -2.0_dp, 'Specific internal energy u (comoving runs: a^2 times the '// &
-                  'proper value)')
-    case ('Density')
-      f = field_t([-3, 1, 0, 0, 0], -3.0_dp, 'SPH density by kernel summation (comoving runs: a^3 times '// &
-                  'the proper value)')
-    case ('SmoothingLength')
-      f = field_t([1, 0, 0, 0, 0], 1.0_dp, 'asph''s smoothing length h of the Gaussian kernel '// &
-                  'exp(-r^2/h^2), truncated at 3h (ASPH: geometric mean of the axes); not GADGET''s support radius')
+    integer :: k
+    do k = 1, size(gas_fields)
+      if (gas_fields(k)%dataset == name) then
+        f = field_t(gas_fields(k)%dims, gas_fields(k)%a_exp + gas_fields(k)%a_exp_gamma*gamma, &
+                    gas_fields(k)%description)
+        return
+      end if
+    end do
+    do k = 1, size(dm_fields)
+      if (dm_fields(k)%dataset == name) then
+        f = field_t(dm_fields(k)%dims, dm_fields(k)%a_exp + dm_fields(k)%a_exp_gamma*gamma, dm_fields(k)%description)
+        return
+      end if
+    end do
+    select case (name)          ! the derived datasets (no field of their own)
     case ('SmoothingLengths')
       f = field_t([1, 0, 0, 0, 0], 1.0_dp, 'SWIFT''s smoothing length: twice the kernel''s standard '// &
                   'deviation per axis, sqrt(2) SmoothingLength for asph''s Gaussian (any SWIFT kernel with this '// &
@@ -85,16 +83,6 @@ contains
     case ('Temperatures')
       f = field_t([0, 0, 0, 0, 1], 0.0_dp, 'Gas temperature T = mu (gamma - 1) u m_p/k_B, physical, with '// &
                   'mu = 1 (HydroScheme/Mean molecular weight); in a static box (gamma - 1) u')
-    case ('Pressure')
-      f = field_t([-1, 1, -2, 0, 0], -3.0_dp*gamma, 'Pressure (gamma - 1) rho u of the last force '// &
-                  'evaluation (comoving runs: a^(3 gamma) times the proper value)')
-    case ('ViscosityOn')
-      f = field_t([0, 0, 0, 0, 0], 0.0_dp, 'Shock-tracking viscosity switch: 1 on, 0 off')
-    case ('SmoothingTensor')
-      f = field_t([1, 0, 0, 0, 0], 1.0_dp, 'ASPH smoothing tensor H (length units, ndim x ndim per particle)')
-    case ('TimeBin')
-      f = field_t([0, 0, 0, 0, 0], 0.0_dp, 'Time bin k of the step dt_max/2^k the particle is on '// &
-                  '(timestep = bins, docs/timebins.md)')
     case default
       f = field_t([0, 0, 0, 0, 0], 0.0_dp, 'unknown')
     end select
@@ -149,8 +137,8 @@ contains
   subroutine write_snapshot(path, s, gas, dm, scene_text, version, git_revision, ierr, crash)
     character(len=*), intent(in) :: path, scene_text, version, git_revision
     type(state_t), intent(in) :: s
-    type(gas_t), intent(in) :: gas
-    type(dm_t), intent(in) :: dm
+    type(gas_t), intent(inout), target :: gas      ! inout: read through the field table's views
+    type(dm_t), intent(inout), target :: dm
     integer, intent(out) :: ierr
     logical, intent(in), optional :: crash
     type(nml_entry_t), allocatable :: entries(:)
@@ -463,8 +451,8 @@ contains
     character(len=*), intent(in) :: version, git_revision
     integer, intent(inout) :: err
     logical, intent(in) :: crash
-    type(gas_t), intent(in) :: gas
-    type(dm_t), intent(in) :: dm
+    type(gas_t), intent(inout) :: gas
+    type(dm_t), intent(inout) :: dm
     integer(hid_t) :: g
     integer :: k
     type(error_facts_t) :: f
@@ -498,30 +486,28 @@ contains
     call h5_close_group(g, err)
   end subroutine write_code
 
+  !> /PartType0: every allocated gas field with a dataset (asph_particles' table), and the
+  !> two datasets derived from them.
   subroutine write_gas(file, s, gas, err)
     integer(hid_t), intent(in) :: file
     type(state_t), intent(in) :: s
-    type(gas_t), intent(in) :: gas
+    type(gas_t), intent(inout), target :: gas
     integer, intent(inout) :: err
     integer(hid_t) :: g, d
     real(dp) :: gamma, a, t_unit
     logical :: comoving
-    integer :: ndim
+    integer :: ndim, k
     type(code_units_t) :: units
+    type(field_view_t) :: views(size(gas_fields))
     ndim = s%cfg%ndim
     gamma = s%cfg%hydro%gamma
     comoving = s%cfg%phys%expanding
     units = run_units(s)
+    do k = 1, size(gas_fields)
+      views(k) = gas_view(gas, k)
+    end do
     call h5_group(file, 'PartType0', g, err)
-    call write_motion(g, ndim, gas%x, gas%v, gas%m, gas%id, comoving, gamma, units, err)
-    call dset_reals(g, 'InternalEnergy', gas%u, d, err)
-    call dataset_attributes(d, 'InternalEnergy', comoving, gamma, units, err)
-    call h5_link(g, 'InternalEnergy', 'InternalEnergies', err)   ! SWIFT's name, the same dataset
-    call dset_reals(g, 'Density', gas%rho, d, err)
-    call dataset_attributes(d, 'Density', comoving, gamma, units, err)
-    call h5_link(g, 'Density', 'Densities', err)
-    call dset_reals(g, 'SmoothingLength', gas%h, d, err)
-    call dataset_attributes(d, 'SmoothingLength', comoving, gamma, units, err)
+    call write_fields(g, ndim, gas%n, gas_fields, views, comoving, gamma, units, err)
     ! SWIFT's h is twice the kernel's standard deviation per axis: sqrt(2) h for exp(-r^2/h^2)
     call dset_reals(g, 'SmoothingLengths', gas%h*sqrt(2.0_dp), d, err)
     call dataset_attributes(d, 'SmoothingLengths', comoving, gamma, units, err)
@@ -530,23 +516,52 @@ contains
     if (comoving) t_unit = units%temp_unit_k
     call dset_reals(g, 'Temperatures', mean_molecular_weight*(gamma - 1.0_dp)*gas%u*t_unit/(a*a), d, err)
     call dataset_attributes(d, 'Temperatures', comoving, gamma, units, err)
-    call dset_reals(g, 'Pressure', gas%pres, d, err)
-    call dataset_attributes(d, 'Pressure', comoving, gamma, units, err)
-    call h5_link(g, 'Pressure', 'Pressures', err)
-    if (s%cfg%phys%switched) then
-      call dset_reals(g, 'ViscosityOn', gas%visc_on, d, err)
-      call dataset_attributes(d, 'ViscosityOn', comoving, gamma, units, err)
-    end if
-    if (s%cfg%phys%anisotropic .and. allocated(gas%metric)) then
-      call dset_reals3(g, 'SmoothingTensor', length_tensors(ndim, gas%metric), d, err)
-      call dataset_attributes(d, 'SmoothingTensor', comoving, gamma, units, err)
-    end if
-    if (allocated(gas%tbin)) then
-      call dset_int32s(g, 'TimeBin', gas%tbin(1:gas%n), d, err)
-      call dataset_attributes(d, 'TimeBin', comoving, gamma, units, err)
-    end if
     call h5_close_group(g, err)
   end subroutine write_gas
+
+  !> The datasets of the allocated fields of one particle type (views(k): row k of table,
+  !> n particles): vectors with 3 columns (zeros beyond ndim, as readers expect), the ASPH
+  !> metric M as the length tensor H = M^(-1/2), each with its unit attributes and alias.
+  subroutine write_fields(g, ndim, n, table, views, comoving, gamma, units, err)
+    integer(hid_t), intent(in) :: g
+    integer, intent(in) :: ndim, n
+    type(field_spec_t), intent(in) :: table(:)
+    type(field_view_t), intent(in) :: views(:)
+    logical, intent(in) :: comoving
+    real(dp), intent(in) :: gamma
+    type(code_units_t), intent(in) :: units
+    integer, intent(inout) :: err
+    integer(hid_t) :: d
+    real(dp), allocatable :: pad(:, :)
+    integer :: k
+    do k = 1, size(table)
+      associate (f => table(k), v => views(k))
+        if (len_trim(f%dataset) == 0) cycle
+        if (.not. (associated(v%r) .or. associated(v%i) .or. associated(v%l))) cycle
+        if (f%kind == FIELD_REAL .and. f%comps == COMP_VEC) then
+          allocate(pad(3, n))
+          pad = 0.0_dp
+          pad(1:ndim, :) = v%r(1:ndim, 1:n)
+          call dset_reals2(g, trim(f%dataset), pad, d, err)
+          deallocate(pad)
+        else if (f%kind == FIELD_REAL .and. f%comps == COMP_TEN) then
+          if (f%name == 'metric') then
+            call dset_reals3(g, trim(f%dataset), length_tensors(ndim, reshape(v%r(:, 1:n), [ndim, ndim, n])), d, err)
+          else
+            call dset_reals3(g, trim(f%dataset), reshape(v%r(:, 1:n), [ndim, ndim, n]), d, err)
+          end if
+        else if (f%kind == FIELD_REAL) then
+          call dset_reals(g, trim(f%dataset), v%r(1, 1:n), d, err)
+        else if (f%kind == FIELD_INT) then
+          call dset_int32s(g, trim(f%dataset), v%i(1, 1:n), d, err)
+        else
+          call dset_ids(g, trim(f%dataset), v%l(1, 1:n), d, err)
+        end if
+        call dataset_attributes(d, trim(f%dataset), comoving, gamma, units, err)
+        if (len_trim(f%alias) > 0) call h5_link(g, trim(f%dataset), trim(f%alias), err)
+      end associate
+    end do
+  end subroutine write_fields
 
   !> ASPH: the IC file's length tensors H become the metrics M = H^-2.
   subroutine read_tensors(file, ndim, n, s, ierr, err)
@@ -588,54 +603,23 @@ contains
     end do
   end function length_tensors
 
+  !> /PartType1: every allocated dark-matter field with a dataset.
   subroutine write_dm(file, s, dm, err)
     integer(hid_t), intent(in) :: file
     type(state_t), intent(in) :: s
-    type(dm_t), intent(in) :: dm
+    type(dm_t), intent(inout), target :: dm
     integer, intent(inout) :: err
-    integer(hid_t) :: g, d
-    real(dp) :: gamma
-    logical :: comoving
-    integer :: ndim
-    type(code_units_t) :: units
-    ndim = s%cfg%ndim
-    gamma = s%cfg%hydro%gamma
-    comoving = s%cfg%phys%expanding
-    units = run_units(s)
+    integer(hid_t) :: g
+    integer :: k
+    type(field_view_t) :: views(size(dm_fields))
+    do k = 1, size(dm_fields)
+      views(k) = dm_view(dm, k)
+    end do
     call h5_group(file, 'PartType1', g, err)
-    call write_motion(g, ndim, dm%x, dm%v, dm%m, dm%id, comoving, gamma, units, err)
-    if (allocated(dm%tbin)) then
-      call dset_int32s(g, 'TimeBin', dm%tbin(1:dm%n), d, err)
-      call dataset_attributes(d, 'TimeBin', comoving, gamma, units, err)
-    end if
+    call write_fields(g, s%cfg%ndim, dm%n, dm_fields, views, s%cfg%phys%expanding, s%cfg%hydro%gamma, &
+                      run_units(s), err)
     call h5_close_group(g, err)
   end subroutine write_dm
-
-  !> The datasets every particle type has: Coordinates and Velocities (3 columns, zeros
-  !> beyond ndim, as readers expect), Masses, ParticleIDs, each with its unit attributes.
-  subroutine write_motion(g, ndim, x, v, m, id, comoving, gamma, units, err)
-    integer(hid_t), intent(in) :: g
-    integer, intent(in) :: ndim
-    real(dp), intent(in) :: x(:, :), v(:, :), m(:), gamma
-    integer(i8), intent(in) :: id(:)
-    logical, intent(in) :: comoving
-    type(code_units_t), intent(in) :: units
-    integer, intent(inout) :: err
-    integer(hid_t) :: d
-    real(dp), allocatable :: pad(:, :)
-    allocate(pad(3, size(m)))
-    pad = 0.0_dp
-    pad(1:ndim, :) = x(1:ndim, :)
-    call dset_reals2(g, 'Coordinates', pad, d, err)
-    call dataset_attributes(d, 'Coordinates', comoving, gamma, units, err)
-    pad(1:ndim, :) = v(1:ndim, :)
-    call dset_reals2(g, 'Velocities', pad, d, err)
-    call dataset_attributes(d, 'Velocities', comoving, gamma, units, err)
-    call dset_reals(g, 'Masses', m, d, err)
-    call dataset_attributes(d, 'Masses', comoving, gamma, units, err)
-    call dset_ids(g, 'ParticleIDs', id, d, err)
-    call dataset_attributes(d, 'ParticleIDs', comoving, gamma, units, err)
-  end subroutine write_motion
 
   ! ---------------------------------------------------------------------------- reading
   !> Read an IC file (asph.snapshot.write_ic) into the state: the gas, the dark matter when

@@ -152,15 +152,11 @@ class Run:
 
     def _datasets(self, gas: GasState | GasParticles | None,
                   dm: DMState | DMParticles | None) -> dict[str, Any]:
-        h_tensor = self._h_tensor() if isinstance(gas, GasState) else None
-        data = {"gas": gas_datasets(gas, self.scene, h_tensor) if gas is not None and gas.m.size else None,
+        if isinstance(gas, GasState):   # the engine's state: every allocated field with a dataset (collective)
+            return {"gas": self.sim.snapshot_datasets("gas") if gas.m.size else None,
+                    "dm": self.sim.snapshot_datasets("dm") if dm is not None and dm.m.size else None}
+        return {"gas": gas_datasets(gas, self.scene) if gas is not None and gas.m.size else None,
                 "dm": dm_datasets(dm) if dm is not None and dm.m.size else None}
-        if isinstance(gas, GasState) and self.scene["time"]["timestep"] == "bins":
-            gas_bins, dm_bins = self.sim.time_bins()     # collective; -1 before the first block
-            for key, bins in (("gas", gas_bins), ("dm", dm_bins)):
-                if data[key] is not None and bins.size and bins.min() >= 0:
-                    data[key]["TimeBin"] = bins
-        return data
 
     def write_inputs(self, out: Path) -> None:
         """The resolved scene and the IC file (what `asphpm` reads)."""

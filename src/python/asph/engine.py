@@ -65,6 +65,29 @@ class GasState:
                 "kinetic": kinetic, "thermal": thermal, "energy": kinetic + thermal}
 
 
+@dataclass(frozen=True)
+class FieldSpec:
+    """One row of the engine's per-particle field table (asph_particles.f90)."""
+
+    part: str           #: 'gas' or 'dm'
+    index: int          #: the row (1-based), as the engine counts it
+    name: str           #: the gas_t / dm_t component
+    comps: int          #: 1 one value, 2 ndim (a vector), 3 ndim x ndim (a tensor)
+    kind: int           #: 1 real, 2 integer, 3 integer(8)
+    need: str           #: the predicate that allocates it ('always', 'asph', 'switch', ...)
+    run_state: bool     #: a checkpoint needs it
+    dataset: str        #: its snapshot dataset ('' none)
+    dims: tuple[int, ...]
+    a_exp: float
+    a_exp_gamma: float
+    description: str
+    needed: bool        #: the predicate holds for this run
+    allocated: bool     #: this rank holds it
+
+    def words(self, ndim: int) -> int:
+        return (1, ndim, ndim * ndim)[self.comps - 1]
+
+
 @dataclass
 class DMState:
     """The dark-matter particles as the engine holds them; acc is g~ of the last force
@@ -181,6 +204,63 @@ class Simulation:
         """Superconformal time tau and d ln a/d tau of the state (expansion only; else 0)."""
         tau, hubble = self.ext.asph_gravity_api.api_cosmic_clock()
         return {"a": self.time, "tau": float(tau), "hubble_tau": float(hubble)}
+
+    def fields(self) -> list[FieldSpec]:
+        """The engine's field table, gas then dark matter, with this run's predicates and
+        this rank's allocations (local)."""
+        api = self.ext.asph_api
+        ngas, ndm = api.api_field_count()
+        out = []
+        for part, count in ((0, ngas), (1, ndm)):
+            for k in range(1, count + 1):
+                (name, comps, kind, need, run_state, dataset, dims, a_exp, a_exp_gamma, description, needed,
+                 allocated) = api.api_field_info(part, k)
+                out.append(FieldSpec(part=("gas", "dm")[part], index=k, name=_text(name), comps=int(comps),
+                                     kind=int(kind), need=_text(need), run_state=bool(run_state),
+                                     dataset=_text(dataset), dims=tuple(int(d) for d in dims),
+                                     a_exp=float(a_exp), a_exp_gamma=float(a_exp_gamma),
+                                     description=_text(description), needed=bool(needed),
+                                     allocated=bool(allocated)))
+        return out
+
+    def field_values(self, specs: list[FieldSpec], as_dataset: bool = False) -> list[np.ndarray]:
+        """Fields of one particle type for every particle in the loaded order (one gather):
+        (n,) or (n, ndim) or (n, ndim, ndim); float64, int32 for integers, int64 for
+        integer(8).  `as_dataset`: as their snapshot datasets store them (the ASPH metric as
+        the length tensor H).  Collective."""
+        if not specs:
+            return []
+        ngas, ndm, ndim = self.ext.asph_api.api_counts()
+        part = specs[0].part
+        n = ngas if part == "gas" else ndm
+        words = [f.words(ndim) for f in specs]
+        raw = self.ext.asph_api.api_get_fields(0 if part == "gas" else 1,
+                                               np.array([f.index for f in specs], dtype=np.int32),
+                                               int(as_dataset), sum(words), n)
+        table = np.ascontiguousarray(np.asarray(raw).T)            # (n, words of all)
+        out = []
+        start = 0
+        for f, w in zip(specs, words):
+            values = np.ascontiguousarray(table[:, start:start + w])
+            start += w
+            if f.kind == 3:
+                values = values.view(np.int64)                      # integer(8) bit for bit
+            elif f.kind == 2:
+                values = values.astype(np.int32)
+            if f.comps == 1:
+                values = values[:, 0].copy()
+            elif f.comps == 3:
+                values = values.reshape(n, ndim, ndim)   # column-major (a, b) -> [i, b, a]; H is symmetric
+            out.append(values)
+        return out
+
+    def snapshot_datasets(self, part: str) -> dict[str, np.ndarray]:
+        """Every allocated field of `part` ('gas' or 'dm') that has a snapshot dataset, as it
+        stores it: the loop over the engine's table that asphpm's writer makes too.  Collective."""
+        mine = [f for f in self.fields() if f.part == part]
+        held = np.any(self.comm.allgather([f.allocated for f in mine]), axis=0)   # every rank asks alike
+        specs = [f for f, on in zip(mine, held) if f.dataset and on]
+        return dict(zip((f.dataset for f in specs), self.field_values(specs, as_dataset=True)))
 
     def load_tensors(self, h_tensor: np.ndarray) -> None:
         """ASPH: initial length tensors H (n, ndim, ndim), eigenvalues = smoothing lengths."""
