@@ -129,17 +129,17 @@ contains
   !> Row k (1-based) of a field table (part 0 gas, 1 dark matter): the component's name, its
   !> components (1 one, 2 ndim, 3 ndim^2), its type (1 real, 2 integer, 3 integer(8)), the
   !> predicate that allocates it (its name), whether a checkpoint needs it, its snapshot
-  !> dataset ('' none), unit exponents, scale-factor exponent a_exp + a_exp_gamma*gamma,
+  !> dataset ('' none) and its alias, unit exponents, scale-factor exponent a_exp + a_exp_gamma*gamma,
   !> description; and for this run whether the predicate holds (`needed`, the time bins'
   !> fields once a step has been taken) and whether this rank holds it (`allocated`).  Local.
-  subroutine api_field_info(part, k, name, comps, kind, need, run_state, dataset, dims, a_exp, a_exp_gamma, &
-                            description, needed, is_allocated)
+  subroutine api_field_info(part, k, name, comps, kind, need, run_state, dataset, alias, dims, a_exp, &
+                            a_exp_gamma, description, needed, is_allocated)
     use asph_session, only: sim
     use asph_state, only: run_field_needs
     use asph_particles, only: gas_fields, dm_fields, field_spec_t, need_names, gas_field_allocated, &
                               dm_field_allocated, N_NEEDS
     integer(c_int), intent(in) :: part, k
-    character(len=20), intent(out) :: name, need, dataset
+    character(len=20), intent(out) :: name, need, dataset, alias
     integer(c_int), intent(out) :: comps, kind, run_state, dims(5), needed, is_allocated
     real(c_double), intent(out) :: a_exp, a_exp_gamma
     character(len=240), intent(out) :: description
@@ -161,6 +161,7 @@ contains
     need = need_names(f%need)
     run_state = merge(1, 0, f%run_state)
     dataset = f%dataset
+    alias = f%alias
     dims = f%dims
     a_exp = f%a_exp
     a_exp_gamma = f%a_exp_gamma

@@ -77,6 +77,7 @@ class FieldSpec:
     need: str           #: the predicate that allocates it ('always', 'asph', 'switch', ...)
     run_state: bool     #: a checkpoint needs it
     dataset: str        #: its snapshot dataset ('' none)
+    alias: str          #: the dataset's second name ('' none)
     dims: tuple[int, ...]
     a_exp: float
     a_exp_gamma: float
@@ -213,11 +214,11 @@ class Simulation:
         out = []
         for part, count in ((0, ngas), (1, ndm)):
             for k in range(1, count + 1):
-                (name, comps, kind, need, run_state, dataset, dims, a_exp, a_exp_gamma, description, needed,
-                 allocated) = api.api_field_info(part, k)
+                (name, comps, kind, need, run_state, dataset, alias, dims, a_exp, a_exp_gamma, description,
+                 needed, allocated) = api.api_field_info(part, k)
                 out.append(FieldSpec(part=("gas", "dm")[part], index=k, name=_text(name), comps=int(comps),
                                      kind=int(kind), need=_text(need), run_state=bool(run_state),
-                                     dataset=_text(dataset), dims=tuple(int(d) for d in dims),
+                                     dataset=_text(dataset), alias=_text(alias), dims=tuple(int(d) for d in dims),
                                      a_exp=float(a_exp), a_exp_gamma=float(a_exp_gamma),
                                      description=_text(description), needed=bool(needed),
                                      allocated=bool(allocated)))
