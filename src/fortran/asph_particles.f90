@@ -6,9 +6,9 @@
 !> snapshot dataset with units and description, and whether a checkpoint needs it.
 !> Allocation, resize, release, the MPI records (asph_exchange), gathering, both snapshot
 !> writers and the f2py getters loop over the table; the physics reads the named arrays
-!> (`gas%rho(i)`).  Only what the scene's physics needs is allocated (DESIGN.md §9 says how
-!> to add a field: a component, a table row and a line in gas_field_do, plus GAS_FIELDS in
-!> asph/snapshot.py when it is written to snapshots).
+!> (`gas%rho(i)`).  Only what the scene's physics needs is allocated.  Adding a field
+!> (DESIGN.md, "Per-particle fields: one table"): a component, a table row and a line in
+!> gas_field_do, plus GAS_FIELDS in asph/snapshot.py when it is written to snapshots.
 module asph_particles
   use, intrinsic :: iso_c_binding, only: c_loc, c_f_pointer
   use asph_kinds, only: dp, i8
@@ -172,7 +172,7 @@ module asph_particles
     real(dp), allocatable :: visc_on(:)  !< viscosity switch state, 1 on / 0 off
     real(dp), allocatable :: vf(:, :)    !< the velocity the forces see (KDK: predicted to the step's end)
     real(dp), allocatable :: uf(:)       !< the internal energy the forces see
-    ! Allocated only when the physics needs them (allocate_gas_extras):
+    ! (each allocated only when its row's predicate holds: gas_fields below)
     real(dp), allocatable :: metric(:, :, :) !< ASPH: kernel metric M_i, |eta|^2 = x^T M x (PHYSICS.md §3.1)
     real(dp), allocatable :: gmap(:, :, :)   !< ASPH: G_i = M_i^(1/2), eta = G x (derived from metric)
     real(dp), allocatable :: h_lo(:)         !< ASPH: shortest principal smoothing length
