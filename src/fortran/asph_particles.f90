@@ -92,8 +92,6 @@ module asph_particles
     field_spec_t('h', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., 'SmoothingLength', '', L1, 1.0_dp, 0.0_dp, &
                  'asph''s smoothing length h of the Gaussian kernel exp(-r^2/h^2), truncated at 3h (ASPH: '// &
                  'geometric mean of the axes); not GADGET''s support radius'), &
-    field_spec_t('demo', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., 'DemoField', '', NODIM, 0.0_dp, 0.0_dp, &
-                 'An example field (zero): shows what adding a field takes'), &
     field_spec_t('dudt', COMP_ONE, KIND_REAL, NEED_ALWAYS, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
                  'du/dt of the last force evaluation'), &
     field_spec_t('divv', COMP_ONE, KIND_REAL, NEED_DIVV, .true., '', '', NODIM, 0.0_dp, 0.0_dp, &
@@ -174,7 +172,6 @@ module asph_particles
     real(dp), allocatable :: visc_on(:)  !< viscosity switch state, 1 on / 0 off
     real(dp), allocatable :: vf(:, :)    !< the velocity the forces see (KDK: predicted to the step's end)
     real(dp), allocatable :: uf(:)       !< the internal energy the forces see
-    real(dp), allocatable :: demo(:)     !< an example field (the commit after this one removes it)
     ! (each allocated only when its row's predicate holds: gas_fields below)
     real(dp), allocatable :: metric(:, :, :) !< ASPH: kernel metric M_i, |eta|^2 = x^T M x (PHYSICS.md §3.1)
     real(dp), allocatable :: gmap(:, :, :)   !< ASPH: G_i = M_i^(1/2), eta = G x (derived from metric)
@@ -260,7 +257,6 @@ contains
     case ('uf');        call array_op(gas%uf, op, ndim, n, view)
     case ('rho');       call array_op(gas%rho, op, ndim, n, view)
     case ('h');         call array_op(gas%h, op, ndim, n, view)
-    case ('demo');      call array_op(gas%demo, op, ndim, n, view)
     case ('dudt');      call array_op(gas%dudt, op, ndim, n, view)
     case ('divv');      call array_op(gas%divv, op, ndim, n, view)
     case ('pres');      call array_op(gas%pres, op, ndim, n, view)

@@ -113,7 +113,6 @@ GAS_FIELDS: dict[str, Field] = {
                       "Pressure (gamma - 1) rho u of the last force evaluation "
                       "(comoving runs: a^(3 gamma) times the proper value)", alias="Pressures"),
     "ViscosityOn": Field("scalar", NONE, 0.0, "Shock-tracking viscosity switch: 1 on, 0 off"),
-    "DemoField": Field("scalar", NONE, 0.0, "An example field (zero): shows what adding a field takes"),
     "SmoothingTensor": Field("tensor", (1, 0, 0, 0, 0), 1.0,
                              "ASPH smoothing tensor H (length units, ndim x ndim per particle)"),
     "TimeBin": Field("bins", NONE, 0.0, "Time bin k of the step dt_max/2^k the particle is on "
