@@ -265,7 +265,12 @@ contains
     nc = nd
     call io%reals(name, kind, nc, buf, found)
     if (allocated(a)) deallocate(a)
-    if (found) a = reshape(buf, [nc, size(buf)/max(1, nc)])
+    if (found) then
+      ! allocate, then fill: gfortran's allocation on assignment from reshape leaves the
+      ! descriptor's span unset, which the field table's pointer views then read
+      allocate(a(nc, size(buf)/max(1, nc)))
+      a = reshape(buf, shape(a))
+    end if
   end subroutine r2
 
   subroutine r3(io, name, kind, nd, a)
@@ -285,7 +290,10 @@ contains
     end if
     call io%reals(name, kind, nc, buf, found)
     if (allocated(a)) deallocate(a)
-    if (found) a = reshape(buf, [nd, nd, size(buf)/(nd*nd)])
+    if (found) then
+      allocate(a(nd, nd, size(buf)/(nd*nd)))   ! allocate, then fill (as r2)
+      a = reshape(buf, shape(a))
+    end if
   end subroutine r3
 
   subroutine i4_1(io, name, kind, a)
@@ -305,7 +313,10 @@ contains
     end if
     call io%ints(name, kind, nc, buf, found)
     if (allocated(a)) deallocate(a)
-    if (found) a = int(buf)
+    if (found) then
+      allocate(a(size(buf)))                     ! allocate, then fill (as r2)
+      a = int(buf)
+    end if
   end subroutine i4_1
 
   subroutine i8_1(io, name, kind, a)

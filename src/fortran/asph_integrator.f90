@@ -17,7 +17,7 @@
 module asph_integrator
   use asph_kinds, only: dp, i8, msg_len, name_len
   use asph_errors, only: ERR_INPUT, raise_error
-  use asph_state, only: state_t
+  use asph_state, only: state_t, run_field_needs
   use asph_box, only: wrap_or_reflect, box_volume
   use asph_kernel, only: eta_max
   use asph_neighbours, only: max_displacement2, count_reuse
@@ -26,7 +26,7 @@ module asph_integrator
                           flavour_predict_smoothing, flavour_update_smoothing, flavour_timestep, flavour_support, &
                           flavour_pairs_complete, flavour_build_pairs
   use asph_viscosity, only: inverts_within
-  use asph_particles, only: allocate_gas_extras, allocate_bins
+  use asph_particles, only: allocate_gas_fields, allocate_dm_fields, N_NEEDS, NEED_DIVV
   use asph_domain, only: min_across, max_across, all_across, agree_on_error, set_slabs, sum_across, &
                          range_across, min_with_facts
   use asph_exchange, only: migrate_gas, migrate_dm, build_halo, refresh_halo, keep_owned_gas, keep_owned_dm, &
@@ -70,9 +70,7 @@ contains
     if (has_gas(s)) then
       s%rho_bar_gas = sum(s%gas%m)/box_volume(s%cfg%box)
       fresh_tensors = .not. allocated(s%gas%metric)     ! no tensors given with the particles
-      call allocate_gas_extras(s%gas, s%cfg%ndim, s%cfg%phys%anisotropic, needs_gradient(s), switched(s), &
-                               s%cfg%phys%anisotropic .and. s%cfg%asph%ideal_h_weight > 0.0_dp, &
-                               s%cfg%phys%gravitating)
+      call allocate_gas_fields(s%gas, s%cfg%ndim, run_field_needs(s%cfg, .false.))
       call flavour_check_limits(flavour(s), s%cfg%box, s%cfg%smoothing, s%cfg%asph, s%n_gas_total, ierr)
       if (ierr /= 0) return
       call flavour_start(flavour(s), s%cfg%ndim, fresh_tensors, s%gas)
@@ -324,12 +322,12 @@ contains
     if (s%cfg%time%dt_max > 0.0_dp) dw = min(dw, s%cfg%time%dt_max)
     call timeline_open(s%tl, w, dw, s%cfg%time%max_bins)
     if (has_gas(s)) then
-      if (.not. allocated(s%gas%tbin)) call allocate_bins(size(s%gas%m), s%gas%tbin, s%gas%ti_beg, s%gas%ti_end)
+      call allocate_gas_fields(s%gas, s%cfg%ndim, run_field_needs(s%cfg, .true.))
       s%gas%ti_end = 0              ! all active at tick 0
       s%gas%ti_beg = 0
     end if
     if (allocated(s%dm%m)) then
-      if (.not. allocated(s%dm%tbin)) call allocate_bins(size(s%dm%m), s%dm%tbin, s%dm%ti_beg, s%dm%ti_end)
+      call allocate_dm_fields(s%dm, s%cfg%ndim, run_field_needs(s%cfg, .true.))
       s%dm%ti_end = 0
       s%dm%ti_beg = 0
     end if
@@ -924,7 +922,7 @@ contains
     logical, intent(in), optional :: bins
     type(force_options_t) :: opt
     integer :: n, i
-    logical :: by_bins
+    logical :: by_bins, needs(N_NEEDS)
     by_bins = .false.
     if (present(bins)) by_bins = bins
     call refresh_and_check_pairs(s, ierr)
@@ -945,6 +943,8 @@ contains
     opt%balsara = s%cfg%visc%balsara .and. opt%viscous
     opt%gradient = needs_gradient(s)
     opt%moments = allocated(s%gas%psi)
+    needs = run_field_needs(s%cfg, .false.)
+    opt%divv = needs(NEED_DIVV)
     if (opt%switched) opt%dt_cross = max(dt, s%dt)
     if (opt%switched .and. by_bins) then      ! each particle's own step (own and halo copies)
       allocate(opt%dt_own(size(s%gas%m)))
@@ -1136,7 +1136,11 @@ contains
       beta = s%cfg%visc%beta
     end if
     call flavour_timestep(flavour(s), s%cfg%ndim, s%cfg%asph, s%gas, i, h, dt_flavour)   ! h: ASPH's shortest axis
-    signal = s%gas%cs(i) + 1.2_dp*(alpha*s%gas%cs(i) + beta*s%gas%mu_max(i))
+    if (s%cfg%phys%viscous) then         ! mu_max exists only with a viscosity
+      signal = s%gas%cs(i) + 1.2_dp*(alpha*s%gas%cs(i) + beta*s%gas%mu_max(i))
+    else
+      signal = s%gas%cs(i) + 1.2_dp*(alpha*s%gas%cs(i))
+    end if
     dt_i = huge(1.0_dp)
     c = 0
     call take(s%cfg%time%cfl*h/signal, C_COURANT)

@@ -15,6 +15,7 @@ contains
     integer, intent(inout) :: order(:)
     integer, allocatable :: tmp(:)
     integer :: n, width, lo, mid, hi, i, j, k
+    logical :: take_left
     n = size(order)
     allocate(tmp(n))
     width = 1
@@ -27,7 +28,11 @@ contains
         j = mid
         k = lo
         do while (k < hi)
-          if (i < mid .and. (j >= hi .or. .not. before(order(j), order(i)))) then
+          ! take from the left run unless it is spent or the right's head comes first (two
+          ! tests: Fortran's .and./.or. need not short-circuit, and order(hi) may not exist)
+          take_left = i < mid
+          if (take_left .and. j < hi) take_left = .not. before(order(j), order(i))
+          if (take_left) then
             tmp(k) = order(i)
             i = i + 1
           else
