@@ -87,12 +87,13 @@ def plane_wave_reference(scene: Scene) -> "PlaneWavePancake":
 
 def lattice_positions(scene: Scene, ids: np.ndarray) -> np.ndarray:
     """Lagrangian positions q (n, ndim) of plane-wave particles from their ids (asph.ic.cosmological:
-    gas 1..N, dark matter N+1..2N on the same lattice, N = n_side^ndim)."""
-    from .ic.cosmological import lattice
+    gas 1..N, dark matter N+1..2N on the same lattice, N = n_side^ndim; or the same glass,
+    &zeldovich lattice = 'glass')."""
+    from .ic.cosmological import unperturbed
     g = scene[scene["scene"]["ic"]]
     npart = int(g["n_side"]) ** scene.ndim
     index = (np.asarray(ids, dtype=np.int64) - 1) % npart
-    return lattice(scene.ndim, int(g["n_side"]))[index]
+    return unperturbed(scene)[index]
 
 
 @dataclass
@@ -163,6 +164,14 @@ class PancakeError:
     velocity jump (the infall speed crossing the mean of the reference's pre- and
     post-shock speeds), over both shocks together; `shock_error` = x_s - x_s,ref, and
     `shock_error_h` the same in units of the smoothing length of the particle just inside.
+
+    The same L1 norms in the view of Paper I's Fig. 1 (`l1_logT_log`, `l1_logrho_log`; see
+    `pancake_log_view`): the profile a log-log plot of the particles shows, compared with
+    the reference at LOG_VIEW_SAMPLES log-uniform distances from the central plane between
+    LOG_VIEW_DMIN and the reference shock.  The particle means weight each particle equally
+    (by mass: the particles have equal masses), so the dense core, a few per cent of the
+    mass, hardly counts there; the log view gives every decade of distance the same weight,
+    which is where SPH's flat core shows.
     """
 
     l1_logT_shocked: float
@@ -175,9 +184,39 @@ class PancakeError:
     shock_error_h: float
     preheated: int           # pre-shock particles beyond beyond_h h of the shock > 1.1x their adiabat
     particles: int
+    l1_logT_log: float = float("nan")      # Paper I's Fig. 1 view (pancake_log_view)
+    l1_logrho_log: float = float("nan")
 
     def as_dict(self) -> dict[str, float]:
         return dict(self.__dict__)
+
+
+#: The Fig. 1 view: its innermost distance from the central plane (lambda units; the left
+#: edge of Paper I's Fig. 1 and of asph.figures.pancake1d_figure) and its number of samples.
+LOG_VIEW_DMIN = 1e-4
+LOG_VIEW_SAMPLES = 200
+
+
+def pancake_log_view(distance: np.ndarray, values: np.ndarray, ref_x: np.ndarray, ref_values: np.ndarray,
+                     d_max: float, d_min: float = LOG_VIEW_DMIN, samples: int = LOG_VIEW_SAMPLES) -> float:
+    """Mean |log10 f - log10 f_ref| at `samples` log-uniform distances in [d_min, d_max]
+    (Paper I's Fig. 1 view).  The code's profile is what a log-log plot of its particles
+    sorted by distance shows: straight lines in log-log between neighbouring particles,
+    and inside the innermost particle its value (SPH's flat core); the reference's is
+    the same interpolation over its zones.  Independent of the particles' Lagrangian labels."""
+    d = np.geomspace(d_min, d_max, samples)
+    logd = np.log10(d)
+
+    def profile(x: np.ndarray, f: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float).reshape(-1)
+        f = np.asarray(f, dtype=float).reshape(-1)
+        keep = x > 0.0
+        order = np.argsort(x[keep])
+        lx = np.log10(x[keep][order])
+        lf = np.log10(f[keep][order])
+        return np.interp(logd, lx, lf)            # constant beyond the end points
+
+    return float(np.mean(np.abs(profile(distance, values) - profile(ref_x, ref_values))))
 
 
 def pancake_lagrangian(scene: Scene, ids: np.ndarray) -> np.ndarray:
@@ -242,7 +281,9 @@ def pancake_errors(scene: Scene, x: np.ndarray, v: np.ndarray, ids: np.ndarray, 
                         l1_logT_preshock=l1(temp, t_ref, pre), l1_logrho_preshock=l1(rho_gas, r_ref, pre),
                         shock_x=shock_x, shock_x_ref=shock_ref, shock_error=shock_x - shock_ref,
                         shock_error_h=(shock_x - shock_ref) / h_shock, preheated=preheated,
-                        particles=int(dx.size))
+                        particles=int(dx.size),
+                        l1_logT_log=pancake_log_view(dx, temp, reference.x, reference.T, shock_ref),
+                        l1_logrho_log=pancake_log_view(dx, rho_gas, reference.x, reference.rho, shock_ref))
 
 
 def blast_shock_radius(scene: Scene, x: np.ndarray, rho: np.ndarray, nbins: int = 100) -> float:

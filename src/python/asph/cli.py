@@ -105,7 +105,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "the unconverged centre |x| < 1e-3 lambda) and in the pre-shock region (where "
                                    "preheating shows); the shock position (midpoint of the velocity jump) and its "
                                    "error in smoothing lengths; the number of pre-shock particles beyond 2 h of the "
-                                   "shock hotter than 1.1x their adiabat. See docs/pancake1d.md.")
+                                   "shock hotter than 1.1x their adiabat; and the L1 norms in Paper I's Fig. 1 view ('log d': at "
+                                   "200 log-uniform distances from the central plane, 1e-4 lambda to the reference "
+                                   "shock, the particles' profile as a log-log plot draws it). See docs/pancake1d.md.")
     p.add_argument("snapshot", type=Path, help="a snapshot of runs/pancake1d.nml (Paper I's 1D pancake)")
     p.add_argument("--reference", nargs="?", const="compute", default="compute", metavar="FILE",
                    help="a stored reference profile (.npz, e.g. tests/data/pancake1d_reference_a1.5.npz); "

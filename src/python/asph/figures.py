@@ -83,9 +83,16 @@ def pancake1d_figure(scene: Scene, curves: list[dict[str, Any]], a: float, path:
 
 
 def print_pancake_errors(errors: dict[str, dict[str, float]]) -> None:
-    print(f"{'run':12} {'L1 logT':>8} {'L1 logrho':>9} {'L1 logT':>8} {'x_s':>8} {'x_s err':>8} "
-          f"{'preheated':>9} {'engine s':>8}")
-    print(f"{'':12} {'shocked':>8} {'shocked':>9} {'preshock':>8} {'':>8} {'[h]':>8}")
+    """Both views of the error (asph.analysis.PancakeError): per particle (equal masses:
+    mass-weighted) at the Lagrangian coordinate, and Paper I's Fig. 1 view (log-uniform in
+    distance from LOG_VIEW_DMIN to the reference shock)."""
+    from .analysis import LOG_VIEW_DMIN
+    print(f"{'run':12} {'L1 logT':>8} {'L1 logrho':>9} {'L1 logT':>8} {'L1 logT':>8} {'L1 logrho':>9} {'x_s':>8} "
+          f"{'x_s err':>8} {'preheated':>9} {'engine s':>8}")
+    print(f"{'':12} {'shocked':>8} {'shocked':>9} {'preshock':>8} {'log d':>8} {'log d':>9} {'':>8} {'[h]':>8}")
     for label, e in errors.items():
         print(f"{label:12} {e['l1_logT_shocked']:8.3f} {e['l1_logrho_shocked']:9.3f} {e['l1_logT_preshock']:8.3f} "
+              f"{e['l1_logT_log']:8.3f} {e['l1_logrho_log']:9.3f} "
               f"{e['shock_x']:8.4f} {e['shock_error_h']:+8.2f} {e['preheated']:9d} {e['wall_s']:8.2f}")
+    print(f"(shocked/preshock: mean over particles (mass-weighted) at their Lagrangian q; log d: Paper I's Fig. 1 "
+          f"view, log-uniform in |x - x_c| from {LOG_VIEW_DMIN:g} lambda to the reference shock)")

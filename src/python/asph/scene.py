@@ -190,6 +190,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                       engine=False),
         "u_start": Key("float", 1e-8, "cold gas: u~ = u_start (rho/rho_bar)^(2/3) (PHYSICS.md §5.3)",
                        engine=False),
+        "lattice": Key("str", "cubic", "unperturbed positions: 'cubic' (the lattice (j + 1/2)/n_side) or 'glass' "
+                       "(2D/3D: n_side^D points relaxed from a seeded random start, no lattice rows; "
+                       "asph.ic.cosmological.glass)", choices=("cubic", "glass"), engine=False),
     },
     "linear_mode": {
         "amplitude": Key("float", 1e-3, "density contrast b = a_start/a_c of the single Zel'dovich mode at a_start",
@@ -496,6 +499,9 @@ class Scene:
             raise SceneError(f"&{ic} u_start must be positive")
         a_start = v["time"]["a_start"]
         if ic == "zeldovich":
+            if g["lattice"] == "glass" and (self.ndim == 1 or g["n_side"] < 6):
+                raise SceneError("&zeldovich lattice = 'glass' needs ndim = 2 or 3 and n_side >= 6 "
+                                 f"(ndim = {self.ndim}, n_side = {g['n_side']})")
             if not g["a_c"] > 0.0:
                 raise SceneError("&zeldovich a_c must be positive")
             if a_start > 0.0 and not a_start < g["a_c"]:
