@@ -68,6 +68,11 @@ def test_asph_beats_sph_at_the_same_particle_number(reference: Profile, n: int) 
     # 0.075, 0.039 against 0.268, 0.136 in L1(log rho), shocked region
     assert asph.l1_logT_shocked < 0.5 * sph.l1_logT_shocked
     assert asph.l1_logrho_shocked < 0.5 * sph.l1_logrho_shocked
+    # Paper I's Fig. 1 view (log-uniform in distance, 1e-4 lambda to the shock), where SPH's
+    # flat core counts: measured ASPH 0.125, 0.080 against SPH
+    # 0.252, 0.198 in log T and 0.075, 0.065 against 0.326, 0.225 in log rho
+    assert asph.l1_logT_log < 0.6 * sph.l1_logT_log
+    assert asph.l1_logrho_log < 0.4 * sph.l1_logrho_log
 
 
 def test_switched_heating_removes_the_thermal_precursor(reference: Profile) -> None:
