@@ -85,6 +85,7 @@ def glass(ndim: int, n_side: int, seed: int = 1, iterations: int = 80) -> np.nda
         step = force * np.minimum(scale, 0.1 * spacing / np.maximum(f, 1e-300))[:, None]
         x = np.mod(x + step, 1.0)
     x[x >= 1.0] = 0.0
+    x.setflags(write=False)                    # cached: callers share this array
     return x
 
 
