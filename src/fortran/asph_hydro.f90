@@ -82,14 +82,17 @@ contains
 
   !> rho_i = sum_j m_j W_ij, self term included (eq. 2.3).  With `active` (time bins) only
   !> the active particles' densities are summed (the pairs with an active particle); the
-  !> others keep theirs (predicted by the integrator).
-  subroutine density_sum(box, gas, pairs, aniso, active)
+  !> others keep theirs (predicted by the integrator).  `subset` (with `active`): the
+  !> indices of the pairs with an active member (asph_neighbours' active_pairs), the only
+  !> ones visited.
+  subroutine density_sum(box, gas, pairs, aniso, active, subset)
     type(box_t), intent(in) :: box
     type(gas_t), intent(inout) :: gas
     type(pairs_t), intent(in) :: pairs
     logical, intent(in) :: aniso
     logical, intent(in), optional :: active(:)
-    integer :: k, i, j, d, ndim
+    integer, intent(in), optional :: subset(:)
+    integer :: k, kk, nloop, i, j, d, ndim
     real(dp) :: dx(max_dim), r2, w
     real(dp), allocatable :: norm_h(:), inv_h2(:), rho_kept(:)
 
@@ -98,11 +101,20 @@ contains
     if (present(active)) rho_kept = gas%rho
     gas%rho = 0.0_dp
     dx = 0.0_dp
-    do k = 1, pairs%n
-      i = pairs%i(k)
-      j = pairs%j(k)
-      if (present(active)) then
-        if (.not. (active(i) .or. active(j))) cycle
+    nloop = pairs%n
+    if (present(subset)) nloop = size(subset)
+    do kk = 1, nloop
+      if (present(subset)) then
+        k = subset(kk)
+        i = pairs%i(k)
+        j = pairs%j(k)
+      else
+        k = kk
+        i = pairs%i(k)
+        j = pairs%j(k)
+        if (present(active)) then
+          if (.not. (active(i) .or. active(j))) cycle
+        end if
       end if
       call min_image(box, gas%x(:, i), gas%x(:, j), dx)
       if (aniso) then
@@ -188,7 +200,8 @@ contains
   !> state at the force time.
   !> With `active` (time bins) only the active particles' results are computed (from the
   !> pairs with an active particle); the inactive ones keep those of their last evaluation.
-  subroutine force_sum(box, gas, pairs, opt, vp, psi, active)
+  !> `subset`: as in density_sum, the pairs with an active member, the only ones visited.
+  subroutine force_sum(box, gas, pairs, opt, vp, psi, active, subset)
     type(box_t), intent(in) :: box
     type(gas_t), intent(inout) :: gas
     type(pairs_t), intent(in) :: pairs
@@ -196,8 +209,9 @@ contains
     type(viscosity_params_t), intent(in) :: vp
     real(dp), intent(inout), optional :: psi(:, :, :)
     logical, intent(in), optional :: active(:)
+    integer, intent(in), optional :: subset(:)
     type(gas_t) :: kept
-    integer :: k, i, j, a, b, ndim, nall
+    integer :: k, kk, nloop, i, j, a, b, ndim, nall
     real(dp) :: dx(max_dim), dv(max_dim), gw(max_dim), eta_i(max_dim), eta_j(max_dim), binv(max_dim, max_dim)
     real(dp) :: dvh(max_dim), vdotx_h, xg, vg
     real(dp) :: r2, wi, wj, g, vdotx, vdotg, q2i, q2j, mu_s, pi_ij, mu, fi, fj, common, vi, vj, share, dtc
@@ -229,11 +243,20 @@ contains
     dv = 0.0_dp
     dx = 0.0_dp
     gw = 0.0_dp
-    do k = 1, pairs%n
-      i = pairs%i(k)
-      j = pairs%j(k)
-      if (present(active)) then
-        if (.not. (active(i) .or. active(j))) cycle
+    nloop = pairs%n
+    if (present(subset)) nloop = size(subset)
+    do kk = 1, nloop
+      if (present(subset)) then
+        k = subset(kk)
+        i = pairs%i(k)
+        j = pairs%j(k)
+      else
+        k = kk
+        i = pairs%i(k)
+        j = pairs%j(k)
+        if (present(active)) then
+          if (.not. (active(i) .or. active(j))) cycle
+        end if
       end if
       call min_image(box, gas%x(:, i), gas%x(:, j), dx)
       r2 = 0.0_dp

@@ -20,7 +20,7 @@ module asph_integrator
   use asph_state, only: state_t
   use asph_box, only: wrap_or_reflect, box_volume
   use asph_kernel, only: eta_max
-  use asph_neighbours, only: build_pairs, pairs_still_complete, max_displacement2, count_reuse
+  use asph_neighbours, only: build_pairs, pairs_still_complete, max_displacement2, count_reuse, active_pairs
   use asph_smoothing, only: h_from_density, predict_h
   use asph_hydro, only: density_sum, force_sum, equation_of_state, force_options_t
   use asph_htensor, only: resolve_asph_limits, metric_from_h, derive_shape, evolve_metric, &
@@ -431,9 +431,9 @@ contains
   subroutine new_steps(s, ierr)
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
-    integer :: i, n, kb
+    integer :: i, n, kb, nsub
     integer(i8) :: ti, t_wake
-    integer, allocatable :: kmax(:)
+    integer, allocatable :: kmax(:), sub(:)
     logical, allocatable :: active(:), all_gas(:)
     real(dp), allocatable :: reach(:)
     real(dp) :: w, w_mid, w_beg, kh, kg, kh_old, kg_old, w_mid_old
@@ -475,13 +475,14 @@ contains
       allocate(kmax(size(s%gas%m)), all_gas(size(s%gas%m)))
       all_gas = .true.
       call refresh_halo_ints(s%dom, n, s%halo, s%gas%tbin)
-      call max_neighbour_bin(s%cfg%box, s%gas%x, reach, s%pairs, s%gas%tbin, active, all_gas, kmax)
+      call active_pairs(s%pairs, active, sub, nsub)     ! both passes visit these pairs only
+      call max_neighbour_bin(s%cfg%box, s%gas%x, reach, s%pairs, s%gas%tbin, active, all_gas, kmax, sub(1:nsub))
       do i = 1, n
         if (active(i)) s%gas%tbin(i) = min(s%tl%max_bins, max(s%gas%tbin(i), kmax(i) - 2))
       end do
       ! wake-up: an inactive particle with an active neighbour more than 2 bins finer
       call refresh_halo_ints(s%dom, n, s%halo, s%gas%tbin)
-      call max_neighbour_bin(s%cfg%box, s%gas%x, reach, s%pairs, s%gas%tbin, active, active, kmax)
+      call max_neighbour_bin(s%cfg%box, s%gas%x, reach, s%pairs, s%gas%tbin, active, active, kmax, sub(1:nsub))
       do i = 1, n
         if (active(i) .or. kmax(i) - 2 <= s%gas%tbin(i)) cycle
         t_wake = ti + bin_ticks(s%tl, kmax(i))
@@ -851,13 +852,16 @@ contains
     integer, intent(out) :: ierr
     logical, intent(in), optional :: bins
     logical, allocatable :: active(:)
+    integer, allocatable :: sub(:)
+    integer :: nsub
     call refresh_and_check_pairs(s, ierr)
     if (ierr /= 0) return
     call timer_start(s%timers, PH_DENSITY)
     if (present(bins)) then
       if (bins) then              ! after the refresh: the halo copies' steps are current
         active = active_gas(s)
-        call density_sum(s%cfg%box, s%gas, s%pairs, aniso(s), active)
+        call active_pairs(s%pairs, active, sub, nsub)
+        call density_sum(s%cfg%box, s%gas, s%pairs, aniso(s), active, sub(1:nsub))
         call smoothing_from_density(s, active)
         call timer_stop(s%timers, PH_DENSITY)
         return
@@ -931,7 +935,9 @@ contains
     integer, intent(out) :: ierr
     logical, intent(in), optional :: bins
     type(force_options_t) :: opt
-    integer :: n, i
+    integer :: n, i, nsub
+    integer, allocatable :: sub(:)
+    logical, allocatable :: active(:)
     logical :: by_bins
     by_bins = .false.
     if (present(bins)) by_bins = bins
@@ -963,10 +969,12 @@ contains
     if (expanding(s)) opt%hubble = s%hubble_tau
     if (opt%moments) s%gas%psi = 0.0_dp
     if (by_bins) then
+      active = active_gas(s)
+      call active_pairs(s%pairs, active, sub, nsub)
       if (opt%moments) then
-        call force_sum(s%cfg%box, s%gas, s%pairs, opt, s%cfg%visc, s%gas%psi, active=active_gas(s))
+        call force_sum(s%cfg%box, s%gas, s%pairs, opt, s%cfg%visc, s%gas%psi, active=active, subset=sub(1:nsub))
       else
-        call force_sum(s%cfg%box, s%gas, s%pairs, opt, s%cfg%visc, active=active_gas(s))
+        call force_sum(s%cfg%box, s%gas, s%pairs, opt, s%cfg%visc, active=active, subset=sub(1:nsub))
       end if
     else if (opt%moments) then
       call force_sum(s%cfg%box, s%gas, s%pairs, opt, s%cfg%visc, s%gas%psi)

@@ -21,7 +21,7 @@ module asph_neighbours
   implicit none
   private
   public :: pairs_t, neighbour_params_t, read_neighbours_nml, write_neighbours_nml, &
-            build_pairs, pairs_still_complete, max_displacement2, count_reuse
+            build_pairs, pairs_still_complete, max_displacement2, count_reuse, active_pairs
 
   type :: neighbour_params_t
     real(dp) :: skin = 0.2_dp      !< search radius 3h (1 + skin)
@@ -40,6 +40,12 @@ module asph_neighbours
     real(dp), allocatable :: m_build(:, :, :) !< ASPH: metrics of the build
     real(dp) :: eta_build = 0.0_dp            !< ASPH: eta_cut of the build
     real(dp) :: median_build = 0.0_dp         !< the median search radius of the build
+    ! time bins: each particle's pairs (CSR rows over the list), so that a pass over the
+    ! active particles visits their pairs only (active_pairs)
+    integer :: version = 0                    !< changes whenever the list changes
+    integer :: rows_version = -1              !< the version the rows index
+    integer, allocatable :: row_start(:)      !< particle p's entries: row_start(p) ... row_start(p+1)-1
+    integer, allocatable :: row_pair(:)       !< the pair indices, ascending within a row
   end type pairs_t
 
 contains
@@ -231,6 +237,99 @@ contains
       close(i) = disp(i) + dloc
     end do
   end subroutine local_displacements
+
+  !> Time bins: the indices (ascending) of the listed pairs with at least one active member,
+  !> found from the active particles' own rows, so that the cost follows the active
+  !> particles, not the list.  Ascending order makes a pass over them sum in the very order
+  !> of a pass over the whole list that skips the inactive pairs.
+  subroutine active_pairs(pairs, active, sub, nsub)
+    type(pairs_t), intent(inout) :: pairs
+    logical, intent(in) :: active(:)
+    integer, allocatable, intent(inout) :: sub(:)
+    integer, intent(out) :: nsub
+    integer :: p, r, k, o, cap
+    if (pairs%rows_version /= pairs%version .or. size(pairs%row_start) /= size(active) + 1) &
+      call index_rows(pairs, size(active))
+    cap = 0
+    do p = 1, size(active)
+      if (active(p)) cap = cap + pairs%row_start(p + 1) - pairs%row_start(p)
+    end do
+    if (allocated(sub)) then
+      if (size(sub) < cap) deallocate(sub)
+    end if
+    if (.not. allocated(sub)) allocate(sub(max(16, cap)))
+    nsub = 0
+    do p = 1, size(active)
+      if (.not. active(p)) cycle
+      do r = pairs%row_start(p), pairs%row_start(p + 1) - 1
+        k = pairs%row_pair(r)
+        o = pairs%i(k) + pairs%j(k) - p
+        if (active(o) .and. pairs%i(k) /= p) cycle   ! both active: once, from the lister's row
+        nsub = nsub + 1
+        sub(nsub) = k
+      end do
+    end do
+    call radix_sort(sub(1:nsub), pairs%n)
+  end subroutine active_pairs
+
+  !> CSR rows of the list: every pair k appears in the rows of both its particles.
+  subroutine index_rows(pairs, n)
+    type(pairs_t), intent(inout) :: pairs
+    integer, intent(in) :: n
+    integer :: k, p
+    integer, allocatable :: fill(:)
+    if (allocated(pairs%row_start)) deallocate(pairs%row_start)
+    if (allocated(pairs%row_pair)) deallocate(pairs%row_pair)
+    allocate(pairs%row_start(n + 1), pairs%row_pair(max(1, 2*pairs%n)), fill(n))
+    pairs%row_start = 0
+    do k = 1, pairs%n
+      pairs%row_start(pairs%i(k) + 1) = pairs%row_start(pairs%i(k) + 1) + 1
+      pairs%row_start(pairs%j(k) + 1) = pairs%row_start(pairs%j(k) + 1) + 1
+    end do
+    pairs%row_start(1) = 1
+    do p = 1, n
+      pairs%row_start(p + 1) = pairs%row_start(p + 1) + pairs%row_start(p)
+    end do
+    fill = pairs%row_start(1:n)
+    do k = 1, pairs%n
+      p = pairs%i(k)
+      pairs%row_pair(fill(p)) = k
+      fill(p) = fill(p) + 1
+      p = pairs%j(k)
+      pairs%row_pair(fill(p)) = k
+      fill(p) = fill(p) + 1
+    end do
+    pairs%rows_version = pairs%version
+  end subroutine index_rows
+
+  !> Sort positive integers below kmax + 1 ascending: LSD radix sort, 11 bits a pass.
+  subroutine radix_sort(a, kmax)
+    integer, intent(inout) :: a(:)
+    integer, intent(in) :: kmax
+    integer, parameter :: bits = 11, nb = 2**bits
+    integer :: cnt(0:nb), shift, i, d
+    integer, allocatable :: b(:)
+    if (size(a) < 2) return
+    allocate(b(size(a)))
+    shift = 0
+    do while (shiftr(kmax, shift) > 0)
+      cnt = 0
+      do i = 1, size(a)
+        d = iand(shiftr(a(i), shift), nb - 1)
+        cnt(d + 1) = cnt(d + 1) + 1
+      end do
+      do d = 1, nb
+        cnt(d) = cnt(d) + cnt(d - 1)
+      end do
+      do i = 1, size(a)               ! stable: equal digits keep their order
+        d = iand(shiftr(a(i), shift), nb - 1)
+        cnt(d) = cnt(d) + 1
+        b(cnt(d)) = a(i)
+      end do
+      a = b
+      shift = shift + bits
+    end do
+  end subroutine radix_sort
 
   !> The list is used once more without a rebuild.
   subroutine count_reuse(pairs)
@@ -436,6 +535,7 @@ contains
     logical, intent(in) :: ellip
     real(dp), intent(in), optional :: metric(:, :, :), eta_cut
     pairs%builds = pairs%builds + 1
+    pairs%version = pairs%version + 1
     pairs%reuses = 0
     pairs%x_build = x
     pairs%r_build = radius
@@ -467,27 +567,47 @@ contains
     g2 = g*g
   end function axis_gap2
 
-  !> The q-quantile of the radii (by a partial sort of a sample of at most 4096).
+  !> The q-quantile of the radii: the k-th smallest of a sample of at most 4096, found
+  !> by quickselect (the same value a full sort gives, in O(n) instead of O(n^2)).
   real(dp) function percentile_radius(radius, q) result(r)
     real(dp), intent(in) :: radius(:), q
-    real(dp), allocatable :: sample(:)
-    integer :: n, stride, k, i, j
-    real(dp) :: t
+    real(dp), allocatable :: a(:)
+    integer :: n, stride, k, lo, hi, i, j
+    real(dp) :: pivot, t
     n = size(radius)
     stride = max(1, n/4096)
-    sample = radius(1:n:stride)
-    k = size(sample)
-    do i = 2, k                      ! insertion sort of the sample
-      t = sample(i)
-      j = i - 1
-      do while (j >= 1)
-        if (sample(j) <= t) exit
-        sample(j + 1) = sample(j)
-        j = j - 1
+    a = radius(1:n:stride)
+    k = max(1, min(size(a), nint(q*size(a))))
+    lo = 1
+    hi = size(a)
+    do while (lo < hi)               ! Hoare partition around the middle element
+      pivot = a((lo + hi)/2)
+      i = lo
+      j = hi
+      do while (i <= j)
+        do while (a(i) < pivot)
+          i = i + 1
+        end do
+        do while (a(j) > pivot)
+          j = j - 1
+        end do
+        if (i <= j) then
+          t = a(i)
+          a(i) = a(j)
+          a(j) = t
+          i = i + 1
+          j = j - 1
+        end if
       end do
-      sample(j + 1) = t
+      if (k <= j) then
+        hi = j
+      else if (k >= i) then
+        lo = i
+      else
+        exit                         ! a(j+1:i-1) all equal the pivot
+      end if
     end do
-    r = sample(max(1, min(k, nint(q*k))))
+    r = a(k)
   end function percentile_radius
 
   real(dp) function largest_eigenvalue(n, a) result(lmax)

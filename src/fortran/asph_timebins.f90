@@ -93,19 +93,25 @@ contains
   !> For every particle in a pair with an `involved` one, the finest (largest) bin among its
   !> `counted` kernel neighbours (-1 when none): pairs of the list closer than the larger
   !> of the two reaches (the kernels' support, 3 h or 3 h_max for ASPH).  Only the pairs
-  !> with an involved particle are visited (the active ones: the cost follows them).
-  subroutine max_neighbour_bin(box, x, reach, pairs, tbin, involved, counted, kmax)
+  !> with an involved particle are visited (the active ones: the cost follows them);
+  !> `subset`, when given, lists them (asph_neighbours' active_pairs).
+  subroutine max_neighbour_bin(box, x, reach, pairs, tbin, involved, counted, kmax, subset)
     type(box_t), intent(in) :: box
     real(dp), intent(in) :: x(:, :), reach(:)
     type(pairs_t), intent(in) :: pairs
     integer, intent(in) :: tbin(:)
     logical, intent(in) :: involved(:), counted(:)
     integer, intent(out) :: kmax(:)
-    integer :: k, i, j
+    integer, intent(in), optional :: subset(:)
+    integer :: k, kk, nloop, i, j
     real(dp) :: dx(max_dim), r
     kmax = -1
     dx = 0.0_dp
-    do k = 1, pairs%n
+    nloop = pairs%n
+    if (present(subset)) nloop = size(subset)
+    do kk = 1, nloop
+      k = kk
+      if (present(subset)) k = subset(kk)
       i = pairs%i(k)
       j = pairs%j(k)
       if (.not. (involved(i) .or. involved(j))) cycle
