@@ -20,7 +20,8 @@ module asph_integrator
   use asph_state, only: state_t
   use asph_box, only: wrap_or_reflect, box_volume
   use asph_kernel, only: eta_max
-  use asph_neighbours, only: build_pairs, pairs_still_complete, max_displacement2, count_reuse, active_pairs
+  use asph_neighbours, only: build_pairs, pairs_still_complete, max_displacement2, count_reuse, active_pairs, &
+                            rebuild_rows, widen_failing
   use asph_smoothing, only: h_from_density, predict_h
   use asph_hydro, only: density_sum, force_sum, equation_of_state, force_options_t
   use asph_htensor, only: resolve_asph_limits, metric_from_h, derive_shape, evolve_metric, &
@@ -752,23 +753,45 @@ contains
     integer, intent(out) :: ierr
     real(dp) :: d2max, eta_cut
     real(dp), allocatable :: radius(:)
-    logical :: ok, local
+    logical, allocatable :: fail(:)
+    logical :: ok, local, per_particle, done
     ierr = 0
     call timer_start(s%timers, PH_NEIGHBOURS)
     d2max = max_across(s%dom, max_displacement2(s%cfg%box, s%gas%x, s%pairs))
     local = s%cfg%time%timestep == 'bins'    ! the sharper, local test (the global step keeps its own)
-    if (aniso(s)) then            ! pairs inside either ellipsoid |G x| < 3 (1 + skin)
-      ok = pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h_hi, s%pairs, d2max, &
-                                s%gas%gmap, s%gas%h_lo, local=local)
-    else
-      ok = pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h, s%pairs, d2max, local=local)
-    end if
+    ! bins on one rank: each particle is tested, and only the failing ones are re-searched
+    per_particle = local .and. s%dom%nranks == 1
+    ok = pairs_test(d2max)
     if (all_across(s%dom, ok)) then
       call count_reuse(s%pairs)
       call timer_stop(s%timers, PH_NEIGHBOURS)
       return
     end if
     eta_cut = eta_max*(1.0_dp + s%cfg%neighbours%skin)
+    if (per_particle) per_particle = count(fail) <= size(fail)/2
+    if (per_particle) then
+      if (aniso(s)) then
+        call widen_failing(s%cfg%box, s%gas%x, eta_max*s%gas%h_hi, (eta_cut - eta_max)*s%gas%h_lo, s%pairs, d2max, &
+                           fail)
+      else
+        call widen_failing(s%cfg%box, s%gas%x, eta_max*s%gas%h, (eta_cut - eta_max)*s%gas%h, s%pairs, d2max, fail)
+      end if
+      if (count(fail) <= size(fail)/2) then
+        if (aniso(s)) then
+          call rebuild_rows(s%cfg%box, s%gas%x, eta_cut*s%gas%h_hi, s%pairs, fail, done, s%gas%metric, eta_cut)
+        else
+          call rebuild_rows(s%cfg%box, s%gas%x, eta_cut*s%gas%h, s%pairs, fail, done)
+        end if
+        if (done) then             ! the re-searched particles pass now, unless a neighbour's
+          per_particle = .false.   ! displacement still fails them: then the full build
+          if (pairs_test(max_displacement2(s%cfg%box, s%gas%x, s%pairs))) then
+            call count_reuse(s%pairs)
+            call timer_stop(s%timers, PH_NEIGHBOURS)
+            return
+          end if
+        end if
+      end if
+    end if
     if (s%dom%nranks > 1 .or. s%cfg%time%timestep /= 'bins') &
       call migrate_gas(s%dom, s%cfg%ndim, s%cfg%box%size, s%order_cells, s%gas)
     if (aniso(s)) then
@@ -785,6 +808,26 @@ contains
     end if
     call agree_on_error(s%dom, ierr)
     call timer_stop(s%timers, PH_NEIGHBOURS)
+  contains
+    !> The completeness test for displacement d2 (fail: per particle, when per_particle).
+    logical function pairs_test(d2) result(complete)
+      real(dp), intent(in) :: d2
+      if (aniso(s)) then          ! pairs inside either ellipsoid |G x| < 3 (1 + skin)
+        if (per_particle) then
+          complete = pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h_hi, s%pairs, d2, &
+                                          s%gas%gmap, s%gas%h_lo, local=local, fail=fail)
+        else
+          complete = pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h_hi, s%pairs, d2, &
+                                          s%gas%gmap, s%gas%h_lo, local=local)
+        end if
+      else if (per_particle) then
+        complete = pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h, s%pairs, d2, &
+                                        local=local, fail=fail)
+      else
+        complete = pairs_still_complete(s%cfg%box, s%cfg%neighbours, s%gas%x, eta_max*s%gas%h, s%pairs, d2, &
+                                        local=local)
+      end if
+    end function pairs_test
   end subroutine ensure_pairs
 
   !> Density with h (or the ASPH tensor) carried over dt by the flow, then h (or the

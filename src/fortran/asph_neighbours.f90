@@ -14,14 +14,15 @@
 !> outside the list was farther apart than max(r_i, r_j) at the build and can have
 !> closed by at most 2 d_max.
 module asph_neighbours
-  use asph_kinds, only: dp, max_dim, msg_len
+  use asph_kinds, only: dp, i8, max_dim, msg_len
   use asph_box, only: box_t, min_image
   use asph_errors, only: ERR_INPUT, ERR_STATE, raise_error
   use asph_matrix, only: inverse, sym_quadratic
   implicit none
   private
   public :: pairs_t, neighbour_params_t, read_neighbours_nml, write_neighbours_nml, &
-            build_pairs, pairs_still_complete, max_displacement2, count_reuse, active_pairs
+            build_pairs, pairs_still_complete, max_displacement2, count_reuse, active_pairs, &
+            rebuild_rows, widen_failing
 
   type :: neighbour_params_t
     real(dp) :: skin = 0.2_dp      !< search radius 3h (1 + skin)
@@ -46,6 +47,9 @@ module asph_neighbours
     integer :: rows_version = -1              !< the version the rows index
     integer, allocatable :: row_start(:)      !< particle p's entries: row_start(p) ... row_start(p+1)-1
     integer, allocatable :: row_pair(:)       !< the pair indices, ascending within a row
+    real(dp), allocatable :: e_build(:)       !< the largest half-width of each build kernel's box
+    integer :: partial = 0                    !< partial rebuilds (rebuild_rows) over the run
+    integer(i8) :: rows_rebuilt = 0           !< particles re-searched by them
   end type pairs_t
 
 contains
@@ -114,18 +118,27 @@ contains
   !> cut_i + d_i + d_max of particle i's (local_displacements): only those can have entered
   !> its kernel.  Near a strong shock the fast gas far from the smallest kernels no longer
   !> forces a rebuild.
-  logical function pairs_still_complete(box, p, x, cut, pairs, d2max, gmap, h_lo, local) result(ok)
+  !> `fail` (time bins, one rank): every particle is tested and fail(i) says whether
+  !> particle i's own test fails (all .true. when the list as a whole cannot be reused), so
+  !> that only those are re-searched (rebuild_rows).
+  logical function pairs_still_complete(box, p, x, cut, pairs, d2max, gmap, h_lo, local, fail) result(ok)
     type(box_t), intent(in) :: box
     type(neighbour_params_t), intent(in) :: p
     real(dp), intent(in) :: x(:, :), cut(:), d2max
     type(pairs_t), intent(in) :: pairs
     real(dp), intent(in), optional :: gmap(:, :, :), h_lo(:)
     logical, intent(in), optional :: local
+    logical, allocatable, intent(inout), optional :: fail(:)
     integer :: i, nd
     real(dp) :: hinv(max_dim, max_dim), a(max_dim, max_dim), c2
     real(dp), allocatable :: close(:)
     logical :: inv_ok
     ok = .false.
+    if (present(fail)) then
+      if (allocated(fail)) deallocate(fail)
+      allocate(fail(size(cut)))
+      fail = .true.
+    end if
     if (.not. allocated(pairs%r_build)) return
     if (size(pairs%r_build) /= size(cut) .or. pairs%reuses >= p%max_reuse) return
     if (present(gmap) .neqv. allocated(pairs%m_build)) return
@@ -149,11 +162,14 @@ contains
         end if
         if (.not. inv_ok .or. pairs%eta_build/sqrt(c2) - close(i)/h_lo(i) < 3.0_dp) then
           ok = .false.
-          exit
+          if (.not. present(fail)) exit
+        else if (present(fail)) then
+          fail(i) = .false.
         end if
       end do
     else
       ok = all(cut + close <= pairs%r_build)
+      if (present(fail)) fail = cut + close > pairs%r_build
     end if
   end function pairs_still_complete
 
@@ -331,6 +347,76 @@ contains
     end do
   end subroutine radix_sort
 
+  !> Before rebuild_rows: a particle fails because it or the particles around it moved
+  !> (close = d_i + D_i); re-searched alone it would keep D_i, and fail again.  So the
+  !> particles built in the cells of a failing particle's ball (cut_i + d_i + d_max, the
+  !> cells local_displacements reads) that moved more than half its `margin` (how far D_i
+  !> may reach once it is re-searched: r_build - cut, or 3 skin h_lo for ASPH) fail with
+  !> it; re-searched, their displacements are zero.
+  subroutine widen_failing(box, x, cut, margin, pairs, d2max, fail)
+    type(box_t), intent(in) :: box
+    real(dp), intent(in) :: x(:, :), cut(:), margin(:), d2max
+    type(pairs_t), intent(in) :: pairs
+    logical, intent(inout) :: fail(:)
+    integer :: n, nd, i, d, c, a1, a2, a3, reach
+    integer :: nc(max_dim), ci(max_dim), lo(max_dim), hi(max_dim), cc(max_dim)
+    real(dp) :: cell(max_dim), dx(max_dim), side, ball, dmax
+    integer, allocatable :: cell_of(:)
+    real(dp), allocatable :: thr(:), disp(:)
+    n = size(x, 2)
+    nd = box%ndim
+    if (n == 0 .or. .not. allocated(pairs%x_build)) return
+    if (size(pairs%x_build, 2) /= n) return
+    dmax = sqrt(d2max)
+    side = max(pairs%median_build, (product(box%size(1:nd))/(8.0_dp*n))**(1.0_dp/nd))
+    nc = 1
+    cell = 1.0_dp
+    do d = 1, nd
+      nc(d) = max(1, min(int(box%size(d)/side), 100000))
+      cell(d) = box%size(d)/nc(d)
+    end do
+    allocate(cell_of(n), thr(product(nc)), disp(n))
+    thr = huge(1.0_dp)               ! per cell: the displacement above which a particle fails
+    dx = 0.0_dp
+    do i = 1, n
+      ci = 0
+      do d = 1, nd
+        ci(d) = min(max(int(pairs%x_build(d, i)/cell(d)), 0), nc(d) - 1)
+      end do
+      cell_of(i) = cell_index(ci, nc)
+      call min_image(box, x(:, i), pairs%x_build(:, i), dx)
+      disp(i) = sqrt(sum(dx(1:nd)**2))
+      if (.not. fail(i)) cycle
+      ball = cut(i) + disp(i) + dmax
+      lo = 0
+      hi = 0
+      do d = 1, nd
+        reach = min(ceiling(ball/cell(d)), nc(d))
+        lo(d) = ci(d) - reach
+        hi(d) = ci(d) + reach
+      end do
+      do a3 = lo(3), hi(3)
+        do a2 = lo(2), hi(2)
+          do a1 = lo(1), hi(1)
+            cc = [a1, a2, a3]
+            do d = 1, nd
+              if (box%periodic) then
+                cc(d) = modulo(cc(d), nc(d))
+              else
+                cc(d) = min(max(cc(d), 0), nc(d) - 1)
+              end if
+            end do
+            c = cell_index(cc, nc)
+            thr(c) = min(thr(c), 0.5_dp*margin(i))
+          end do
+        end do
+      end do
+    end do
+    do i = 1, n
+      if (disp(i) > thr(cell_of(i))) fail(i) = .true.
+    end do
+  end subroutine widen_failing
+
   !> The list is used once more without a rebuild.
   subroutine count_reuse(pairs)
     type(pairs_t), intent(inout) :: pairs
@@ -375,6 +461,7 @@ contains
       pairs%n = 0
       pairs%candidates = 0
       call record_build(pairs, x, radius, ellip, metric, eta_cut)
+      pairs%e_build = radius
       return
     end if
     allocate(ext(ndim, n))
@@ -526,7 +613,167 @@ contains
       end do
     end do
     call record_build(pairs, x, radius, ellip, metric, eta_cut)
+    pairs%e_build = maxval(ext, dim=1)
   end subroutine build_pairs
+
+  !> Time bins, one rank (no halo): re-search only the particles whose own completeness
+  !> test failed (`fail`, from pairs_still_complete).  Each keeps its build state per
+  !> particle: a failing particle f takes its present position, radius (and metric) as its
+  !> new build state, its old pairs are dropped, and it lists every j whose *build* state
+  !> puts the pair inside either build kernel, the very rule of build_pairs applied to the
+  !> stored build states.  So the test's invariant (an unlisted pair lies outside both
+  !> build kernels, measured between the build positions) holds for every pair, and the
+  !> test stays sound for all particles.  `done` is .false. (nothing changed) where a kernel
+  !> reaches half the periodic box: the caller rebuilds in full, which reports it.
+  subroutine rebuild_rows(box, x, radius, pairs, fail, done, metric, eta_cut)
+    type(box_t), intent(in) :: box
+    real(dp), intent(in) :: x(:, :), radius(:)
+    type(pairs_t), intent(inout) :: pairs
+    logical, intent(in) :: fail(:)
+    logical, intent(out) :: done
+    real(dp), intent(in), optional :: metric(:, :, :), eta_cut
+    integer :: n, nd, d, f, j, k, m, c, ncell, a1, a2, a3, jj
+    integer :: nc(max_dim), ci(max_dim), lo(max_dim), hi(max_dim), cc(max_dim), reach(max_dim)
+    real(dp) :: side, cell(max_dim), frac(max_dim), dx(max_dim), gap(max_dim), e_all, e_c, r2, cut2
+    real(dp) :: minv(max_dim, max_dim)
+    logical :: ellip, ok, whole(max_dim)
+    integer, allocatable :: cell_of(:), start(:), order(:), fill(:)
+    real(dp), allocatable :: cell_e(:)
+    n = size(x, 2)
+    nd = box%ndim
+    ellip = present(metric) .and. present(eta_cut)
+    done = .false.
+    if (ellip) cut2 = eta_cut*eta_cut
+    ! the failing particles' new build kernels (their half-widths first: a kernel reaching
+    ! half the periodic box leaves the error to the full build)
+    do f = 1, n
+      if (.not. fail(f)) cycle
+      if (ellip) then
+        call inverse(nd, metric(:, :, f), minv(1:nd, 1:nd), ok, 0.0_dp)
+        e_c = 0.0_dp
+        do d = 1, nd
+          e_c = max(e_c, eta_cut*sqrt(max(minv(d, d), 0.0_dp)))
+        end do
+      else
+        e_c = radius(f)
+      end if
+      if (box%periodic .and. e_c >= 0.5_dp*minval(box%size(1:nd))) return
+      if (.not. (radius(f) > 0.0_dp .and. radius(f) < huge(1.0_dp))) return
+    end do
+    do f = 1, n
+      if (.not. fail(f)) cycle
+      pairs%x_build(:, f) = x(:, f)
+      pairs%r_build(f) = radius(f)
+      if (ellip) then
+        pairs%m_build(:, :, f) = metric(:, :, f)
+        call inverse(nd, metric(:, :, f), minv(1:nd, 1:nd), ok, 0.0_dp)
+        pairs%e_build(f) = 0.0_dp
+        do d = 1, nd
+          pairs%e_build(f) = max(pairs%e_build(f), eta_cut*sqrt(max(minv(d, d), 0.0_dp)))
+        end do
+      else
+        pairs%e_build(f) = radius(f)
+      end if
+    end do
+    done = .true.
+    m = 0                             ! drop the failing particles' pairs, the others in order
+    do k = 1, pairs%n
+      if (fail(pairs%i(k)) .or. fail(pairs%j(k))) cycle
+      m = m + 1
+      pairs%i(m) = pairs%i(k)
+      pairs%j(m) = pairs%j(k)
+    end do
+    pairs%n = m
+    ! cells on the build positions (as build_pairs sizes them), each with its largest kernel
+    side = max(0.5_dp*pairs%median_build, (product(box%size(1:nd))/(2.0_dp*n))**(1.0_dp/nd))
+    nc = 1
+    cell = 1.0_dp
+    do d = 1, nd
+      nc(d) = max(1, min(int(box%size(d)/side), 1000000))
+      cell(d) = box%size(d)/nc(d)
+    end do
+    ncell = product(nc)
+    allocate(cell_of(n), start(ncell + 1), order(n), fill(ncell), cell_e(ncell))
+    start = 0
+    cell_e = 0.0_dp
+    do j = 1, n
+      ci = 0
+      do d = 1, nd
+        ci(d) = min(max(int(pairs%x_build(d, j)/cell(d)), 0), nc(d) - 1)
+      end do
+      cell_of(j) = cell_index(ci, nc)
+      start(cell_of(j) + 1) = start(cell_of(j) + 1) + 1
+      cell_e(cell_of(j)) = max(cell_e(cell_of(j)), pairs%e_build(j))
+    end do
+    start(1) = 1
+    do c = 1, ncell
+      start(c + 1) = start(c) + start(c + 1)
+    end do
+    fill = 0
+    do j = 1, n
+      c = cell_of(j)
+      order(start(c) + fill(c)) = j
+      fill(c) = fill(c) + 1
+    end do
+    e_all = maxval(pairs%e_build)
+    dx = 0.0_dp
+    do f = 1, n
+      if (.not. fail(f)) cycle
+      pairs%rows_rebuilt = pairs%rows_rebuilt + 1
+      do d = 1, max_dim            ! the cells that any kernel reaching f can lie in
+        lo(d) = 0
+        hi(d) = 0
+        ci(d) = 0
+        frac(d) = 0.0_dp
+        whole(d) = .true.
+        if (d > nd) cycle
+        ci(d) = min(max(int(pairs%x_build(d, f)/cell(d)), 0), nc(d) - 1)
+        frac(d) = pairs%x_build(d, f) - ci(d)*cell(d)
+        reach(d) = ceiling(max(pairs%e_build(f), e_all)/cell(d))
+        whole(d) = box%periodic .and. 2*reach(d) + 1 >= nc(d)
+        if (whole(d)) then
+          hi(d) = nc(d) - 1
+        else
+          lo(d) = ci(d) - reach(d)
+          hi(d) = ci(d) + reach(d)
+          if (.not. box%periodic) then
+            lo(d) = max(lo(d), 0)
+            hi(d) = min(hi(d), nc(d) - 1)
+          end if
+        end if
+      end do
+      do a3 = lo(3), hi(3)
+        gap(3) = sqrt(axis_gap2(a3 - ci(3), frac(3), cell(3), whole(3)))
+        do a2 = lo(2), hi(2)
+          gap(2) = sqrt(axis_gap2(a2 - ci(2), frac(2), cell(2), whole(2)))
+          do a1 = lo(1), hi(1)
+            gap(1) = sqrt(axis_gap2(a1 - ci(1), frac(1), cell(1), whole(1)))
+            cc = [modulo(a1, nc(1)), modulo(a2, nc(2)), modulo(a3, nc(3))]
+            c = cell_index(cc, nc)
+            ! a kernel holds points within its half-width along every axis
+            e_c = max(pairs%e_build(f), cell_e(c))
+            if (any(gap(1:nd) >= e_c)) cycle
+            do jj = start(c), start(c + 1) - 1
+              j = order(jj)
+              if (j == f) cycle
+              if (fail(j) .and. j < f) cycle          ! both re-searched: listed from j
+              call min_image(box, pairs%x_build(:, f), pairs%x_build(:, j), dx)
+              if (ellip) then
+                if (sym_quadratic(nd, pairs%m_build(:, :, f), dx) >= cut2 .and. &
+                    sym_quadratic(nd, pairs%m_build(:, :, j), dx) >= cut2) cycle
+              else
+                r2 = sum(dx(1:nd)**2)
+                if (r2 >= max(pairs%r_build(f), pairs%r_build(j))**2) cycle
+              end if
+              call push(pairs, f, j)
+            end do
+          end do
+        end do
+      end do
+    end do
+    pairs%partial = pairs%partial + 1
+    pairs%version = pairs%version + 1
+  end subroutine rebuild_rows
 
   !> What the reuse test needs to know about the build.
   subroutine record_build(pairs, x, radius, ellip, metric, eta_cut)
