@@ -754,6 +754,7 @@ contains
     real(dp) :: d2max, eta_cut
     real(dp), allocatable :: radius(:)
     logical, allocatable :: fail(:)
+    real(dp), allocatable :: shift(:, :)
     logical :: ok, local, per_particle, done
     ierr = 0
     call timer_start(s%timers, PH_NEIGHBOURS)
@@ -772,15 +773,17 @@ contains
     if (per_particle) then
       if (aniso(s)) then
         call widen_failing(s%cfg%box, s%gas%x, eta_max*s%gas%h_hi, (eta_cut - eta_max)*s%gas%h_lo, s%pairs, d2max, &
-                           fail)
+                           fail, shift)
       else
-        call widen_failing(s%cfg%box, s%gas%x, eta_max*s%gas%h, (eta_cut - eta_max)*s%gas%h, s%pairs, d2max, fail)
+        call widen_failing(s%cfg%box, s%gas%x, eta_max*s%gas%h, (eta_cut - eta_max)*s%gas%h, s%pairs, d2max, fail, &
+                           shift)
       end if
       if (count(fail) <= size(fail)/2) then
         if (aniso(s)) then
-          call rebuild_rows(s%cfg%box, s%gas%x, eta_cut*s%gas%h_hi, s%pairs, fail, done, s%gas%metric, eta_cut)
+          call rebuild_rows(s%cfg%box, s%gas%x, eta_cut*s%gas%h_hi, s%pairs, fail, shift, done, s%gas%metric, &
+                            eta_cut)
         else
-          call rebuild_rows(s%cfg%box, s%gas%x, eta_cut*s%gas%h, s%pairs, fail, done)
+          call rebuild_rows(s%cfg%box, s%gas%x, eta_cut*s%gas%h, s%pairs, fail, shift, done)
         end if
         if (done) then             ! the re-searched particles pass now, unless a neighbour's
           per_particle = .false.   ! displacement still fails them: then the full build

@@ -113,11 +113,11 @@ contains
   !> |G_k,b x_b| >= eta_b for both particles k at the build; now |G_k x| >= eta_b / c_k
   !> - 2 d_max / h_lo,k with c_k = |G_k,b G_k^-1| (the shape change), which must stay
   !> >= eta_max = 3 for every particle.
-  !> `local` (time bins): the closing of a pair is bounded by d_i + D_i instead of 2 d_max,
-  !> D_i the largest displacement of the particles whose build positions lay within
-  !> cut_i + d_i + d_max of particle i's (local_displacements): only those can have entered
-  !> its kernel.  Near a strong shock the fast gas far from the smallest kernels no longer
-  !> forces a rebuild.
+  !> `local` (time bins): the closing of a pair is bounded by the largest relative
+  !> displacement |delta_i - delta_j| of i and the particles j whose build positions lay
+  !> within cut_i + d_i + d_max of particle i's (local_displacements) instead of 2 d_max:
+  !> only those can have entered its kernel.  Near a strong shock the fast gas far from the
+  !> smallest kernels, and gas carried along as a whole, no longer force a rebuild.
   !> `fail` (time bins, one rank): every particle is tested and fail(i) says whether
   !> particle i's own test fails (all .true. when the list as a whole cannot be reused), so
   !> that only those are re-searched (rebuild_rows).
@@ -173,11 +173,14 @@ contains
     end if
   end function pairs_still_complete
 
-  !> close(i) = d_i + D_i: d_i particle i's displacement since the build, D_i the largest
-  !> displacement of the particles built within cut_i + d_i + d_max of it (a grid of cells
-  !> on the build positions holds each cell's largest displacement).  Where that ball spans
-  !> more than 5 cells per axis, or reaches beyond the largest build radius (under MPI the
-  !> halo is complete only that far), D_i = d_max.
+  !> close(i): how far an unlisted pair of i can have closed, max_j |delta_i - delta_j|
+  !> over the particles j built within cut_i + d_i + d_max of it (delta the displacement
+  !> vector since the particle's own build, d = |delta|): the separation of two particles
+  !> changes by their relative displacement only, so a flow that carries a region along
+  !> does not fail it.  A grid of cells on the build positions holds each cell's box of
+  !> displacement vectors; the farthest corner of it bounds |delta_i - delta_j|.  Where
+  !> that ball spans more than 5 cells per axis, or reaches beyond the largest build
+  !> radius (under MPI the halo is complete only that far), close(i) = d_i + d_max.
   subroutine local_displacements(box, x, cut, pairs, dmax, close)
     type(box_t), intent(in) :: box
     real(dp), intent(in) :: x(:, :), cut(:), dmax
@@ -185,17 +188,18 @@ contains
     real(dp), intent(inout) :: close(:)
     integer :: n, nd, i, d, c, a1, a2, a3, reach
     integer :: nc(max_dim), ci(max_dim), lo(max_dim), hi(max_dim), cc(max_dim)
-    real(dp) :: cell(max_dim), dx(max_dim), side, ball, r_max, dloc
-    real(dp), allocatable :: disp(:), cell_max(:)
+    real(dp) :: cell(max_dim), dx(max_dim), side, ball, r_max, rel2, far
+    real(dp), allocatable :: disp(:), dvec(:, :), box_lo(:, :), box_hi(:, :)
     integer, allocatable :: cell_of(:)
     logical :: fallback
     n = size(x, 2)
     nd = box%ndim
     if (n == 0) return
-    allocate(disp(n), cell_of(n))
+    allocate(disp(n), cell_of(n), dvec(nd, n))
     dx = 0.0_dp
     do i = 1, n
       call min_image(box, x(:, i), pairs%x_build(:, i), dx)
+      dvec(:, i) = dx(1:nd)
       disp(i) = sqrt(sum(dx(1:nd)**2))
     end do
     r_max = maxval(pairs%r_build)
@@ -206,15 +210,18 @@ contains
       nc(d) = max(1, min(int(box%size(d)/side), 100000))
       cell(d) = box%size(d)/nc(d)
     end do
-    allocate(cell_max(product(nc)))
-    cell_max = 0.0_dp
+    allocate(box_lo(nd, product(nc)), box_hi(nd, product(nc)))
+    box_lo = huge(1.0_dp)            ! empty cells: lo > hi
+    box_hi = -huge(1.0_dp)
     do i = 1, n
       ci = 0
       do d = 1, nd
         ci(d) = min(max(int(pairs%x_build(d, i)/cell(d)), 0), nc(d) - 1)
       end do
-      cell_of(i) = cell_index(ci, nc)
-      cell_max(cell_of(i)) = max(cell_max(cell_of(i)), disp(i))
+      c = cell_index(ci, nc)
+      cell_of(i) = c
+      box_lo(:, c) = min(box_lo(:, c), dvec(:, i))
+      box_hi(:, c) = max(box_hi(:, c), dvec(:, i))
     end do
     do i = 1, n
       ball = cut(i) + disp(i) + dmax
@@ -233,7 +240,7 @@ contains
         close(i) = disp(i) + dmax
         cycle
       end if
-      dloc = 0.0_dp
+      far = 0.0_dp
       do a3 = lo(3), hi(3)
         do a2 = lo(2), hi(2)
           do a1 = lo(1), hi(1)
@@ -246,11 +253,16 @@ contains
               end if
             end do
             c = cell_index(cc, nc)
-            dloc = max(dloc, cell_max(c))
+            if (box_lo(1, c) > box_hi(1, c)) cycle
+            rel2 = 0.0_dp
+            do d = 1, nd
+              rel2 = rel2 + max(abs(dvec(d, i) - box_lo(d, c)), abs(dvec(d, i) - box_hi(d, c)))**2
+            end do
+            far = max(far, rel2)
           end do
         end do
       end do
-      close(i) = disp(i) + dloc
+      close(i) = min(sqrt(far), disp(i) + dmax)
     end do
   end subroutine local_displacements
 
@@ -347,24 +359,30 @@ contains
     end do
   end subroutine radix_sort
 
-  !> Before rebuild_rows: a particle fails because it or the particles around it moved
-  !> (close = d_i + D_i); re-searched alone it would keep D_i, and fail again.  So the
-  !> particles built in the cells of a failing particle's ball (cut_i + d_i + d_max, the
-  !> cells local_displacements reads) that moved more than half its `margin` (how far D_i
-  !> may reach once it is re-searched: r_build - cut, or 3 skin h_lo for ASPH) fail with
-  !> it; re-searched, their displacements are zero.
-  subroutine widen_failing(box, x, cut, margin, pairs, d2max, fail)
+  !> Before rebuild_rows: a particle fails because it and the particles around it moved
+  !> apart (close_i = max |delta_i - delta_j|).  Re-searched, its build position is taken
+  !> in the frame of its neighbourhood, x - c (`shift` = c, the mean displacement of the
+  !> passing particles in the cells of its ball cut_i + d_i + d_max; 0 with walls), so that
+  !> the gas carried along with it stays at a small relative displacement; the particles
+  !> there whose displacement differs from c by more than half its `margin` (how far
+  !> close may reach once it is re-searched: r_build - cut, or 3 skin h_lo for ASPH) fail
+  !> with it and are re-searched in the same frame.
+  subroutine widen_failing(box, x, cut, margin, pairs, d2max, fail, shift)
     type(box_t), intent(in) :: box
     real(dp), intent(in) :: x(:, :), cut(:), margin(:), d2max
     type(pairs_t), intent(in) :: pairs
     logical, intent(inout) :: fail(:)
-    integer :: n, nd, i, d, c, a1, a2, a3, reach
+    real(dp), allocatable, intent(out) :: shift(:, :)
+    integer :: n, nd, i, j, jj, d, c, a1, a2, a3, reach, ncell, cnt
     integer :: nc(max_dim), ci(max_dim), lo(max_dim), hi(max_dim), cc(max_dim)
-    real(dp) :: cell(max_dim), dx(max_dim), side, ball, dmax
-    integer, allocatable :: cell_of(:)
-    real(dp), allocatable :: thr(:), disp(:)
+    real(dp) :: cell(max_dim), dx(max_dim), side, ball, dmax, cf(max_dim)
+    integer, allocatable :: cell_of(:), start(:), order(:), fill(:), pass_n(:), cells(:)
+    real(dp), allocatable :: dvec(:, :), disp(:), pass_sum(:, :)
+    logical, allocatable :: fail0(:)
     n = size(x, 2)
     nd = box%ndim
+    allocate(shift(max_dim, n))
+    shift = 0.0_dp
     if (n == 0 .or. .not. allocated(pairs%x_build)) return
     if (size(pairs%x_build, 2) /= n) return
     dmax = sqrt(d2max)
@@ -375,26 +393,55 @@ contains
       nc(d) = max(1, min(int(box%size(d)/side), 100000))
       cell(d) = box%size(d)/nc(d)
     end do
-    allocate(cell_of(n), thr(product(nc)), disp(n))
-    thr = huge(1.0_dp)               ! per cell: the displacement above which a particle fails
+    ncell = product(nc)
+    allocate(cell_of(n), start(ncell + 1), order(n), fill(ncell), pass_n(ncell), pass_sum(max_dim, ncell), &
+             dvec(max_dim, n), disp(n), cells(125))
+    fail0 = fail
+    start = 0
+    pass_n = 0
+    pass_sum = 0.0_dp
     dx = 0.0_dp
     do i = 1, n
       ci = 0
       do d = 1, nd
         ci(d) = min(max(int(pairs%x_build(d, i)/cell(d)), 0), nc(d) - 1)
       end do
-      cell_of(i) = cell_index(ci, nc)
+      c = cell_index(ci, nc)
+      cell_of(i) = c
+      start(c + 1) = start(c + 1) + 1
       call min_image(box, x(:, i), pairs%x_build(:, i), dx)
+      dvec(:, i) = dx
       disp(i) = sqrt(sum(dx(1:nd)**2))
-      if (.not. fail(i)) cycle
+      if (fail0(i)) cycle
+      pass_n(c) = pass_n(c) + 1
+      pass_sum(:, c) = pass_sum(:, c) + dx
+    end do
+    start(1) = 1
+    do c = 1, ncell
+      start(c + 1) = start(c) + start(c + 1)
+    end do
+    fill = 0
+    do i = 1, n
+      c = cell_of(i)
+      order(start(c) + fill(c)) = i
+      fill(c) = fill(c) + 1
+    end do
+    do i = 1, n
+      if (.not. fail0(i)) cycle
       ball = cut(i) + disp(i) + dmax
       lo = 0
       hi = 0
+      ci = 0
       do d = 1, nd
-        reach = min(ceiling(ball/cell(d)), nc(d))
+        reach = ceiling(ball/cell(d))
+        ci(d) = min(max(int(pairs%x_build(d, i)/cell(d)), 0), nc(d) - 1)
         lo(d) = ci(d) - reach
         hi(d) = ci(d) + reach
       end do
+      if (product(hi(1:nd) - lo(1:nd) + 1) > size(cells)) cycle   ! a wide ball: the full build's case
+      cnt = 0
+      cf = 0.0_dp
+      c = 0
       do a3 = lo(3), hi(3)
         do a2 = lo(2), hi(2)
           do a1 = lo(1), hi(1)
@@ -406,14 +453,29 @@ contains
                 cc(d) = min(max(cc(d), 0), nc(d) - 1)
               end if
             end do
-            c = cell_index(cc, nc)
-            thr(c) = min(thr(c), 0.5_dp*margin(i))
+            c = c + 1
+            cells(c) = cell_index(cc, nc)
+            cnt = cnt + pass_n(cells(c))
+            cf = cf + pass_sum(:, cells(c))
           end do
         end do
       end do
-    end do
-    do i = 1, n
-      if (disp(i) > thr(cell_of(i))) fail(i) = .true.
+      if (cnt > 0 .and. box%periodic) then
+        cf = cf/cnt
+      else
+        cf = 0.0_dp
+      end if
+      shift(:, i) = cf
+      do a1 = 1, c                   ! (a cell listed twice is harmless)
+        do jj = start(cells(a1)), start(cells(a1) + 1) - 1
+          j = order(jj)
+          if (fail0(j)) cycle
+          if (sqrt(sum((dvec(1:nd, j) - cf(1:nd))**2)) > 0.5_dp*margin(i)) then
+            fail(j) = .true.
+            shift(:, j) = cf
+          end if
+        end do
+      end do
     end do
   end subroutine widen_failing
 
@@ -625,9 +687,10 @@ contains
   !> build kernels, measured between the build positions) holds for every pair, and the
   !> test stays sound for all particles.  `done` is .false. (nothing changed) where a kernel
   !> reaches half the periodic box: the caller rebuilds in full, which reports it.
-  subroutine rebuild_rows(box, x, radius, pairs, fail, done, metric, eta_cut)
+  !> `shift` (widen_failing): a re-searched particle's build position is x - shift.
+  subroutine rebuild_rows(box, x, radius, pairs, fail, shift, done, metric, eta_cut)
     type(box_t), intent(in) :: box
-    real(dp), intent(in) :: x(:, :), radius(:)
+    real(dp), intent(in) :: x(:, :), radius(:), shift(:, :)
     type(pairs_t), intent(inout) :: pairs
     logical, intent(in) :: fail(:)
     logical, intent(out) :: done
@@ -662,7 +725,13 @@ contains
     end do
     do f = 1, n
       if (.not. fail(f)) cycle
-      pairs%x_build(:, f) = x(:, f)
+      do d = 1, nd
+        pairs%x_build(d, f) = x(d, f) - shift(d, f)
+        if (box%periodic) then         ! into [0, L), as wrap_or_reflect does
+          pairs%x_build(d, f) = modulo(pairs%x_build(d, f), box%size(d))
+          if (pairs%x_build(d, f) >= box%size(d)) pairs%x_build(d, f) = 0.0_dp
+        end if
+      end do
       pairs%r_build(f) = radius(f)
       if (ellip) then
         pairs%m_build(:, :, f) = metric(:, :, f)
