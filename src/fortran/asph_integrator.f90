@@ -906,7 +906,7 @@ contains
     if (present(bins)) then
       if (bins) then              ! after the refresh: the halo copies' steps are current
         active = active_gas(s)
-        call active_pairs(s%pairs, active, sub, nsub)
+        call active_pairs(s%pairs, active, sub, nsub, s%tl%syncs)
         call density_sum(s%cfg%box, s%gas, s%pairs, aniso(s), active, sub(1:nsub))
         call smoothing_from_density(s, active)
         call timer_stop(s%timers, PH_DENSITY)
@@ -1016,7 +1016,7 @@ contains
     if (opt%moments) s%gas%psi = 0.0_dp
     if (by_bins) then
       active = active_gas(s)
-      call active_pairs(s%pairs, active, sub, nsub)
+      call active_pairs(s%pairs, active, sub, nsub, s%tl%syncs)   ! the density pass's, if the list is unchanged
       if (opt%moments) then
         call force_sum(s%cfg%box, s%gas, s%pairs, opt, s%cfg%visc, s%gas%psi, active=active, subset=sub(1:nsub))
       else

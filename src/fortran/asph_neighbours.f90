@@ -50,6 +50,10 @@ module asph_neighbours
     real(dp), allocatable :: e_build(:)       !< the largest half-width of each build kernel's box
     integer :: partial = 0                    !< partial rebuilds (rebuild_rows) over the run
     integer(i8) :: rows_rebuilt = 0           !< particles re-searched by them
+    integer, allocatable :: sub(:)            !< active_pairs' last subset (for `key`)
+    integer :: nsub = 0
+    integer :: sub_version = -1
+    integer(i8) :: sub_key = -1
   end type pairs_t
 
 contains
@@ -269,13 +273,24 @@ contains
   !> Time bins: the indices (ascending) of the listed pairs with at least one active member,
   !> found from the active particles' own rows, so that the cost follows the active
   !> particles, not the list.  Ascending order makes a pass over them sum in the very order
-  !> of a pass over the whole list that skips the inactive pairs.
-  subroutine active_pairs(pairs, active, sub, nsub)
+  !> of a pass over the whole list that skips the inactive pairs.  Where the active rows
+  !> hold more than half the list, one scan of the list is cheaper than the sort.
+  !> `key` (the caller's count of steps): the subset of the last call with the same key and
+  !> an unchanged list is returned as it was.
+  subroutine active_pairs(pairs, active, sub, nsub, key)
     type(pairs_t), intent(inout) :: pairs
     logical, intent(in) :: active(:)
     integer, allocatable, intent(inout) :: sub(:)
     integer, intent(out) :: nsub
+    integer(i8), intent(in), optional :: key
     integer :: p, r, k, o, cap
+    if (present(key)) then
+      if (key == pairs%sub_key .and. pairs%sub_version == pairs%version .and. allocated(pairs%sub)) then
+        nsub = pairs%nsub
+        sub = pairs%sub(1:nsub)
+        return
+      end if
+    end if
     if (pairs%rows_version /= pairs%version .or. size(pairs%row_start) /= size(active) + 1) &
       call index_rows(pairs, size(active))
     cap = 0
@@ -287,17 +302,31 @@ contains
     end if
     if (.not. allocated(sub)) allocate(sub(max(16, cap)))
     nsub = 0
-    do p = 1, size(active)
-      if (.not. active(p)) cycle
-      do r = pairs%row_start(p), pairs%row_start(p + 1) - 1
-        k = pairs%row_pair(r)
-        o = pairs%i(k) + pairs%j(k) - p
-        if (active(o) .and. pairs%i(k) /= p) cycle   ! both active: once, from the lister's row
+    if (2*cap > pairs%n) then
+      do k = 1, pairs%n
+        if (.not. (active(pairs%i(k)) .or. active(pairs%j(k)))) cycle
         nsub = nsub + 1
         sub(nsub) = k
       end do
-    end do
-    call radix_sort(sub(1:nsub), pairs%n)
+    else
+      do p = 1, size(active)
+        if (.not. active(p)) cycle
+        do r = pairs%row_start(p), pairs%row_start(p + 1) - 1
+          k = pairs%row_pair(r)
+          o = pairs%i(k) + pairs%j(k) - p
+          if (active(o) .and. pairs%i(k) /= p) cycle   ! both active: once, from the lister's row
+          nsub = nsub + 1
+          sub(nsub) = k
+        end do
+      end do
+      call radix_sort(sub(1:nsub), pairs%n)
+    end if
+    if (present(key)) then
+      pairs%sub = sub(1:nsub)
+      pairs%nsub = nsub
+      pairs%sub_key = key
+      pairs%sub_version = pairs%version
+    end if
   end subroutine active_pairs
 
   !> CSR rows of the list: every pair k appears in the rows of both its particles.
