@@ -5,7 +5,7 @@ module asph_api
   implicit none
   private
   public :: api_init, api_load_gas, api_evolve, api_counts, api_get_gas, api_clock, &
-            api_timers, api_phase_names, api_error_message, api_error_facts, api_write_resolved, api_pairs, &
+            api_timers, api_phase_names, api_error_message, api_error_facts, api_write_resolved, api_pairs, api_pair_list, &
             api_physics, api_release, api_kernel, api_find_pairs, &
             api_load_tensors, api_get_tensors, api_kernel_aniso, api_evolve_metric, api_inverts_within, &
             api_decomposition, api_bins, api_get_bins
@@ -258,14 +258,28 @@ contains
   end subroutine api_get_bins
 
   !> last build.
-  subroutine api_pairs(npairs, builds, reuses, candidates)
+  subroutine api_pairs(npairs, builds, reuses, candidates, partial)
     use asph_session, only: sim
-    integer(8), intent(out) :: npairs, builds, reuses, candidates
+    integer(8), intent(out) :: npairs, builds, reuses, candidates, partial
     npairs = sim%pairs%n
     builds = sim%pairs%builds
     reuses = sim%pairs%total_reuses
     candidates = sim%pairs%candidates
+    partial = sim%pairs%partial
   end subroutine api_pairs
+
+  !> This rank's pair list as particle ids (npairs from api_pairs), for tests of its
+  !> completeness against brute force.
+  subroutine api_pair_list(npairs, id_i, id_j)
+    use asph_session, only: sim
+    integer(8), intent(in) :: npairs
+    integer(8), intent(out) :: id_i(npairs), id_j(npairs)
+    integer :: k
+    do k = 1, int(min(npairs, int(sim%pairs%n, 8)))
+      id_i(k) = sim%gas%id(sim%pairs%i(k))
+      id_j(k) = sim%gas%id(sim%pairs%j(k))
+    end do
+  end subroutine api_pair_list
 
   !> The active operators, as the run log and snapshots name them.
   subroutine api_physics(text)

@@ -235,9 +235,16 @@ class Simulation:
         return dict(zip(_text(names).split(), (float(s) for s in seconds)))
 
     def pairs(self) -> dict[str, int]:
-        npairs, builds, reuses, candidates = self.ext.asph_api.api_pairs()
+        """Pair-list counters: pairs listed, whole builds, reuses, distance tests of the last
+        build, and partial (per-particle) rebuilds of the time bins."""
+        npairs, builds, reuses, candidates, partial = self.ext.asph_api.api_pairs()
         return {"pairs": int(npairs), "builds": int(builds), "reuses": int(reuses),
-                "candidates": int(candidates)}
+                "candidates": int(candidates), "partial": int(partial)}
+
+    def pair_list(self) -> tuple[np.ndarray, np.ndarray]:
+        """This rank's pair list as the ids of the two particles of each pair."""
+        npairs = self.ext.asph_api.api_pairs()[0]
+        return self.ext.asph_api.api_pair_list(npairs)
 
     def bins(self, local: bool = False) -> dict[str, Any]:
         """Time bins (timestep = 'bins'): steps of the smallest active bin (`syncs`), gas and
