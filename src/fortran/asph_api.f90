@@ -5,7 +5,8 @@ module asph_api
   implicit none
   private
   public :: api_init, api_load_gas, api_evolve, api_counts, api_get_gas, api_clock, &
-            api_timers, api_phase_names, api_error_message, api_error_facts, api_write_resolved, api_pairs, api_pair_list, &
+            api_timers, api_phase_names, api_error_message, api_error_facts, api_write_resolved, api_pairs, &
+            api_pair_list, &
             api_physics, api_release, api_kernel, api_find_pairs, &
             api_load_tensors, api_get_tensors, api_kernel_aniso, api_evolve_metric, api_inverts_within, &
             api_decomposition, api_bins, api_get_bins
