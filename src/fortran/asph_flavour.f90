@@ -27,12 +27,13 @@ module asph_flavour
   use asph_smoothing, only: smoothing_params_t, h_from_density, predict_h
   use asph_htensor, only: asph_params_t, resolve_asph_limits, metric_from_h, derive_shape, evolve_metric, &
                           impose_volume_and_limits, ideal_h_blend, max_strain_rate
-  use asph_neighbours, only: neighbour_params_t, pairs_t, build_pairs, pairs_still_complete
+  use asph_neighbours, only: neighbour_params_t, pairs_t, build_pairs, pairs_still_complete, rebuild_rows
   implicit none
   private
   public :: flavour_check_limits, flavour_start, flavour_clamps, flavour_needs_gradient, &
             flavour_predict_smoothing, flavour_update_smoothing, flavour_timestep, flavour_support, &
-            flavour_pairs_complete, flavour_build_pairs, flavour_kernel_constants
+            flavour_pairs_complete, flavour_build_pairs, flavour_kernel_constants, flavour_shortest, &
+            flavour_rebuild_rows
 
 contains
 
@@ -205,7 +206,7 @@ contains
 
   !> The pair list still holds every pair within the kernels' reach eta_cut: spheres of
   !> radius eta_cut h (SPH), or either ellipsoid |G x| < eta_cut (ASPH) (asph_neighbours).
-  logical function flavour_pairs_complete(kind, box, p, gas, eta_cut, pairs, d2max, local) result(ok)
+  logical function flavour_pairs_complete(kind, box, p, gas, eta_cut, pairs, d2max, local, fail) result(ok)
     integer, intent(in) :: kind
     type(box_t), intent(in) :: box
     type(neighbour_params_t), intent(in) :: p
@@ -213,11 +214,13 @@ contains
     real(dp), intent(in) :: eta_cut, d2max
     type(pairs_t), intent(in) :: pairs
     logical, intent(in) :: local
+    logical, allocatable, intent(inout), optional :: fail(:)   !< per particle (time bins, one rank)
     select case (kind)
     case (HYDRO_ASPH)
-      ok = pairs_still_complete(box, p, gas%x, eta_cut*gas%h_hi, pairs, d2max, gas%gmap, gas%h_lo, local=local)
+      ok = pairs_still_complete(box, p, gas%x, eta_cut*gas%h_hi, pairs, d2max, gas%gmap, gas%h_lo, local=local, &
+                                fail=fail)
     case default
-      ok = pairs_still_complete(box, p, gas%x, eta_cut*gas%h, pairs, d2max, local=local)
+      ok = pairs_still_complete(box, p, gas%x, eta_cut*gas%h, pairs, d2max, local=local, fail=fail)
     end select
   end function flavour_pairs_complete
 
@@ -238,6 +241,38 @@ contains
       call build_pairs(box, gas%x, eta_cut*gas%h, 1, size(gas%m), pairs, ierr, n_owned=gas%n)
     end select
   end subroutine flavour_build_pairs
+
+  !> The kernel's shortest length: h (SPH) or the shortest principal axis h_lo (ASPH); the
+  !> skin margin of a re-searched particle is measured in it.
+  function flavour_shortest(kind, gas) result(h)
+    integer, intent(in) :: kind
+    type(gas_t), intent(in) :: gas
+    real(dp), allocatable :: h(:)
+    select case (kind)
+    case (HYDRO_ASPH)
+      h = gas%h_lo
+    case default
+      h = gas%h
+    end select
+  end function flavour_shortest
+
+  !> Re-search the pairs of the particles that `fail` the completeness test (time bins, one
+  !> rank: asph_neighbours' rebuild_rows), each within eta_cut of its own kernel.
+  subroutine flavour_rebuild_rows(kind, box, gas, eta_cut, pairs, fail, shift, done)
+    integer, intent(in) :: kind
+    type(box_t), intent(in) :: box
+    type(gas_t), intent(in) :: gas
+    real(dp), intent(in) :: eta_cut, shift(:, :)
+    type(pairs_t), intent(inout) :: pairs
+    logical, intent(in) :: fail(:)
+    logical, intent(out) :: done
+    select case (kind)
+    case (HYDRO_ASPH)
+      call rebuild_rows(box, gas%x, eta_cut*gas%h_hi, pairs, fail, shift, done, gas%metric, eta_cut)
+    case default
+      call rebuild_rows(box, gas%x, eta_cut*gas%h, pairs, fail, shift, done)
+    end select
+  end subroutine flavour_rebuild_rows
 
   ! ============================================================ pair geometry
 

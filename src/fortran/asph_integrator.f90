@@ -20,11 +20,11 @@ module asph_integrator
   use asph_state, only: state_t, run_field_needs
   use asph_box, only: wrap_or_reflect, box_volume
   use asph_kernel, only: eta_max
-  use asph_neighbours, only: max_displacement2, count_reuse
+  use asph_neighbours, only: max_displacement2, count_reuse, active_pairs, widen_failing
   use asph_hydro, only: density_sum, force_sum, equation_of_state, force_options_t
   use asph_flavour, only: flavour_check_limits, flavour_start, flavour_clamps, flavour_needs_gradient, &
                           flavour_predict_smoothing, flavour_update_smoothing, flavour_timestep, flavour_support, &
-                          flavour_pairs_complete, flavour_build_pairs
+                          flavour_pairs_complete, flavour_build_pairs, flavour_shortest, flavour_rebuild_rows
   use asph_viscosity, only: inverts_within
   use asph_particles, only: allocate_gas_fields, allocate_dm_fields, N_NEEDS, NEED_DIVV
   use asph_domain, only: min_across, max_across, all_across, agree_on_error, set_slabs, sum_across, &
@@ -459,9 +459,9 @@ contains
   subroutine new_steps(s, ierr)
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
-    integer :: i, n, kb
+    integer :: i, n, kb, nsub
     integer(i8) :: ti, t_wake
-    integer, allocatable :: kmax(:)
+    integer, allocatable :: kmax(:), sub(:)
     logical, allocatable :: active(:), all_gas(:)
     real(dp), allocatable :: reach(:)
     real(dp) :: w, w_mid, w_beg, kh, kg, kh_old, kg_old, w_mid_old, dt_i, floor
@@ -504,13 +504,14 @@ contains
       allocate(kmax(size(s%gas%m)), all_gas(size(s%gas%m)))
       all_gas = .true.
       call refresh_halo_ints(s%dom, n, s%halo, s%gas%tbin)
-      call max_neighbour_bin(s%cfg%box, s%gas%x, reach, s%pairs, s%gas%tbin, active, all_gas, kmax)
+      call active_pairs(s%pairs, active, sub, nsub)     ! both passes visit these pairs only
+      call max_neighbour_bin(s%cfg%box, s%gas%x, reach, s%pairs, s%gas%tbin, active, all_gas, kmax, sub(1:nsub))
       do i = 1, n
         if (active(i)) s%gas%tbin(i) = min(s%tl%max_bins, max(s%gas%tbin(i), kmax(i) - 2))
       end do
       ! wake-up: an inactive particle with an active neighbour more than 2 bins finer
       call refresh_halo_ints(s%dom, n, s%halo, s%gas%tbin)
-      call max_neighbour_bin(s%cfg%box, s%gas%x, reach, s%pairs, s%gas%tbin, active, active, kmax)
+      call max_neighbour_bin(s%cfg%box, s%gas%x, reach, s%pairs, s%gas%tbin, active, active, kmax, sub(1:nsub))
       do i = 1, n
         if (active(i) .or. kmax(i) - 2 <= s%gas%tbin(i)) cycle
         t_wake = ti + bin_ticks(s%tl, kmax(i))
@@ -793,18 +794,38 @@ contains
     integer, intent(out) :: ierr
     real(dp) :: d2max, eta_cut
     real(dp), allocatable :: radius(:)
-    logical :: ok, local
+    logical, allocatable :: fail(:)
+    real(dp), allocatable :: shift(:, :)
+    logical :: ok, local, per_particle, done
     ierr = 0
     call timer_start(s%timers, PH_NEIGHBOURS)
     d2max = max_across(s%dom, max_displacement2(s%cfg%box, s%gas%x, s%pairs))
     local = s%cfg%time%timestep == 'bins'    ! the sharper, local test (the global step keeps its own)
-    ok = flavour_pairs_complete(flavour(s), s%cfg%box, s%cfg%neighbours, s%gas, eta_max, s%pairs, d2max, local)
+    ! bins on one rank: each particle is tested, and only the failing ones are re-searched
+    per_particle = local .and. s%dom%nranks == 1
+    ok = pairs_test(d2max)
     if (all_across(s%dom, ok)) then
       call count_reuse(s%pairs)
       call timer_stop(s%timers, PH_NEIGHBOURS)
       return
     end if
     eta_cut = eta_max*(1.0_dp + s%cfg%neighbours%skin)
+    if (per_particle) per_particle = count(fail) <= size(fail)/2
+    if (per_particle) then
+      call widen_failing(s%cfg%box, s%gas%x, eta_max*flavour_support(flavour(s), s%gas), &
+                         (eta_cut - eta_max)*flavour_shortest(flavour(s), s%gas), s%pairs, d2max, fail, shift)
+      if (count(fail) <= size(fail)/2) then
+        call flavour_rebuild_rows(flavour(s), s%cfg%box, s%gas, eta_cut, s%pairs, fail, shift, done)
+        if (done) then             ! the re-searched particles pass now, unless a neighbour's
+          per_particle = .false.   ! displacement still fails them: then the full build
+          if (pairs_test(max_displacement2(s%cfg%box, s%gas%x, s%pairs))) then
+            call count_reuse(s%pairs)
+            call timer_stop(s%timers, PH_NEIGHBOURS)
+            return
+          end if
+        end if
+      end if
+    end if
     if (s%dom%nranks > 1 .or. s%cfg%time%timestep /= 'bins') &
       call migrate_gas(s%dom, s%cfg%ndim, s%cfg%box%size, s%order_cells, s%gas)
     radius = eta_cut*flavour_support(flavour(s), s%gas)
@@ -812,6 +833,18 @@ contains
     call flavour_build_pairs(flavour(s), s%cfg%box, s%gas, eta_cut, s%pairs, ierr)
     call agree_on_error(s%dom, ierr)
     call timer_stop(s%timers, PH_NEIGHBOURS)
+  contains
+    !> The completeness test for displacement d2 (fail: per particle, when per_particle).
+    logical function pairs_test(d2) result(complete)
+      real(dp), intent(in) :: d2
+      if (per_particle) then
+        complete = flavour_pairs_complete(flavour(s), s%cfg%box, s%cfg%neighbours, s%gas, eta_max, s%pairs, d2, &
+                                          local, fail)
+      else
+        complete = flavour_pairs_complete(flavour(s), s%cfg%box, s%cfg%neighbours, s%gas, eta_max, s%pairs, d2, &
+                                          local)
+      end if
+    end function pairs_test
   end subroutine ensure_pairs
 
   !> Density with h (or the ASPH tensor) carried over dt by the flow, then h (or the
@@ -871,6 +904,8 @@ contains
     integer, intent(out) :: ierr
     logical, intent(in), optional :: bins
     logical, allocatable :: active(:)
+    integer, allocatable :: sub(:)
+    integer :: nsub
     call refresh_and_check_pairs(s, ierr)
     if (ierr /= 0) return
     if (s%forces_ready) call check_sampling(s, s%pairs%i, s%pairs%j, s%pairs%n)   ! a warning only
@@ -878,7 +913,8 @@ contains
     if (present(bins)) then
       if (bins) then              ! after the refresh: the halo copies' steps are current
         active = active_gas(s)
-        call density_sum(s%cfg%box, s%gas, s%pairs, flavour(s), active)
+        call active_pairs(s%pairs, active, sub, nsub, s%tl%syncs)
+        call density_sum(s%cfg%box, s%gas, s%pairs, flavour(s), active, sub(1:nsub))
         call flavour_update_smoothing(flavour(s), s%cfg%ndim, s%cfg%smoothing, s%cfg%asph, s%rho_bar_gas, &
                                       s%gas, active)
         call timer_stop(s%timers, PH_DENSITY)
@@ -921,7 +957,9 @@ contains
     integer, intent(out) :: ierr
     logical, intent(in), optional :: bins
     type(force_options_t) :: opt
-    integer :: n, i
+    integer :: n, i, nsub
+    integer, allocatable :: sub(:)
+    logical, allocatable :: active(:)
     logical :: by_bins, needs(N_NEEDS)
     by_bins = .false.
     if (present(bins)) by_bins = bins
@@ -955,10 +993,12 @@ contains
     if (expanding(s)) opt%hubble = s%hubble_tau
     if (opt%moments) s%gas%psi = 0.0_dp
     if (by_bins) then
+      active = active_gas(s)
+      call active_pairs(s%pairs, active, sub, nsub, s%tl%syncs)   ! the density pass's, if the list is unchanged
       if (opt%moments) then
-        call force_sum(s%cfg%box, s%gas, s%pairs, opt, s%cfg%visc, s%gas%psi, active=active_gas(s))
+        call force_sum(s%cfg%box, s%gas, s%pairs, opt, s%cfg%visc, s%gas%psi, active=active, subset=sub(1:nsub))
       else
-        call force_sum(s%cfg%box, s%gas, s%pairs, opt, s%cfg%visc, active=active_gas(s))
+        call force_sum(s%cfg%box, s%gas, s%pairs, opt, s%cfg%visc, active=active, subset=sub(1:nsub))
       end if
     else if (opt%moments) then
       call force_sum(s%cfg%box, s%gas, s%pairs, opt, s%cfg%visc, s%gas%psi)

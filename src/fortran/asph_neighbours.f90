@@ -14,14 +14,15 @@
 !> outside the list was farther apart than max(r_i, r_j) at the build and can have
 !> closed by at most 2 d_max.
 module asph_neighbours
-  use asph_kinds, only: dp, max_dim, msg_len
+  use asph_kinds, only: dp, i8, max_dim, msg_len
   use asph_box, only: box_t, min_image
   use asph_errors, only: ERR_INPUT, ERR_STATE, raise_error
   use asph_matrix, only: inverse, sym_quadratic
   implicit none
   private
   public :: pairs_t, neighbour_params_t, read_neighbours_nml, write_neighbours_nml, &
-            build_pairs, pairs_still_complete, max_displacement2, count_reuse
+            build_pairs, pairs_still_complete, max_displacement2, count_reuse, active_pairs, &
+            rebuild_rows, widen_failing
 
   type :: neighbour_params_t
     real(dp) :: skin = 0.2_dp      !< search radius 3h (1 + skin)
@@ -40,6 +41,19 @@ module asph_neighbours
     real(dp), allocatable :: m_build(:, :, :) !< ASPH: metrics of the build
     real(dp) :: eta_build = 0.0_dp            !< ASPH: eta_cut of the build
     real(dp) :: median_build = 0.0_dp         !< the median search radius of the build
+    ! time bins: each particle's pairs (CSR rows over the list), so that a pass over the
+    ! active particles visits their pairs only (active_pairs)
+    integer :: version = 0                    !< changes whenever the list changes
+    integer :: rows_version = -1              !< the version the rows index
+    integer, allocatable :: row_start(:)      !< particle p's entries: row_start(p) ... row_start(p+1)-1
+    integer, allocatable :: row_pair(:)       !< the pair indices, ascending within a row
+    real(dp), allocatable :: e_build(:)       !< the largest half-width of each build kernel's box
+    integer :: partial = 0                    !< partial rebuilds (rebuild_rows) over the run
+    integer(i8) :: rows_rebuilt = 0           !< particles re-searched by them
+    integer, allocatable :: sub(:)            !< active_pairs' last subset (for `key`)
+    integer :: nsub = 0
+    integer :: sub_version = -1
+    integer(i8) :: sub_key = -1
   end type pairs_t
 
 contains
@@ -103,23 +117,32 @@ contains
   !> |G_k,b x_b| >= eta_b for both particles k at the build; now |G_k x| >= eta_b / c_k
   !> - 2 d_max / h_lo,k with c_k = |G_k,b G_k^-1| (the shape change), which must stay
   !> >= eta_max = 3 for every particle.
-  !> `local` (time bins): the closing of a pair is bounded by d_i + D_i instead of 2 d_max,
-  !> D_i the largest displacement of the particles whose build positions lay within
-  !> cut_i + d_i + d_max of particle i's (local_displacements): only those can have entered
-  !> its kernel.  Near a strong shock the fast gas far from the smallest kernels no longer
-  !> forces a rebuild.
-  logical function pairs_still_complete(box, p, x, cut, pairs, d2max, gmap, h_lo, local) result(ok)
+  !> `local` (time bins): the closing of a pair is bounded by the largest relative
+  !> displacement |delta_i - delta_j| of i and the particles j whose build positions lay
+  !> within cut_i + d_i + d_max of particle i's (local_displacements) instead of 2 d_max:
+  !> only those can have entered its kernel.  Near a strong shock the fast gas far from the
+  !> smallest kernels, and gas carried along as a whole, no longer force a rebuild.
+  !> `fail` (time bins, one rank): every particle is tested and fail(i) says whether
+  !> particle i's own test fails (all .true. when the list as a whole cannot be reused), so
+  !> that only those are re-searched (rebuild_rows).
+  logical function pairs_still_complete(box, p, x, cut, pairs, d2max, gmap, h_lo, local, fail) result(ok)
     type(box_t), intent(in) :: box
     type(neighbour_params_t), intent(in) :: p
     real(dp), intent(in) :: x(:, :), cut(:), d2max
     type(pairs_t), intent(in) :: pairs
     real(dp), intent(in), optional :: gmap(:, :, :), h_lo(:)
     logical, intent(in), optional :: local
+    logical, allocatable, intent(inout), optional :: fail(:)
     integer :: i, nd
     real(dp) :: hinv(max_dim, max_dim), a(max_dim, max_dim), c2
     real(dp), allocatable :: close(:)
     logical :: inv_ok
     ok = .false.
+    if (present(fail)) then
+      if (allocated(fail)) deallocate(fail)
+      allocate(fail(size(cut)))
+      fail = .true.
+    end if
     if (.not. allocated(pairs%r_build)) return
     if (size(pairs%r_build) /= size(cut) .or. pairs%reuses >= p%max_reuse) return
     if (present(gmap) .neqv. allocated(pairs%m_build)) return
@@ -143,19 +166,25 @@ contains
         end if
         if (.not. inv_ok .or. pairs%eta_build/sqrt(c2) - close(i)/h_lo(i) < 3.0_dp) then
           ok = .false.
-          exit
+          if (.not. present(fail)) exit
+        else if (present(fail)) then
+          fail(i) = .false.
         end if
       end do
     else
       ok = all(cut + close <= pairs%r_build)
+      if (present(fail)) fail = cut + close > pairs%r_build
     end if
   end function pairs_still_complete
 
-  !> close(i) = d_i + D_i: d_i particle i's displacement since the build, D_i the largest
-  !> displacement of the particles built within cut_i + d_i + d_max of it (a grid of cells
-  !> on the build positions holds each cell's largest displacement).  Where that ball spans
-  !> more than 5 cells per axis, or reaches beyond the largest build radius (under MPI the
-  !> halo is complete only that far), D_i = d_max.
+  !> close(i): how far an unlisted pair of i can have closed, max_j |delta_i - delta_j|
+  !> over the particles j built within cut_i + d_i + d_max of it (delta the displacement
+  !> vector since the particle's own build, d = |delta|): the separation of two particles
+  !> changes by their relative displacement only, so a flow that carries a region along
+  !> does not fail it.  A grid of cells on the build positions holds each cell's box of
+  !> displacement vectors; the farthest corner of it bounds |delta_i - delta_j|.  Where
+  !> that ball spans more than 5 cells per axis, or reaches beyond the largest build
+  !> radius (under MPI the halo is complete only that far), close(i) = d_i + d_max.
   subroutine local_displacements(box, x, cut, pairs, dmax, close)
     type(box_t), intent(in) :: box
     real(dp), intent(in) :: x(:, :), cut(:), dmax
@@ -163,17 +192,18 @@ contains
     real(dp), intent(inout) :: close(:)
     integer :: n, nd, i, d, c, a1, a2, a3, reach
     integer :: nc(max_dim), ci(max_dim), lo(max_dim), hi(max_dim), cc(max_dim)
-    real(dp) :: cell(max_dim), dx(max_dim), side, ball, r_max, dloc
-    real(dp), allocatable :: disp(:), cell_max(:)
+    real(dp) :: cell(max_dim), dx(max_dim), side, ball, r_max, rel2, far
+    real(dp), allocatable :: disp(:), dvec(:, :), box_lo(:, :), box_hi(:, :)
     integer, allocatable :: cell_of(:)
     logical :: fallback
     n = size(x, 2)
     nd = box%ndim
     if (n == 0) return
-    allocate(disp(n), cell_of(n))
+    allocate(disp(n), cell_of(n), dvec(nd, n))
     dx = 0.0_dp
     do i = 1, n
       call min_image(box, x(:, i), pairs%x_build(:, i), dx)
+      dvec(:, i) = dx(1:nd)
       disp(i) = sqrt(sum(dx(1:nd)**2))
     end do
     r_max = maxval(pairs%r_build)
@@ -184,15 +214,18 @@ contains
       nc(d) = max(1, min(int(box%size(d)/side), 100000))
       cell(d) = box%size(d)/nc(d)
     end do
-    allocate(cell_max(product(nc)))
-    cell_max = 0.0_dp
+    allocate(box_lo(nd, product(nc)), box_hi(nd, product(nc)))
+    box_lo = huge(1.0_dp)            ! empty cells: lo > hi
+    box_hi = -huge(1.0_dp)
     do i = 1, n
       ci = 0
       do d = 1, nd
         ci(d) = min(max(int(pairs%x_build(d, i)/cell(d)), 0), nc(d) - 1)
       end do
-      cell_of(i) = cell_index(ci, nc)
-      cell_max(cell_of(i)) = max(cell_max(cell_of(i)), disp(i))
+      c = cell_index(ci, nc)
+      cell_of(i) = c
+      box_lo(:, c) = min(box_lo(:, c), dvec(:, i))
+      box_hi(:, c) = max(box_hi(:, c), dvec(:, i))
     end do
     do i = 1, n
       ball = cut(i) + disp(i) + dmax
@@ -211,7 +244,7 @@ contains
         close(i) = disp(i) + dmax
         cycle
       end if
-      dloc = 0.0_dp
+      far = 0.0_dp
       do a3 = lo(3), hi(3)
         do a2 = lo(2), hi(2)
           do a1 = lo(1), hi(1)
@@ -224,13 +257,256 @@ contains
               end if
             end do
             c = cell_index(cc, nc)
-            dloc = max(dloc, cell_max(c))
+            if (box_lo(1, c) > box_hi(1, c)) cycle
+            rel2 = 0.0_dp
+            do d = 1, nd
+              rel2 = rel2 + max(abs(dvec(d, i) - box_lo(d, c)), abs(dvec(d, i) - box_hi(d, c)))**2
+            end do
+            far = max(far, rel2)
           end do
         end do
       end do
-      close(i) = disp(i) + dloc
+      close(i) = min(sqrt(far), disp(i) + dmax)
     end do
   end subroutine local_displacements
+
+  !> Time bins: the indices (ascending) of the listed pairs with at least one active member,
+  !> found from the active particles' own rows, so that the cost follows the active
+  !> particles, not the list.  Ascending order makes a pass over them sum in the very order
+  !> of a pass over the whole list that skips the inactive pairs.  Where the active rows
+  !> hold more than half the list, one scan of the list is cheaper than the sort.
+  !> `key` (the caller's count of steps): the subset of the last call with the same key and
+  !> an unchanged list is returned as it was.
+  subroutine active_pairs(pairs, active, sub, nsub, key)
+    type(pairs_t), intent(inout) :: pairs
+    logical, intent(in) :: active(:)
+    integer, allocatable, intent(inout) :: sub(:)
+    integer, intent(out) :: nsub
+    integer(i8), intent(in), optional :: key
+    integer :: p, r, k, o, cap
+    if (present(key)) then
+      if (key == pairs%sub_key .and. pairs%sub_version == pairs%version .and. allocated(pairs%sub)) then
+        nsub = pairs%nsub
+        sub = pairs%sub(1:nsub)
+        return
+      end if
+    end if
+    if (pairs%rows_version /= pairs%version .or. size(pairs%row_start) /= size(active) + 1) &
+      call index_rows(pairs, size(active))
+    cap = 0
+    do p = 1, size(active)
+      if (active(p)) cap = cap + pairs%row_start(p + 1) - pairs%row_start(p)
+    end do
+    if (allocated(sub)) then
+      if (size(sub) < cap) deallocate(sub)
+    end if
+    if (.not. allocated(sub)) allocate(sub(max(16, cap)))
+    nsub = 0
+    if (2*cap > pairs%n) then
+      do k = 1, pairs%n
+        if (.not. (active(pairs%i(k)) .or. active(pairs%j(k)))) cycle
+        nsub = nsub + 1
+        sub(nsub) = k
+      end do
+    else
+      do p = 1, size(active)
+        if (.not. active(p)) cycle
+        do r = pairs%row_start(p), pairs%row_start(p + 1) - 1
+          k = pairs%row_pair(r)
+          o = pairs%i(k) + pairs%j(k) - p
+          if (active(o) .and. pairs%i(k) /= p) cycle   ! both active: once, from the lister's row
+          nsub = nsub + 1
+          sub(nsub) = k
+        end do
+      end do
+      call radix_sort(sub(1:nsub), pairs%n)
+    end if
+    if (present(key)) then
+      pairs%sub = sub(1:nsub)
+      pairs%nsub = nsub
+      pairs%sub_key = key
+      pairs%sub_version = pairs%version
+    end if
+  end subroutine active_pairs
+
+  !> CSR rows of the list: every pair k appears in the rows of both its particles.
+  subroutine index_rows(pairs, n)
+    type(pairs_t), intent(inout) :: pairs
+    integer, intent(in) :: n
+    integer :: k, p
+    integer, allocatable :: fill(:)
+    if (allocated(pairs%row_start)) deallocate(pairs%row_start)
+    if (allocated(pairs%row_pair)) deallocate(pairs%row_pair)
+    allocate(pairs%row_start(n + 1), pairs%row_pair(max(1, 2*pairs%n)), fill(n))
+    pairs%row_start = 0
+    do k = 1, pairs%n
+      pairs%row_start(pairs%i(k) + 1) = pairs%row_start(pairs%i(k) + 1) + 1
+      pairs%row_start(pairs%j(k) + 1) = pairs%row_start(pairs%j(k) + 1) + 1
+    end do
+    pairs%row_start(1) = 1
+    do p = 1, n
+      pairs%row_start(p + 1) = pairs%row_start(p + 1) + pairs%row_start(p)
+    end do
+    fill = pairs%row_start(1:n)
+    do k = 1, pairs%n
+      p = pairs%i(k)
+      pairs%row_pair(fill(p)) = k
+      fill(p) = fill(p) + 1
+      p = pairs%j(k)
+      pairs%row_pair(fill(p)) = k
+      fill(p) = fill(p) + 1
+    end do
+    pairs%rows_version = pairs%version
+  end subroutine index_rows
+
+  !> Sort positive integers below kmax + 1 ascending: LSD radix sort, 11 bits a pass.
+  subroutine radix_sort(a, kmax)
+    integer, intent(inout) :: a(:)
+    integer, intent(in) :: kmax
+    integer, parameter :: bits = 11, nb = 2**bits
+    integer :: cnt(0:nb), shift, i, d
+    integer, allocatable :: b(:)
+    if (size(a) < 2) return
+    allocate(b(size(a)))
+    shift = 0
+    do while (shiftr(kmax, shift) > 0)
+      cnt = 0
+      do i = 1, size(a)
+        d = iand(shiftr(a(i), shift), nb - 1)
+        cnt(d + 1) = cnt(d + 1) + 1
+      end do
+      do d = 1, nb
+        cnt(d) = cnt(d) + cnt(d - 1)
+      end do
+      do i = 1, size(a)               ! stable: equal digits keep their order
+        d = iand(shiftr(a(i), shift), nb - 1)
+        cnt(d) = cnt(d) + 1
+        b(cnt(d)) = a(i)
+      end do
+      a = b
+      shift = shift + bits
+    end do
+  end subroutine radix_sort
+
+  !> Before rebuild_rows: a particle fails because it and the particles around it moved
+  !> apart (close_i = max |delta_i - delta_j|).  Re-searched, its build position is taken
+  !> in the frame of its neighbourhood, x - c (`shift` = c, the mean displacement of the
+  !> passing particles in the cells of its ball cut_i + d_i + d_max; 0 with walls), so that
+  !> the gas carried along with it stays at a small relative displacement; the particles
+  !> there whose displacement differs from c by more than half its `margin` (how far
+  !> close may reach once it is re-searched: r_build - cut, or 3 skin h_lo for ASPH) fail
+  !> with it and are re-searched in the same frame.
+  subroutine widen_failing(box, x, cut, margin, pairs, d2max, fail, shift)
+    type(box_t), intent(in) :: box
+    real(dp), intent(in) :: x(:, :), cut(:), margin(:), d2max
+    type(pairs_t), intent(in) :: pairs
+    logical, intent(inout) :: fail(:)
+    real(dp), allocatable, intent(out) :: shift(:, :)
+    integer :: n, nd, i, j, jj, d, c, a1, a2, a3, reach, ncell, cnt
+    integer :: nc(max_dim), ci(max_dim), lo(max_dim), hi(max_dim), cc(max_dim)
+    real(dp) :: cell(max_dim), dx(max_dim), side, ball, dmax, cf(max_dim)
+    integer, allocatable :: cell_of(:), start(:), order(:), fill(:), pass_n(:), cells(:)
+    real(dp), allocatable :: dvec(:, :), disp(:), pass_sum(:, :)
+    logical, allocatable :: fail0(:)
+    n = size(x, 2)
+    nd = box%ndim
+    allocate(shift(max_dim, n))
+    shift = 0.0_dp
+    if (n == 0 .or. .not. allocated(pairs%x_build)) return
+    if (size(pairs%x_build, 2) /= n) return
+    dmax = sqrt(d2max)
+    side = max(pairs%median_build, (product(box%size(1:nd))/(8.0_dp*n))**(1.0_dp/nd))
+    nc = 1
+    cell = 1.0_dp
+    do d = 1, nd
+      nc(d) = max(1, min(int(box%size(d)/side), 100000))
+      cell(d) = box%size(d)/nc(d)
+    end do
+    ncell = product(nc)
+    allocate(cell_of(n), start(ncell + 1), order(n), fill(ncell), pass_n(ncell), pass_sum(max_dim, ncell), &
+             dvec(max_dim, n), disp(n), cells(125))
+    fail0 = fail
+    start = 0
+    pass_n = 0
+    pass_sum = 0.0_dp
+    dx = 0.0_dp
+    do i = 1, n
+      ci = 0
+      do d = 1, nd
+        ci(d) = min(max(int(pairs%x_build(d, i)/cell(d)), 0), nc(d) - 1)
+      end do
+      c = cell_index(ci, nc)
+      cell_of(i) = c
+      start(c + 1) = start(c + 1) + 1
+      call min_image(box, x(:, i), pairs%x_build(:, i), dx)
+      dvec(:, i) = dx
+      disp(i) = sqrt(sum(dx(1:nd)**2))
+      if (fail0(i)) cycle
+      pass_n(c) = pass_n(c) + 1
+      pass_sum(:, c) = pass_sum(:, c) + dx
+    end do
+    start(1) = 1
+    do c = 1, ncell
+      start(c + 1) = start(c) + start(c + 1)
+    end do
+    fill = 0
+    do i = 1, n
+      c = cell_of(i)
+      order(start(c) + fill(c)) = i
+      fill(c) = fill(c) + 1
+    end do
+    do i = 1, n
+      if (.not. fail0(i)) cycle
+      ball = cut(i) + disp(i) + dmax
+      lo = 0
+      hi = 0
+      ci = 0
+      do d = 1, nd
+        reach = ceiling(ball/cell(d))
+        ci(d) = min(max(int(pairs%x_build(d, i)/cell(d)), 0), nc(d) - 1)
+        lo(d) = ci(d) - reach
+        hi(d) = ci(d) + reach
+      end do
+      if (product(hi(1:nd) - lo(1:nd) + 1) > size(cells)) cycle   ! a wide ball: the full build's case
+      cnt = 0
+      cf = 0.0_dp
+      c = 0
+      do a3 = lo(3), hi(3)
+        do a2 = lo(2), hi(2)
+          do a1 = lo(1), hi(1)
+            cc = [a1, a2, a3]
+            do d = 1, nd
+              if (box%periodic) then
+                cc(d) = modulo(cc(d), nc(d))
+              else
+                cc(d) = min(max(cc(d), 0), nc(d) - 1)
+              end if
+            end do
+            c = c + 1
+            cells(c) = cell_index(cc, nc)
+            cnt = cnt + pass_n(cells(c))
+            cf = cf + pass_sum(:, cells(c))
+          end do
+        end do
+      end do
+      if (cnt > 0 .and. box%periodic) then
+        cf = cf/cnt
+      else
+        cf = 0.0_dp
+      end if
+      shift(:, i) = cf
+      do a1 = 1, c                   ! (a cell listed twice is harmless)
+        do jj = start(cells(a1)), start(cells(a1) + 1) - 1
+          j = order(jj)
+          if (fail0(j)) cycle
+          if (sqrt(sum((dvec(1:nd, j) - cf(1:nd))**2)) > 0.5_dp*margin(i)) then
+            fail(j) = .true.
+            shift(:, j) = cf
+          end if
+        end do
+      end do
+    end do
+  end subroutine widen_failing
 
   !> The list is used once more without a rebuild.
   subroutine count_reuse(pairs)
@@ -276,6 +552,7 @@ contains
       pairs%n = 0
       pairs%candidates = 0
       call record_build(pairs, x, radius, ellip, metric, eta_cut)
+      pairs%e_build = radius
       return
     end if
     allocate(ext(ndim, n))
@@ -427,7 +704,174 @@ contains
       end do
     end do
     call record_build(pairs, x, radius, ellip, metric, eta_cut)
+    pairs%e_build = maxval(ext, dim=1)
   end subroutine build_pairs
+
+  !> Time bins, one rank (no halo): re-search only the particles whose own completeness
+  !> test failed (`fail`, from pairs_still_complete).  Each keeps its build state per
+  !> particle: a failing particle f takes its present position, radius (and metric) as its
+  !> new build state, its old pairs are dropped, and it lists every j whose *build* state
+  !> puts the pair inside either build kernel, the very rule of build_pairs applied to the
+  !> stored build states.  So the test's invariant (an unlisted pair lies outside both
+  !> build kernels, measured between the build positions) holds for every pair, and the
+  !> test stays sound for all particles.  `done` is .false. (nothing changed) where a kernel
+  !> reaches half the periodic box: the caller rebuilds in full, which reports it.
+  !> `shift` (widen_failing): a re-searched particle's build position is x - shift.
+  subroutine rebuild_rows(box, x, radius, pairs, fail, shift, done, metric, eta_cut)
+    type(box_t), intent(in) :: box
+    real(dp), intent(in) :: x(:, :), radius(:), shift(:, :)
+    type(pairs_t), intent(inout) :: pairs
+    logical, intent(in) :: fail(:)
+    logical, intent(out) :: done
+    real(dp), intent(in), optional :: metric(:, :, :), eta_cut
+    integer :: n, nd, d, f, j, k, m, c, ncell, a1, a2, a3, jj
+    integer :: nc(max_dim), ci(max_dim), lo(max_dim), hi(max_dim), cc(max_dim), reach(max_dim)
+    real(dp) :: side, cell(max_dim), frac(max_dim), dx(max_dim), gap(max_dim), e_all, e_c, r2, cut2
+    real(dp) :: minv(max_dim, max_dim)
+    logical :: ellip, ok, whole(max_dim)
+    integer, allocatable :: cell_of(:), start(:), order(:), fill(:)
+    real(dp), allocatable :: cell_e(:)
+    n = size(x, 2)
+    nd = box%ndim
+    ellip = present(metric) .and. present(eta_cut)
+    done = .false.
+    if (ellip) cut2 = eta_cut*eta_cut
+    ! the failing particles' new build kernels (their half-widths first: a kernel reaching
+    ! half the periodic box leaves the error to the full build)
+    do f = 1, n
+      if (.not. fail(f)) cycle
+      if (ellip) then
+        call inverse(nd, metric(:, :, f), minv(1:nd, 1:nd), ok, 0.0_dp)
+        e_c = 0.0_dp
+        do d = 1, nd
+          e_c = max(e_c, eta_cut*sqrt(max(minv(d, d), 0.0_dp)))
+        end do
+      else
+        e_c = radius(f)
+      end if
+      if (box%periodic .and. e_c >= 0.5_dp*minval(box%size(1:nd))) return
+      if (.not. (radius(f) > 0.0_dp .and. radius(f) < huge(1.0_dp))) return
+    end do
+    do f = 1, n
+      if (.not. fail(f)) cycle
+      do d = 1, nd
+        pairs%x_build(d, f) = x(d, f) - shift(d, f)
+        if (box%periodic) then         ! into [0, L), as wrap_or_reflect does
+          pairs%x_build(d, f) = modulo(pairs%x_build(d, f), box%size(d))
+          if (pairs%x_build(d, f) >= box%size(d)) pairs%x_build(d, f) = 0.0_dp
+        end if
+      end do
+      pairs%r_build(f) = radius(f)
+      if (ellip) then
+        pairs%m_build(:, :, f) = metric(:, :, f)
+        call inverse(nd, metric(:, :, f), minv(1:nd, 1:nd), ok, 0.0_dp)
+        pairs%e_build(f) = 0.0_dp
+        do d = 1, nd
+          pairs%e_build(f) = max(pairs%e_build(f), eta_cut*sqrt(max(minv(d, d), 0.0_dp)))
+        end do
+      else
+        pairs%e_build(f) = radius(f)
+      end if
+    end do
+    done = .true.
+    m = 0                             ! drop the failing particles' pairs, the others in order
+    do k = 1, pairs%n
+      if (fail(pairs%i(k)) .or. fail(pairs%j(k))) cycle
+      m = m + 1
+      pairs%i(m) = pairs%i(k)
+      pairs%j(m) = pairs%j(k)
+    end do
+    pairs%n = m
+    ! cells on the build positions (as build_pairs sizes them), each with its largest kernel
+    side = max(0.5_dp*pairs%median_build, (product(box%size(1:nd))/(2.0_dp*n))**(1.0_dp/nd))
+    nc = 1
+    cell = 1.0_dp
+    do d = 1, nd
+      nc(d) = max(1, min(int(box%size(d)/side), 1000000))
+      cell(d) = box%size(d)/nc(d)
+    end do
+    ncell = product(nc)
+    allocate(cell_of(n), start(ncell + 1), order(n), fill(ncell), cell_e(ncell))
+    start = 0
+    cell_e = 0.0_dp
+    do j = 1, n
+      ci = 0
+      do d = 1, nd
+        ci(d) = min(max(int(pairs%x_build(d, j)/cell(d)), 0), nc(d) - 1)
+      end do
+      cell_of(j) = cell_index(ci, nc)
+      start(cell_of(j) + 1) = start(cell_of(j) + 1) + 1
+      cell_e(cell_of(j)) = max(cell_e(cell_of(j)), pairs%e_build(j))
+    end do
+    start(1) = 1
+    do c = 1, ncell
+      start(c + 1) = start(c) + start(c + 1)
+    end do
+    fill = 0
+    do j = 1, n
+      c = cell_of(j)
+      order(start(c) + fill(c)) = j
+      fill(c) = fill(c) + 1
+    end do
+    e_all = maxval(pairs%e_build)
+    dx = 0.0_dp
+    do f = 1, n
+      if (.not. fail(f)) cycle
+      pairs%rows_rebuilt = pairs%rows_rebuilt + 1
+      do d = 1, max_dim            ! the cells that any kernel reaching f can lie in
+        lo(d) = 0
+        hi(d) = 0
+        ci(d) = 0
+        frac(d) = 0.0_dp
+        whole(d) = .true.
+        if (d > nd) cycle
+        ci(d) = min(max(int(pairs%x_build(d, f)/cell(d)), 0), nc(d) - 1)
+        frac(d) = pairs%x_build(d, f) - ci(d)*cell(d)
+        reach(d) = ceiling(max(pairs%e_build(f), e_all)/cell(d))
+        whole(d) = box%periodic .and. 2*reach(d) + 1 >= nc(d)
+        if (whole(d)) then
+          hi(d) = nc(d) - 1
+        else
+          lo(d) = ci(d) - reach(d)
+          hi(d) = ci(d) + reach(d)
+          if (.not. box%periodic) then
+            lo(d) = max(lo(d), 0)
+            hi(d) = min(hi(d), nc(d) - 1)
+          end if
+        end if
+      end do
+      do a3 = lo(3), hi(3)
+        gap(3) = sqrt(axis_gap2(a3 - ci(3), frac(3), cell(3), whole(3)))
+        do a2 = lo(2), hi(2)
+          gap(2) = sqrt(axis_gap2(a2 - ci(2), frac(2), cell(2), whole(2)))
+          do a1 = lo(1), hi(1)
+            gap(1) = sqrt(axis_gap2(a1 - ci(1), frac(1), cell(1), whole(1)))
+            cc = [modulo(a1, nc(1)), modulo(a2, nc(2)), modulo(a3, nc(3))]
+            c = cell_index(cc, nc)
+            ! a kernel holds points within its half-width along every axis
+            e_c = max(pairs%e_build(f), cell_e(c))
+            if (any(gap(1:nd) >= e_c)) cycle
+            do jj = start(c), start(c + 1) - 1
+              j = order(jj)
+              if (j == f) cycle
+              if (fail(j) .and. j < f) cycle          ! both re-searched: listed from j
+              call min_image(box, pairs%x_build(:, f), pairs%x_build(:, j), dx)
+              if (ellip) then
+                if (sym_quadratic(nd, pairs%m_build(:, :, f), dx) >= cut2 .and. &
+                    sym_quadratic(nd, pairs%m_build(:, :, j), dx) >= cut2) cycle
+              else
+                r2 = sum(dx(1:nd)**2)
+                if (r2 >= max(pairs%r_build(f), pairs%r_build(j))**2) cycle
+              end if
+              call push(pairs, f, j)
+            end do
+          end do
+        end do
+      end do
+    end do
+    pairs%partial = pairs%partial + 1
+    pairs%version = pairs%version + 1
+  end subroutine rebuild_rows
 
   !> What the reuse test needs to know about the build.
   subroutine record_build(pairs, x, radius, ellip, metric, eta_cut)
@@ -436,6 +880,7 @@ contains
     logical, intent(in) :: ellip
     real(dp), intent(in), optional :: metric(:, :, :), eta_cut
     pairs%builds = pairs%builds + 1
+    pairs%version = pairs%version + 1
     pairs%reuses = 0
     pairs%x_build = x
     pairs%r_build = radius
@@ -467,27 +912,47 @@ contains
     g2 = g*g
   end function axis_gap2
 
-  !> The q-quantile of the radii (by a partial sort of a sample of at most 4096).
+  !> The q-quantile of the radii: the k-th smallest of a sample of at most 4096, found
+  !> by quickselect (the same value a full sort gives, in O(n) instead of O(n^2)).
   real(dp) function percentile_radius(radius, q) result(r)
     real(dp), intent(in) :: radius(:), q
-    real(dp), allocatable :: sample(:)
-    integer :: n, stride, k, i, j
-    real(dp) :: t
+    real(dp), allocatable :: a(:)
+    integer :: n, stride, k, lo, hi, i, j
+    real(dp) :: pivot, t
     n = size(radius)
     stride = max(1, n/4096)
-    sample = radius(1:n:stride)
-    k = size(sample)
-    do i = 2, k                      ! insertion sort of the sample
-      t = sample(i)
-      j = i - 1
-      do while (j >= 1)
-        if (sample(j) <= t) exit
-        sample(j + 1) = sample(j)
-        j = j - 1
+    a = radius(1:n:stride)
+    k = max(1, min(size(a), nint(q*size(a))))
+    lo = 1
+    hi = size(a)
+    do while (lo < hi)               ! Hoare partition around the middle element
+      pivot = a((lo + hi)/2)
+      i = lo
+      j = hi
+      do while (i <= j)
+        do while (a(i) < pivot)
+          i = i + 1
+        end do
+        do while (a(j) > pivot)
+          j = j - 1
+        end do
+        if (i <= j) then
+          t = a(i)
+          a(i) = a(j)
+          a(j) = t
+          i = i + 1
+          j = j - 1
+        end if
       end do
-      sample(j + 1) = t
+      if (k <= j) then
+        hi = j
+      else if (k >= i) then
+        lo = i
+      else
+        exit                         ! a(j+1:i-1) all equal the pivot
+      end if
     end do
-    r = sample(max(1, min(k, nint(q*k))))
+    r = a(k)
   end function percentile_radius
 
   real(dp) function largest_eigenvalue(n, a) result(lmax)
