@@ -47,7 +47,7 @@ py.extension_module('_engine',
 )
 
 # --- the standalone program ----------------------------------------------------------
-executable('asphpm', 'src/fortran/asphpm.f90',
+executable('asphpm', asphpm_sources,
   link_with: [asph_io, asph_core],
   dependencies: [mpi, fftw, fftw_mpi, hdf5],
   install: true,
