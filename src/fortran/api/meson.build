@@ -3,4 +3,5 @@
 api_source = files('asph_api.f90', 'asph_gravity_api.f90', 'asph_pm_api.f90')
 core_sources += api_source + files(
   'asph_session.f90',
+  'asph_pm_session.f90',
 )
