@@ -56,6 +56,28 @@ executable('asphpm', asphpm_sources,
 # --- the Python package -------------------------------------------------------------
 install_subdir('src/python/asph', install_dir: py.get_install_dir(), exclude_directories: ['__pycache__'],
   exclude_files: ['_build_info.py.in'])
+# Package data (asph.resources): the stored reference profiles (regenerated in tests/data, where
+# the tests read them) and the scenes the benchmarks and the stability suite run (runs/), so
+# that an installed wheel needs no source tree. tests/unit/test_package.py checks these lists
+# against asph.resources.
+install_data(
+  'tests/data/pancake1d_reference_a0.5.npz',
+  'tests/data/pancake1d_reference_a1.0.npz',
+  'tests/data/pancake1d_reference_a1.5.npz',
+  'tests/data/pancake1d_reference_a3.0.npz',
+  'tests/data/pancake1d_family_omega_b0.0625.npz',
+  install_dir: py.get_install_dir() / 'asph' / 'data',
+  install_tag: 'python-runtime',
+)
+install_data(
+  'runs/pancake1d.nml',
+  'runs/pancake2d_tilted.nml',
+  'runs/sedov2d.nml',
+  'runs/hdm2d.nml',
+  'runs/hdm2d_small.nml',
+  install_dir: py.get_install_dir() / 'asph' / 'data' / 'scenes',
+  install_tag: 'python-runtime',
+)
 vcs_tag(input: 'src/python/asph/_build_info.py.in', output: '_build_info.py',
   command: ['git', '-C', meson.project_source_root(), 'rev-parse', '--short=12', 'HEAD'],
   fallback: 'unknown', install: true, install_dir: py.get_install_dir() / 'asph')

@@ -12,7 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from asph import pancake2d as pk
+from asph.analysis import pancake2d as pk
+from asph.probes import fold_run
+from asph.reference.profiles import reference_profile
 from asph.driver import Run
 from asph.scene import Scene
 
@@ -27,7 +29,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--set", action="append", default=[], metavar="GROUP.KEY=VALUE")
     args = ap.parse_args()
-    ref = pk.reference_profile(1.5)
+    ref = reference_profile(1.5)
     print(f"{'run':11} {'steps':>5} {'L1 logT':>7} {'L1 logrho':>9} {'x_s':>7} {'err/h_n':>7} "
           f"{'preheat>2h':>10} {'n':>4} {'precursor':>9} {'H angle med/p90/max':>22} {'wall s':>6}")
     folded = {}
@@ -35,7 +37,7 @@ def main() -> int:
         scene = Scene.read(ROOT / "runs" / f"{name}.nml", extra + args.set)
         run = Run(scene)
         result = run.evolve(None, progress=False, figure=False)
-        f = pk.fold_run(scene, run.sim)
+        f = fold_run(scene, run.sim)
         run.close()
         e = pk.errors(f, ref)
         folded[label] = f

@@ -1,6 +1,6 @@
 """The 2D Hot-Dark-Matter universe (issue 12; Paper I §5, PHYSICS.md §7): the Gaussian
 random field ICs against their own definition measured independently (the particles'
-CIC power spectrum, asph.hdm2d, against the input spectrum within cosmic variance; the
+CIC power spectrum, asph.analysis.hdm2d, against the input spectrum within cosmic variance; the
 growing mode p = a^(1/2) (x - q); the paper's layout and masses).
 """
 from __future__ import annotations
@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from asph import SceneError, hdm2d
+from asph import SceneError
+from asph.analysis import hdm2d
 from asph.ic.cosmological import lattice
 from asph.ic.gaussian_field import gaussian_field, lagrangian_positions, make_field
 from asph.scene import Scene
@@ -256,14 +257,15 @@ def test_small_universe_is_healthy_to_z0(tmp_path) -> None:
     measured 15.7 %); the figures and numbers of figures_hdm2d are written."""
     import json
 
-    from asph import pancake2d as pk
+    from asph.analysis import pancake2d as pk
+    from asph.probes import state_energies
     from asph.driver import Run
-    from asph import figures_hdm2d
+    from asph.figures import hdm2d as figures_hdm2d
     from conftest import RUNS
     scene = Scene.read(RUNS / "hdm2d_small.nml")
     run = Run(scene)
     grid = np.geomspace(scene["time"]["a_start"], 1.0, 41)[1:]
-    samples = [pk.state_energies(scene, run.sim)]
+    samples = [state_energies(scene, run.sim)]
     outs = set(np.round(scene.output_times(), 12))
     written = []
     out = tmp_path / "hdm"
@@ -272,7 +274,7 @@ def test_small_universe_is_healthy_to_z0(tmp_path) -> None:
     k = 0
     for a in sorted(set(np.round(grid, 12)) | outs):
         run.sim.evolve_to(float(a))
-        samples.append(pk.state_energies(scene, run.sim))
+        samples.append(state_energies(scene, run.sim))
         if a in outs:
             path = out / f"snap_{k:03d}.h5"
             run._write(path, t=run.sim.time, code=run._code(), **run._datasets(run.sim.gas(), run.sim.dm()))

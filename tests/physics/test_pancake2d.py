@@ -22,7 +22,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from asph import pancake2d as pk
+from asph.analysis import pancake2d as pk
+from asph.probes import fold_run, state_energies
+from asph.reference.profiles import reference_profile
 from asph.analysis import lattice_positions, plane_wave_errors, plane_wave_reference
 from asph.driver import Run
 from asph.scene import Scene
@@ -31,7 +33,7 @@ from asph.snapshot import read_snapshot
 from conftest import ROOT, RUNS, asph_cli, asphpm_path, clean_mpi_env
 
 A_C = 1.0 / 7.0
-REF = pk.reference_profile(1.5, ROOT / "tests" / "data")
+REF = reference_profile(1.5, ROOT / "tests" / "data")
 
 
 @dataclass
@@ -53,12 +55,12 @@ def evolve(name: str, overrides: tuple[str, ...] = (), samples: int = 0) -> Evol
     grid = [0.5 * A_C, a_end]
     if samples:
         grid = sorted(set(np.linspace(a_i, a_end, samples + 1)[1:].tolist()) | {0.5 * A_C})
-    energies = [pk.state_energies(scene, run.sim)] if samples else []
+    energies = [state_energies(scene, run.sim)] if samples else []
     early = {}
     for a in grid:
         run.sim.evolve_to(a)
         if samples:
-            energies.append(pk.state_energies(scene, run.sim))
+            energies.append(state_energies(scene, run.sim))
         if a == 0.5 * A_C:
             g, d = run.sim.gas(), run.sim.dm()
             early = {"gas": (g.x, g.v, g.ids), "dm": (d.x, d.v, d.ids)}
@@ -66,7 +68,7 @@ def evolve(name: str, overrides: tuple[str, ...] = (), samples: int = 0) -> Evol
     tensors = run.sim.tensors()
     arrays = {k: getattr(gas, k) for k in ("x", "v", "u", "rho", "h", "pressure", "dudt")}
     arrays["H"], arrays["sigma"] = tensors["H"], tensors["sigma"]
-    final = pk.fold_run(scene, run.sim)
+    final = fold_run(scene, run.sim)
     steps = run.sim.steps
     run.close()
     return Evolved(scene, early, final, arrays, energies, steps)

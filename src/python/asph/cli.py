@@ -166,7 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("power", help="the matter power spectrum of a snapshot against linear theory",
                        description="P(|n|) of a snapshot's particles (CIC on a periodic mesh, window divided out; "
-                                   "asph.hdm2d.power_spectrum) in shells of |n| = L/lambda, printed and plotted, with "
+                                   "asph.analysis.hdm2d.power_spectrum) in shells of |n| = L/lambda, printed and plotted, with "
                                    "the linear prediction (D = a) of the scene's field for ic = 'gaussian_field'.")
     p.add_argument("snapshot", type=Path, help="an HDF5 snapshot (2D or 3D, periodic unit box)")
     p.add_argument("--species", choices=("dm", "gas", "all"), default="dm", help="which particles (default dm)")
@@ -247,7 +247,8 @@ def _compare(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .analysis import pancake_errors
-    from .figures import is_paper_pancake, pancake_reference, print_pancake_errors
+    from .figures.pancake1d import print_pancake_errors
+    from .reference.profiles import is_paper_pancake, pancake_reference
     from .reference.pancake1d import Profile
     from .scene import Scene
     from .snapshot import read_snapshot
@@ -298,7 +299,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(scene.to_text(), end="")
             return 0
         if args.command == "plot":
-            from . import plots
+            from .figures import plots
             if not args.snapshot.is_file():
                 raise AsphError(f"snapshot '{args.snapshot}' does not exist")
             out = args.out or args.snapshot.with_name(args.snapshot.stem + "_ellipses.png")
@@ -320,22 +321,22 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(snapshot.summarise(str(args.snapshot)))
             return 0
         if args.command == "bench" and args.pm:
-            from .bench_pm import main as bench_pm_main
+            from .bench.pm import main as bench_pm_main
             return bench_pm_main(quick=args.quick, repeat=args.repeat)
         if args.command == "bench" and args.bins:
-            from .bench_bins import main as bench_bins_main
+            from .bench.bins import main as bench_bins_main
             return bench_bins_main(quick=args.quick, repeat=args.repeat)
         if args.command == "power":
-            from .figures_hdm2d import power_command
+            from .figures.hdm2d import power_command
             return power_command(args.snapshot, args.species, args.mesh, args.top, args.out)
         if args.command == "bench" and args.hdm2d:
-            from .bench_hdm2d import main as bench_hdm2d_main
+            from .bench.hdm2d import main as bench_hdm2d_main
             return bench_hdm2d_main(budget=args.budget, small=not args.no_small)
         if args.command == "bench" and args.pancake2d:
-            from .bench import pancake2d as bench_pancake2d
+            from .bench.hydro import pancake2d as bench_pancake2d
             return bench_pancake2d(quick=args.quick, repeat=args.repeat)
         if args.command == "bench":
-            from .bench import main as bench_main
+            from .bench.hydro import main as bench_main
             return bench_main(quick=args.quick, repeat=args.repeat)
     except FortranError as exc:
         print(f"asph: error: {exc}", file=sys.stderr)

@@ -223,42 +223,10 @@ class Run:
 
     def figure(self, out: Path, gas: GasState, snapshots: list[Path] | None = None,
                h_tensor: np.ndarray | None = None) -> Path | None:
-        from . import plots
-        ic = self.scene["scene"]["ic"]
-        path = out / f"{self.scene.name}.png"
-        if ic == "shocktube":
-            data = gas_datasets(gas, self.scene, h_tensor)
-            figure = plots.shocktube_figure(self.scene, data, self.sim.time, path)
-            if self.scene.ndim == 2 and self.scene["physics"]["hydro"] == "asph" and snapshots:
-                # and the smoothing ellipses around the interface (where the kernels deform)
-                from .ic.shocktube import tube_geometry
-                normal, _ = tube_geometry(self.scene)
-                size = np.asarray(self.scene["box"]["size"][:2])
-                # the interface's point nearest the box centre: x0 n + (I - n n^T) size/2
-                centre = self.scene["shocktube"]["x0"] * normal + (np.eye(2) - np.outer(normal, normal)) @ (size / 2)
-                half = 0.1 * min(size)
-                region = (centre[0] - half, centre[0] + half, centre[1] - half, centre[1] + half)
-                plots.ellipses_figure(snapshots[-1], out / f"{self.scene.name}_ellipses.png", region)
-            return figure
-        if ic == "noh":
-            return plots.noh_figure(self.scene, gas_datasets(gas, self.scene, h_tensor), self.sim.time, path)
-        if ic == "sedov":
-            data = gas_datasets(gas, self.scene, h_tensor)
-            if snapshots:     # the last snapshot holds the bins
-                from .snapshot import read_snapshot
-                data = {k: np.asarray(v) for k, v in read_snapshot(snapshots[-1]).gas.items()}
-            return plots.sedov_figure(self.scene, data, self.sim.time, path)
-        if ic == "zeldovich" and self.scene.ndim == 2 and self.scene["physics"]["hydro"] != "none":
-            from . import figures_pancake2d   # the 2D gas pancake: profile along the normal, particles
-            return figures_pancake2d.figures(self.scene, snapshots or [], out)
-        if ic == "gaussian_field":
-            from . import figures_hdm2d      # the HDM universe: Figs. 3-5, P(k), the numbers JSON
-            return figures_hdm2d.figures(self.scene, snapshots or [], out)
-        if ic == "zeldovich":
-            return plots.zeldovich_figure(self.scene, snapshots or [], path)
-        if ic == "linear_mode":
-            return plots.growth_figure(self.scene, snapshots or [], path)
-        return None
+        """The scene's figure (asph.figures: one entry point per scene kind)."""
+        from . import figures
+        return figures.draw(figures.FigureInput(self.scene, out, self.sim.time, snapshots or [],
+                                                lambda: gas_datasets(gas, self.scene, h_tensor)))
 
     def close(self) -> None:
         self.sim.close()

@@ -2,7 +2,7 @@
 
 One layout for both drivers (docs/snapshot-format.md lists every group, dataset and
 attribute, and why SWIFT's conventions): the Python driver writes it here with h5py, the
-standalone program ``asphpm`` with the HDF5 Fortran API (src/fortran/asph_snapshot.f90),
+standalone program ``asphpm`` with the HDF5 Fortran API (src/fortran/io/asph_snapshot.f90),
 and a test (tests/unit/test_snapshot.py) checks that the two files agree in groups,
 datasets, dtypes, shapes and attributes.
 

@@ -489,8 +489,8 @@ def pancake1d_crossings(method: str = "asph", n_side: int = 128,
             "time.outputs=" + ", ".join(repr(s * a_c) for s in stops)]
     if method == "sph":
         sets += ["physics.hydro='sph'", "physics.viscosity='monaghan'", "smoothing.h_rule='pseudo3d'"]
-    from pathlib import Path
-    scene = Scene.read(Path(__file__).resolve().parents[3] / "runs" / "pancake1d.nml", sets)
+    from .resources import scene_file
+    scene = Scene.read(scene_file("pancake1d.nml"), sets)
     run = Run(scene)
     rows = []
     try:

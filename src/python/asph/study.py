@@ -51,7 +51,7 @@ SIZE_KEYS = {"zeldovich": "zeldovich.n_side", "shocktube": "shocktube.n_left", "
 REFERENCES = {
     "riemann": "the exact Riemann solution (asph.reference.riemann)",
     "pancake1d": "the 1D pancake reference solver (asph.reference.pancake1d)",
-    "pancake2d": "the 1D pancake reference solver folded on the 2D pancake's normal (asph.pancake2d)",
+    "pancake2d": "the 1D pancake reference solver folded on the 2D pancake's normal (asph.analysis.pancake2d)",
     "finest": "the finest run of the study (the same code, NOT an independent truth)",
 }
 #: Error columns per reference (the first is the default `metric`).
@@ -386,7 +386,7 @@ def check_reference(study: Study, where: str) -> None:
 
 def reference_profile(scene: Scene) -> Any:
     """The pancake reference Profile at the scene's t_end (stored or computed and cached)."""
-    from .pancake2d import reference_profile as profile
+    from .reference.profiles import reference_profile as profile
     return profile(round(scene["time"]["t_end"] / float(scene["zeldovich"]["a_c"]), 6))
 
 
@@ -402,16 +402,14 @@ def code_digest() -> str:
     initial conditions and measures errors.  The cache key holds it (and not the git
     revision, so that a commit of documentation or of the study's own outputs reruns nothing)."""
     here = Path(__file__).resolve().parent
-    files = sorted(here.glob("_engine*.so")) + sorted((here.parent.parent.parent / "build").glob("*/_engine*.so"))
-    files = [f for f in files if f.is_file()][:1]
-    for pattern in ("ic/*.py", "reference/*.py", "engine.py", "driver.py", "scene.py", "analysis.py", "pancake2d.py"):
+    files = []
+    try:  # the extension where it is imported from (an editable install rebuilds it first)
+        from . import _engine
+        files.append(Path(_engine.__file__))
+    except ImportError:
+        pass
+    for pattern in ("ic/*.py", "reference/*.py", "analysis/*.py", "engine.py", "driver.py", "scene.py", "probes.py"):
         files += sorted(here.glob(pattern))
-    if not files or not files[0].name.startswith("_engine"):
-        try:  # the extension where it is imported from
-            from . import _engine
-            files.insert(0, Path(_engine.__file__))
-        except ImportError:
-            pass
     digest = hashlib.sha256()
     for f in files:
         digest.update(f.name.encode())
@@ -433,7 +431,7 @@ def _coordinate(scene: Scene, x: np.ndarray, v: np.ndarray, ids: np.ndarray) -> 
     if ic == "shocktube":
         from .analysis import along_normal
         return along_normal(scene, x, v)[0]
-    from .pancake2d import lagrangian_normal
+    from .analysis.pancake2d import lagrangian_normal
     if ic == "zeldovich":
         return np.abs(lagrangian_normal(scene, ids))
     from .analysis import lattice_positions, plane_wave_reference
@@ -486,8 +484,9 @@ def _errors(scene: Scene, reference: str, run: Any, gas: Any) -> dict[str, float
         e = pancake_errors(scene, gas.x[:, 0], gas.v[:, 0], gas.ids, gas.rho, gas.u, gas.h, reference_profile(scene))
         return {k: getattr(e, k) for k in METRICS["pancake1d"]}
     if reference == "pancake2d":
-        from . import pancake2d as pk
-        e = pk.errors(pk.fold_run(scene, run.sim), reference_profile(scene))
+        from .analysis import pancake2d as pk
+        from .probes import fold_run
+        e = pk.errors(fold_run(scene, run.sim), reference_profile(scene))
         return {k: getattr(e, k) for k in METRICS["pancake2d"]}
     return {}                       # 'finest': compared after every run is done
 
@@ -883,8 +882,8 @@ def write_outputs(study: Study, table: list[dict[str, Any]], out: Path, cache: P
 
 
 def profiles_figure(study: Study, table: list[dict[str, Any]], cache: Path, path: Path) -> Path:
-    """Paper I's Fig. 1 over the study's runs (asph.figures.pancake1d_figure)."""
-    from .figures import pancake1d_figure
+    """Paper I's Fig. 1 over the study's runs (asph.figures.pancake1d.pancake1d_figure)."""
+    from .figures.pancake1d import pancake1d_figure
     curves = []
     sizes = sorted({r["size"] for r in table if r.get("size") is not None})
     variants = list(dict.fromkeys(m.variant for m in study.members))   # the frontier's colours

@@ -4,7 +4,7 @@ against the 1D reference, and the particles with their smoothing ellipses.
 `asph run runs/pancake2d_tilted.nml` draws both from its last snapshot (driver.Run.figure).
 Several runs (e.g. SPH and ASPH, or three orientations) go into one comparison with
 
-    python -m asph.figures_pancake2d out/a/snap_001.h5 out/b/snap_001.h5 --out fig2.png
+    python -m asph.figures.pancake2d out/a/snap_001.h5 out/b/snap_001.h5 --out fig2.png
 """
 from __future__ import annotations
 
@@ -19,9 +19,10 @@ import matplotlib.colors  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from . import pancake2d as pk  # noqa: E402
+from ..analysis import pancake2d as pk  # noqa: E402
+from ..reference.profiles import reference_profile  # noqa: E402
 from . import plots  # noqa: E402
-from .scene import Scene  # noqa: E402
+from ..scene import Scene  # noqa: E402
 
 
 def _label(scene: Scene) -> str:
@@ -35,7 +36,7 @@ def profile_figure(runs: Sequence[tuple[str, Scene, pk.Folded]], path: str | Pat
     central plane (log axis), every gas particle of the box folded onto the normal, in
     units of lambda_p (T in (H0 lambda_p)^2, p in H0 lambda_p), with the 1D reference."""
     a_over_ac = runs[0][2].a_over_ac
-    ref = pk.reference_profile(round(a_over_ac, 1)) if abs(a_over_ac - round(a_over_ac, 1)) < 1e-6 else None
+    ref = reference_profile(round(a_over_ac, 1)) if abs(a_over_ac - round(a_over_ac, 1)) < 1e-6 else None
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.8))
     colours = ["C3", "C0", "C2", "C1", "C4"]
     lines = []
@@ -147,7 +148,7 @@ def figures(scene: Scene, snapshots: list[Path], out: Path) -> Path | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m asph.figures_pancake2d",
+    ap = argparse.ArgumentParser(prog="python -m asph.figures.pancake2d",
                                  description="compare 2D pancake snapshots along the normal with the 1D reference")
     ap.add_argument("snapshots", nargs="+", type=Path)
     ap.add_argument("--out", type=Path, default=Path("pancake2d_profiles.png"))

@@ -33,32 +33,10 @@ from typing import Any
 
 import numpy as np
 
-from .scene import Scene
+from ..scene import Scene
 
-#: The reference solution's stored files (tests/data of a source checkout, n_gas = 4000;
-#: docs/reference-pancake1d.md); ASPH_REFERENCE_DIR overrides where they are looked for.
-DATA = Path(__file__).resolve().parents[3] / "tests" / "data"
 GAMMA = 5.0 / 3.0
 CORE = 1e-3            # |s|/lambda_p excluded from the L1 norms (PHYSICS.md §6.3)
-
-
-def reference_profile(a_over_ac: float, directory: str | Path | None = None,
-                      compute_zones: int = 1000) -> Any:
-    """The 1D reference Profile at a/a_c: the stored file (a/a_c = 0.5, 1, 1.5, 3) from
-    `directory`, $ASPH_REFERENCE_DIR or a source checkout's tests/data; where there is
-    none (an installed package), computed with asph.reference.pancake1d at `compute_zones`
-    zones and cached in the current directory's out/reference/."""
-    import os
-
-    from .reference.pancake1d import FILE_PATTERN, Profile
-    for base in (directory, os.environ.get("ASPH_REFERENCE_DIR"), DATA):
-        if base is None:
-            continue
-        path = Path(base) / FILE_PATTERN.format(a_over_ac)
-        if path.is_file():
-            return Profile.load(path)
-    from .figures import pancake_reference
-    return pancake_reference(a_over_ac, Path("out") / "reference", compute_zones)
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -95,7 +73,7 @@ def geometry(scene: Scene) -> Geometry:
 
 def lagrangian_normal(scene: Scene, ids: np.ndarray) -> np.ndarray:
     """Signed Lagrangian coordinate q_n = (q - q_c).k^ (folded) of particles from their ids."""
-    from .analysis import lattice_positions
+    from .errors import lattice_positions
     g = geometry(scene)
     return g.fold((lattice_positions(scene, ids) - g.centre) @ g.normal)
 
@@ -153,7 +131,7 @@ def fold_state(scene: Scene, a: float, x: np.ndarray, v: np.ndarray, ids: np.nda
 
 def fold_snapshot(path: str | Path) -> tuple[Scene, Folded]:
     """Read a snapshot of a 2D pancake run and fold it (its scene from /Scene)."""
-    from .snapshot import read_snapshot
+    from ..snapshot import read_snapshot
     snap = read_snapshot(path)
     scene = Scene.from_text(snap.scene_text)
     gas = snap.gas
@@ -163,15 +141,6 @@ def fold_snapshot(path: str | Path) -> tuple[Scene, Folded]:
                    gas["InternalEnergy"], gas["SmoothingLength"], H, gas.get("ViscosityOn"),
                    dm.get("Coordinates"), dm.get("Velocities"))
     return scene, f
-
-
-def fold_run(scene: Scene, sim: Any) -> Folded:
-    """Fold the current state of an engine Simulation."""
-    gas = sim.gas()
-    H = sim.tensors()["H"] if scene["physics"]["hydro"] == "asph" else None
-    dm = sim.dm() if scene["physics"]["dark_matter"] else None
-    return fold_state(scene, sim.time, gas.x, gas.v, gas.ids, gas.rho, gas.u, gas.h, H, gas.viscosity_on,
-                      None if dm is None else dm.x, None if dm is None else dm.v)
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -238,7 +207,7 @@ class Pancake2DError:
 
 def errors(f: Folded, reference: Any) -> Pancake2DError:
     """The metrics of Pancake2DError for a folded state against a reference Profile."""
-    from .reference.pancake1d import interpolate_at_q
+    from ..reference.pancake1d import interpolate_at_q
     q = np.abs(f.q)
     d = np.abs(f.s)
     t_ref = interpolate_at_q(reference, q, "T")
@@ -374,14 +343,3 @@ def layzer_irvine(samples: list[tuple[float, float, float, float]]) -> np.ndarra
     integral = np.concatenate(([0.0], np.cumsum(0.5 * np.diff(a) * ((K + U)[1:] + (K + U)[:-1]))))
     C = E - E[0] + integral
     return np.abs(C[1:]) / (a[1:] * np.abs(W[1:]))
-
-
-def state_energies(scene: Scene, sim: Any, n_mesh: int | None = None) -> tuple[float, float, float, float]:
-    """(a, K, U, W) of an engine Simulation's state (gas + dark matter)."""
-    gas, dm = sim.gas(), sim.dm()
-    x = np.concatenate([gas.x, dm.x])
-    p = np.concatenate([gas.v, dm.v])
-    m = np.concatenate([gas.m, dm.m])
-    a = sim.time
-    K, U, W = energies(x, p, m, gas.m, gas.u, a, n_mesh or int(scene["pm"]["n_mesh"]))
-    return a, K, U, W

@@ -24,12 +24,8 @@ PAPER_SECONDS = 10 * 3600.0
 
 
 def _scene_path(name: str) -> Path:
-    candidates = [Path("runs") / name, Path(__file__).resolve().parents[3] / "runs" / name]
-    found = next((p for p in candidates if p.is_file()), None)
-    if found is None:
-        from . import AsphError
-        raise AsphError(f"asph bench --hdm2d needs runs/{name}: run it from the repository")
-    return found
+    from ..resources import scene_file     # the package's copy of runs/<name>
+    return scene_file(name)
 
 
 def _timers_max(comm, timers: dict[str, float]) -> dict[str, float]:
@@ -39,8 +35,8 @@ def _timers_max(comm, timers: dict[str, float]) -> dict[str, float]:
 
 def steps_profile(scene_name: str, overrides: list[str] | None = None) -> tuple[list[tuple[float, int]], float]:
     """(a, steps) at every chunk of a run of the scene to its t_end, and its wall time."""
-    from .driver import Run
-    from .scene import Scene
+    from ..driver import Run
+    from ..scene import Scene
     scene = Scene.read(_scene_path(scene_name), overrides or [])
     run = Run(scene)
     rows = [(run.sim.time, 0)]
@@ -55,8 +51,8 @@ def steps_profile(scene_name: str, overrides: list[str] | None = None) -> tuple[
 def main(budget: float = 180.0, small: bool = True, overrides: list[str] | None = None) -> int:
     from mpi4py import MPI
 
-    from .driver import Run
-    from .scene import Scene
+    from ..driver import Run
+    from ..scene import Scene
     comm = MPI.COMM_WORLD
     rank, ranks = comm.Get_rank(), comm.Get_size()
     say = print if rank == 0 else (lambda *a, **k: None)

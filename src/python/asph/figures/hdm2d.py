@@ -1,5 +1,5 @@
 """Figures and numbers of the 2D HDM universe (Paper I's Figs. 3-5; issue 12), from its
-snapshots (arrays in, numbers out; asph.hdm2d does the analysis):
+snapshots (arrays in, numbers out; asph.analysis.hdm2d does the analysis):
 
 * <name>_fig3.png: the gas at z = 0 in the paper's temperature bins (T / 2.57e9 K), the
   zoom box around the pancake the finder picked and the line-cut segment;
@@ -13,7 +13,7 @@ snapshots (arrays in, numbers out; asph.hdm2d does the analysis):
 
 `asph run runs/hdm2d.nml` draws them at the end; for existing snapshots
 
-    python -m asph.figures_hdm2d out/hdm2d
+    python -m asph.figures.hdm2d out/hdm2d
 """
 from __future__ import annotations
 
@@ -28,8 +28,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from . import hdm2d  # noqa: E402
-from .scene import Scene  # noqa: E402
+from ..analysis import hdm2d  # noqa: E402
+from ..scene import Scene  # noqa: E402
 
 BIN_STYLE = (("0.75", "."), ("C0", "o"), ("C2", "s"), ("C1", "^"), ("C3", "*"))
 ZOOM_HALF = 0.06           # half side of the zoom box (L_box units)
@@ -38,7 +38,7 @@ CUT_DEPTH = 0.2            # the cut extends this far on each side of the centra
 
 
 def _read(path: Path) -> Any:
-    from .snapshot import read_snapshot
+    from ..snapshot import read_snapshot
     return read_snapshot(path)
 
 
@@ -88,9 +88,9 @@ def _all(snap: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def layzer_irvine(scene: Scene, snaps: list[Any]) -> dict[str, Any]:
     """|C(a)|/(a|W|) of PHYSICS.md §8.1 at the snapshots: K, U from the particles, W from
-    the independent numpy PM (asph.pancake2d.mesh_potential_energy) on the scene's mesh,
+    the independent numpy PM (asph.analysis.pancake2d.mesh_potential_energy) on the scene's mesh,
     and int (K + U) da piecewise as a power law between the snapshots (exact for K ∝ a)."""
-    from .pancake2d import energies
+    from ..analysis.pancake2d import energies
     rows = []
     for snap in snaps:
         x, v, m = _all(snap)
@@ -312,7 +312,7 @@ def analyse(out: Path, snapshots: list[Path] | None = None, name: str | None = N
     """Every figure and the numbers JSON of an HDM run in `out` (its snap_NNN.h5)."""
     snapshots = snapshots or sorted(out.glob("*_[0-9][0-9][0-9].h5"))
     if not snapshots:
-        from . import AsphError
+        from .. import AsphError
         raise AsphError(f"no snapshots in {out}")
     snaps = [_read(p) for p in snapshots]
     scene = Scene.from_text(snaps[-1].scene_text)
@@ -328,7 +328,7 @@ def analyse(out: Path, snapshots: list[Path] | None = None, name: str | None = N
     if a == 1.0:
         numbers["preheating"] = hdm2d.preheating(scene, np.asarray(last.gas["InternalEnergy"]),
                                                  np.asarray(last.gas["Density"]), m)
-    from .ic.gaussian_field import describe
+    from ..ic.gaussian_field import describe
     numbers["field"] = describe(scene)
     pan = hdm2d.find_pancake(np.asarray(last.gas["Coordinates"]), T)
     figs = {"fig3": fig3(scene, last, T, pan, out / f"{name}_fig3.png")}
@@ -366,7 +366,7 @@ def figures(scene: Scene, snapshots: list[Path], out: Path) -> Path | None:
 
 def power_command(snapshot: Path, species: str, mesh: int, top: int, out: Path | None) -> int:
     """`asph power SNAPSHOT`: print the shells and draw <snapshot>_power.png."""
-    from . import AsphError
+    from .. import AsphError
     if not snapshot.is_file():
         raise AsphError(f"snapshot '{snapshot}' does not exist")
     snap = _read(snapshot)
@@ -392,7 +392,7 @@ def power_command(snapshot: Path, species: str, mesh: int, top: int, out: Path |
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m asph.figures_hdm2d",
+    ap = argparse.ArgumentParser(prog="python -m asph.figures.hdm2d",
                                  description="Figs. 3-5, the power spectrum and the numbers JSON of an HDM run")
     ap.add_argument("out", type=Path, help="the run's output directory (its snap_NNN.h5)")
     args = ap.parse_args(argv)

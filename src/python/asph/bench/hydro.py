@@ -15,9 +15,9 @@ import sys
 import time
 
 
-from .analysis import along_normal, shocktube_l1
-from .driver import Run
-from .scene import Scene
+from ..analysis import along_normal, shocktube_l1
+from ..driver import Run
+from ..scene import Scene
 
 #: (label, scene text) of the benchmark cases; the 1D case is runs/sod1d.nml's problem.
 CASES = {
@@ -106,25 +106,20 @@ def pancake2d(quick: bool = False, repeat: int = 1) -> int:
     """`asph bench --pancake2d`: runs/pancake2d_tilted.nml to a/a_c = 1.5 with SPH and ASPH
     (--quick: 32 x 32, mesh 64): steps, wall seconds and the engine's phase timers, the
     shares of hydro (density + forces + smoothing), neighbour search and PM, and the L1
-    errors against the 1D reference (asph.pancake2d, docs/pancake2d.md).  Under
+    errors against the 1D reference (asph.analysis.pancake2d, docs/pancake2d.md).  Under
     `mpirun -np N` the run is shared out over the slabs; the timers are the maximum over
     ranks and rank 0 prints."""
-    from pathlib import Path
-
     from mpi4py import MPI
     comm = MPI.COMM_WORLD
     say = print if comm.Get_rank() == 0 else (lambda *a, **k: None)
 
-    from . import pancake2d as pk
-    # the scene of the source checkout (or of the current directory, for an installed package)
-    candidates = [Path("runs") / "pancake2d_tilted.nml",
-                  Path(__file__).resolve().parents[3] / "runs" / "pancake2d_tilted.nml"]
-    scene_path = next((p for p in candidates if p.is_file()), None)
-    if scene_path is None:
-        from . import AsphError
-        raise AsphError("asph bench --pancake2d needs runs/pancake2d_tilted.nml: run it from the repository")
+    from ..analysis import pancake2d as pk
+    from ..probes import fold_run
+    from ..reference.profiles import reference_profile
+    from ..resources import scene_file
+    scene_path = scene_file("pancake2d_tilted.nml")      # the package's copy of runs/
     size = ["zeldovich.n_side=32", "pm.n_mesh=64"] if quick else []
-    ref = pk.reference_profile(1.5)
+    ref = reference_profile(1.5)
     ranks = comm.Get_size()
     say(f"asph bench --pancake2d ({'quick: 32^2, mesh 64' if quick else '64^2 gas + 64^2 DM, mesh 128'}; "
         f"{ranks} rank{'s' if ranks > 1 else ''})")
@@ -140,7 +135,7 @@ def pancake2d(quick: bool = False, repeat: int = 1) -> int:
             result = run.evolve(out=None, progress=False, figure=False)
             result.wall = comm.allreduce(result.wall, op=MPI.MAX)
             result.timers = {k: comm.allreduce(v, op=MPI.MAX) for k, v in result.timers.items()}
-            e = pk.errors(pk.fold_run(scene, run.sim), ref)
+            e = pk.errors(fold_run(scene, run.sim), ref)
             rows.append((result, e))
             run.close()
         result, e = min(rows, key=lambda r: r[0].wall)

@@ -16,19 +16,16 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .driver import Run
-from .scene import Scene
+from ..driver import Run
+from ..scene import Scene
 
 BINS = ["time.timestep='bins'"]
 ASPH = ["physics.hydro='asph'", "physics.viscosity='shock_tracking'", "smoothing.h_rule='density'"]
 
 
 def _scene_file(name: str) -> Path:
-    for p in (Path("runs") / name, Path(__file__).resolve().parents[3] / "runs" / name):
-        if p.is_file():
-            return p
-    from . import AsphError
-    raise AsphError(f"asph bench --bins needs runs/{name}: run it from the repository")
+    from ..resources import scene_file     # the package's copy of runs/<name>
+    return scene_file(name)
 
 
 def _energy(gas: Any) -> float:
@@ -37,17 +34,12 @@ def _energy(gas: Any) -> float:
 
 
 def _pancake1d(n: int) -> tuple[Scene, Callable[[Run], dict[str, float]]]:
-    from .analysis import pancake_errors
-    from .figures import pancake_reference
+    from ..analysis import pancake_errors
+    from ..reference.profiles import reference_profile
     a = 1.5 / 7.0
     scene = Scene.read(_scene_file("pancake1d.nml"), ASPH + [
         f"zeldovich.n_side={n}"])
-    stored = _scene_file("pancake1d.nml").resolve().parents[1] / "tests" / "data" / "pancake1d_reference_a1.5.npz"
-    if stored.is_file():     # the repository's 4000-zone reference, else computed (~20 s)
-        from .reference.pancake1d import Profile
-        ref = Profile.load(stored)
-    else:
-        ref = pancake_reference(1.5, Path(".asph-bench-cache"), 1000)
+    ref = reference_profile(1.5)          # the stored 4000-zone reference
 
     def metric(run: Run) -> dict[str, float]:
         g = run.sim.gas()
@@ -59,20 +51,22 @@ def _pancake1d(n: int) -> tuple[Scene, Callable[[Run], dict[str, float]]]:
 
 
 def _pancake2d(quick: bool) -> tuple[Scene, Callable[[Run], dict[str, float]]]:
-    from . import pancake2d as pk
+    from ..analysis import pancake2d as pk
+    from ..probes import fold_run
+    from ..reference.profiles import reference_profile
     size = ["zeldovich.n_side=32", "pm.n_mesh=64"] if quick else []
     scene = Scene.read(_scene_file("pancake2d_tilted.nml"), size)
-    ref = pk.reference_profile(1.5)
+    ref = reference_profile(1.5)
 
     def metric(run: Run) -> dict[str, float]:
-        e = pk.errors(pk.fold_run(scene, run.sim), ref)
+        e = pk.errors(fold_run(scene, run.sim), ref)
         return {"error": e.l1_logT_shocked, "note": f"logrho {e.l1_logrho_shocked:.4f} shock {e.shock_error_h:+.2f} h "
                                                      f"preheat max {e.preheat_max:.3f}x"}
     return scene, metric
 
 
 def _sod(text: str) -> tuple[Scene, Callable[[Run], dict[str, float]]]:
-    from .analysis import along_normal, shocktube_l1
+    from ..analysis import along_normal, shocktube_l1
     scene = Scene.from_text(text.replace(" / ", " /\n"))
 
     def metric(run: Run) -> dict[str, float]:
@@ -83,8 +77,8 @@ def _sod(text: str) -> tuple[Scene, Callable[[Run], dict[str, float]]]:
 
 
 def _sedov(n: int) -> tuple[Scene, Callable[[Run], dict[str, float]]]:
-    from .analysis import blast_shock_radius
-    from .reference.sedov import shock_radius
+    from ..analysis import blast_shock_radius
+    from ..reference.sedov import shock_radius
     scene = Scene.read(_scene_file("sedov2d.nml"), [f"sedov.n_side={n}", "time.timestep='global'"])
 
     def metric(run: Run) -> dict[str, float]:
@@ -96,7 +90,7 @@ def _sedov(n: int) -> tuple[Scene, Callable[[Run], dict[str, float]]]:
 
 
 def cases(quick: bool) -> dict[str, tuple[str, Callable[[], tuple[Scene, Callable[[Run], dict[str, float]]]]]]:
-    from .bench import CASES, QUICK
+    from .hydro import CASES, QUICK
     sod = QUICK if quick else CASES
     return {
         "pancake1d": ("L1 logT", lambda: _pancake1d(128 if quick else 512)),

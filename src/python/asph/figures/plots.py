@@ -12,8 +12,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from .analysis import along_normal, shocktube_exact, shocktube_l1  # noqa: E402
-from .scene import Scene  # noqa: E402
+from ..analysis import along_normal, shocktube_exact, shocktube_l1  # noqa: E402
+from ..scene import Scene  # noqa: E402
 
 
 def shocktube_figure(scene: Scene, gas: dict[str, np.ndarray], t: float, path: str | Path) -> Path:
@@ -21,7 +21,7 @@ def shocktube_figure(scene: Scene, gas: dict[str, np.ndarray], t: float, path: s
     tube's normal, with the exact solution.  In 2D and 3D every particle is drawn at its
     normal coordinate (the profile should not depend on the transverse ones).
     """
-    from .ic.shocktube import tube_geometry
+    from ..ic.shocktube import tube_geometry
     ndim = scene.ndim
     x, vx = along_normal(scene, gas["Coordinates"][:, :ndim], gas["Velocities"][:, :ndim])
     rho = gas["Density"]
@@ -59,8 +59,8 @@ def shocktube_figure(scene: Scene, gas: dict[str, np.ndarray], t: float, path: s
 def noh_figure(scene: Scene, gas: dict[str, np.ndarray], t: float, path: str | Path) -> Path:
     """Density and radial velocity against the distance from the plane or point the Noh flow
     converges on, with the exact solution (asph.reference.noh)."""
-    from .reference.noh import NohSolution
-    from .stability import noh_distance
+    from ..reference.noh import NohSolution
+    from ..stability import noh_distance
     g = scene["noh"]
     ndim = scene.ndim
     planar = g["geometry"] == "planar"
@@ -93,14 +93,14 @@ def noh_figure(scene: Scene, gas: dict[str, np.ndarray], t: float, path: str | P
 
 
 def _read_all(snapshots: list[Path]) -> list:
-    from .snapshot import read_snapshot
+    from ..snapshot import read_snapshot
     return [read_snapshot(p) for p in snapshots]
 
 
 def zeldovich_figure(scene: Scene, snapshots: list[Path], path: str | Path) -> Path:
     """Dark-matter phase space along the wave normal, x.k^ against p.k^, at every output,
     with the exact Zel'dovich map (asph.reference.zeldovich), and the position error."""
-    from .analysis import lattice_positions, plane_wave_errors, plane_wave_reference
+    from ..analysis import lattice_positions, plane_wave_errors, plane_wave_reference
     ref = plane_wave_reference(scene)
     khat = ref.normal
     lam = ref.wavelength
@@ -148,7 +148,7 @@ def zeldovich_figure(scene: Scene, snapshots: list[Path], path: str | Path) -> P
 def growth_figure(scene: Scene, snapshots: list[Path], path: str | Path) -> Path:
     """The measured amplitude of the linear mode against a, with D(a) = a (EdS), and the
     relative deviation of D and of the momentum amplitude (∝ a^(3/2))."""
-    from .analysis import mode_amplitude
+    from ..analysis import mode_amplitude
     rows = []
     for snap in _read_all(snapshots):
         part = snap.dm or snap.gas
@@ -214,7 +214,7 @@ def ellipses_figure(snapshot_path: str | Path, path: str | Path, region: tuple[f
     (a PartType0 dataset, log scale). 2D snapshots only; region = (x0, x1, y0, y1)
     (default: the central eighth of the box).
     """
-    from .snapshot import read_snapshot
+    from ..snapshot import read_snapshot
     snap = read_snapshot(snapshot_path)
     if snap.ndim != 2:
         raise ValueError(f"{snapshot_path}: ellipses are drawn for 2D snapshots (this one is {snap.ndim}D)")
@@ -254,8 +254,8 @@ def ellipses_figure(snapshot_path: str | Path, path: str | Path, region: tuple[f
 def sedov_figure(scene: Scene, gas: dict[str, np.ndarray], t: float, path: str | Path) -> Path:
     """A point explosion: density and the particles' time bins against the distance from
     the centre, with the self-similar Sedov-Taylor density (asph.reference.sedov)."""
-    from .analysis import blast_shock_radius
-    from .reference.sedov import density_at, shock_radius
+    from ..analysis import blast_shock_radius
+    from ..reference.sedov import density_at, shock_radius
     nd = scene.ndim
     size = np.asarray(scene["box"]["size"][:nd], dtype=float)
     x = gas["Coordinates"][:, :nd]

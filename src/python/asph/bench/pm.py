@@ -99,7 +99,7 @@ def _max_op() -> Any:
 def main(quick: bool = False, repeat: int = 1) -> int:
     from mpi4py import MPI
 
-    from . import _engine
+    from .. import _engine
     api = _engine.asph_pm_api
     comm = MPI.COMM_WORLD
     rank, size = comm.Get_rank(), comm.Get_size()

@@ -5,8 +5,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .reference import riemann
-from .scene import Scene
+from ..reference import riemann
+from ..scene import Scene
 
 
 @dataclass
@@ -28,7 +28,7 @@ def shocktube_exact(scene: Scene, x: np.ndarray, t: float) -> dict[str, np.ndarr
     In a periodic box the state also jumps at x = 0 (right state | left state); until the
     two problems' waves meet, the solution is the one of the nearer interface.
     """
-    from .ic.shocktube import tube_geometry
+    from ..ic.shocktube import tube_geometry
     st = scene["shocktube"]
     gamma = scene["hydro"]["gamma"]
     left, right = (st["rho_l"], st["v_l"], st["p_l"]), (st["rho_r"], st["v_r"], st["p_r"])
@@ -47,7 +47,7 @@ def shocktube_exact(scene: Scene, x: np.ndarray, t: float) -> dict[str, np.ndarr
 
 def along_normal(scene: Scene, x: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Particle positions (n, ndim) and velocities projected on the tube's normal."""
-    from .ic.shocktube import normal_coordinate, tube_geometry
+    from ..ic.shocktube import normal_coordinate, tube_geometry
     normal, _ = tube_geometry(scene)
     return normal_coordinate(scene, x), v @ normal
 
@@ -73,7 +73,7 @@ def shocktube_l1(scene: Scene, x: np.ndarray, rho: np.ndarray, vx: np.ndarray, p
 def plane_wave_reference(scene: Scene) -> "PlaneWavePancake":
     """The exact Zel'dovich solution (asph.reference.zeldovich) of an ic = 'zeldovich' or
     'linear_mode' scene (for 'linear_mode': a_c = a_start / amplitude, centre from the phase)."""
-    from .reference.zeldovich import PlaneWavePancake
+    from ..reference.zeldovich import PlaneWavePancake
     ic = scene["scene"]["ic"]
     g = scene[ic]
     ndim = scene.ndim
@@ -88,7 +88,7 @@ def plane_wave_reference(scene: Scene) -> "PlaneWavePancake":
 def lattice_positions(scene: Scene, ids: np.ndarray) -> np.ndarray:
     """Lagrangian positions q (n, ndim) of plane-wave particles from their ids (asph.ic.cosmological:
     gas 1..N, dark matter N+1..2N on the same lattice, N = n_side^ndim)."""
-    from .ic.cosmological import lattice
+    from ..ic.cosmological import lattice
     g = scene[scene["scene"]["ic"]]
     npart = int(g["n_side"]) ** scene.ndim
     index = (np.asarray(ids, dtype=np.int64) - 1) % npart
@@ -194,7 +194,7 @@ def pancake_errors(scene: Scene, x: np.ndarray, v: np.ndarray, ids: np.ndarray, 
                    h: np.ndarray, reference, beyond_h: float = 2.0) -> PancakeError:
     """The error metric of the class docstring for 1D pancake gas arrays (code units:
     lambda = box = 1; rho in units of the mean total density, as the engine holds it)."""
-    from .reference.pancake1d import interpolate_at_q
+    from ..reference.pancake1d import interpolate_at_q
     gamma = scene["hydro"]["gamma"]
     omega_b = float(scene["cosmology"]["omega_b"])
     xc = float(scene["zeldovich"]["centre"][0])

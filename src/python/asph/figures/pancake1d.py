@@ -1,8 +1,6 @@
 """Figures over several runs of the 1D pancake (Paper I's Fig. 1; `asph study` draws it
-for a study of runs/pancake1d.nml), its reference and its error table.
-
-The reference solution at a/a_c is computed with asph.reference.pancake1d (independent of
-the engine) and cached as reference_a<a/a_c>_n<zones>.npz, or read from there next time.
+for a study of runs/pancake1d.nml) against its reference (asph.reference.profiles), and its
+error table.
 """
 from __future__ import annotations
 
@@ -15,34 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .scene import Scene  # noqa: E402
-
-#: Paper I's 1D pancake (PHYSICS.md §5.1), which the reference solver integrates.
-PAPER_PANCAKE = {"omega_b": 0.5, "omega_dm": 0.5, "a_c": 1.0 / 7.0, "a_start": 1.0 / 28.0, "u_start": 1e-8}
-
-
-def is_paper_pancake(scene: Scene) -> bool:
-    """Does the scene set up the pancake the reference solver computes?"""
-    if scene.ndim != 1 or scene["scene"]["ic"] != "zeldovich" or scene["physics"]["hydro"] == "none":
-        return False
-    z, c = scene["zeldovich"], scene["cosmology"]
-    got = {"omega_b": c["omega_b"], "omega_dm": c["omega_dm"], "a_c": z["a_c"],
-           "a_start": scene["time"]["a_start"], "u_start": z["u_start"]}
-    return all(abs(got[k] - v) <= 1e-9 * abs(v) for k, v in PAPER_PANCAKE.items()) and \
-        list(z["wavevector"][:1]) == [1.0] and scene["box"]["size"][0] == 1.0
-
-
-def pancake_reference(a_over_ac: float, cache_dir: Path, n_gas: int = 1000):
-    """The reference profile at a/a_c, from the cache or computed (~20 s at 1000 zones)."""
-    from .reference.pancake1d import Profile, solve
-    path = cache_dir / f"reference_a{a_over_ac:.4g}_n{n_gas}.npz"
-    if path.is_file():
-        return Profile.load(path)
-    profile = solve([a_over_ac], n_gas=n_gas)[a_over_ac]
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    profile.save(path)
-    return profile
-
+from ..scene import Scene  # noqa: E402
 
 def pancake1d_figure(scene: Scene, curves: list[dict[str, Any]], a: float, path: Path, ref: Any = None) -> Path:
     """Paper I's Fig. 1: gas temperature and density against distance from the central
