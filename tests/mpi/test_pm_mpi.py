@@ -1,4 +1,4 @@
-"""The PM solver on several ranks gives the serial result (src/fortran/asph_pm.f90).
+"""The PM solver on several ranks gives the serial result (src/fortran/gravity/asph_pm.f90).
 
 Run:
   OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 timeout 300 \

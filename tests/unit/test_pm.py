@@ -1,4 +1,4 @@
-"""Unit tests of the PM Poisson solver (src/fortran/asph_pm.f90, PHYSICS.md §9), one rank.
+"""Unit tests of the PM Poisson solver (src/fortran/gravity/asph_pm.f90, PHYSICS.md §9), one rank.
 
 Code units of PHYSICS.md §1.6: 4 pi G = 3/2, box side L.  The solver returns the
 mean-subtracted comoving acceleration g~ = -grad Phi~, lap Phi~ = 4 pi G (rho~ - rho~bar).

@@ -1,5 +1,5 @@
 """Tests of the snapshot layout (docs/snapshot-format.md): the h5py writer asph.snapshot and
-the HDF5 Fortran writer of the standalone program asphpm (src/fortran/asph_snapshot.f90).
+the HDF5 Fortran writer of the standalone program asphpm (src/fortran/io/asph_snapshot.f90).
 
 The Fortran tests run ``asphpm`` (where conftest.asphpm_path finds it: beside Python, on
 PATH, or in a build directory) on a tiny 1D shock tube for a few steps and compare its
