@@ -562,8 +562,8 @@ def pancake1d_crossings(method: str = "asph", n_side: int = 128,
     if method == "sph":
         sets += ["physics.hydro='sph'", "physics.viscosity='monaghan'", "smoothing.h_rule='pseudo3d'"]
     sets += list(extra)
-    from pathlib import Path
-    scene = Scene.read(Path(__file__).resolve().parents[3] / "runs" / "pancake1d.nml", sets)
+    from .resources import scene_file
+    scene = Scene.read(scene_file("pancake1d.nml"), sets)
     run = Run(scene)
     rows = []
     try:
