@@ -18,7 +18,7 @@ module asph_particles
   public :: gas_t, dm_t, allocate_gas, release_gas, allocate_dm, release_dm, &
             resize_gas, resize_dm, allocate_gas_like, allocate_dm_like, field_needs, &
             allocate_gas_fields, allocate_dm_fields, gas_view, dm_view, field_is_needed, &
-            gas_field_allocated, dm_field_allocated, field_index
+            gas_field_allocated, dm_field_allocated, field_index, set_gas_field, set_dm_field
 
   !> What allocates a field (the predicate's index into field_needs' answer).
   integer, parameter, public :: NEED_ALWAYS = 1, NEED_ASPH = 2, NEED_VISCOUS = 3, NEED_SWITCH = 4, &
@@ -295,6 +295,25 @@ contains
     case ('ti_end'); call array_op(dm%ti_end, op, ndim, n, view)
     end select
   end subroutine dm_field_do
+
+  !> Field k (a row of gas_fields) allocated afresh for n particles of ndim dimensions
+  !> (n < 0: released); then gas_view(gas, k) is where its data goes (a checkpoint read).
+  subroutine set_gas_field(gas, k, ndim, n)
+    type(gas_t), intent(inout), target :: gas
+    integer, intent(in) :: k, ndim, n
+    type(field_view_t) :: view
+    call gas_field_do(gas, k, OP_RELEASE, ndim, 0, view)
+    if (n >= 0) call gas_field_do(gas, k, OP_ALLOCATE, ndim, n, view)
+  end subroutine set_gas_field
+
+  !> As set_gas_field for a row of dm_fields.
+  subroutine set_dm_field(dm, k, ndim, n)
+    type(dm_t), intent(inout), target :: dm
+    integer, intent(in) :: k, ndim, n
+    type(field_view_t) :: view
+    call dm_field_do(dm, k, OP_RELEASE, ndim, 0, view)
+    if (n >= 0) call dm_field_do(dm, k, OP_ALLOCATE, ndim, n, view)
+  end subroutine set_dm_field
 
   !> Field k's data as a (words per particle, particles) view; unassociated when not allocated.
   function gas_view(gas, k) result(view)

@@ -10,14 +10,17 @@
 !> halo, pair list and particle order included, is what makes a restart on the same rank
 !> count continue bit for bit: the pair list built at an earlier step (with its skin) and
 !> its order, the forces of the present state, the last dt, and the timeline are all
-!> restored rather than recomputed.  The field-table refactor can replace the body of
-!> run_state_fields by a loop over the fields flagged as run state.
+!> restored rather than recomputed.  The per-particle fields are the rows of the field
+!> table (asph_particles' gas_fields and dm_fields) flagged run_state: a field added there
+!> is checkpointed without an edit here.
 !>
 !> This module does no I/O (it is part of the core the Python extension links).
 module asph_checkpoint
   use asph_kinds, only: dp, i8
   use asph_state, only: state_t
   use asph_timers, only: n_phases
+  use asph_particles, only: gas_fields, dm_fields, gas_view, dm_view, set_gas_field, set_dm_field, field_view_t, &
+                            COMP_ONE, COMP_VEC, KIND_REAL
   implicit none
   private
   public :: field_io_t, run_state_fields, checksum_add_reals, checksum_add_ints, checksum_add_text, &
@@ -25,7 +28,7 @@ module asph_checkpoint
             mem_io_t, field_entry_t, prepare_reshare
 
   !> Bump when the content or meaning of a checkpoint changes: older files are refused.
-  integer, parameter :: checkpoint_format_version = 1
+  integer, parameter :: checkpoint_format_version = 2   ! 2: fields in the table's order
 
   !> What an item of a field is: a gas particle (own, then halo copies), a dark-matter
   !> particle, or something else (pairs, halo routing, scalars: not per particle).
@@ -94,49 +97,17 @@ contains
   subroutine run_state_fields(s, io)
     type(state_t), intent(inout) :: s
     class(field_io_t), intent(inout) :: io
-    integer :: nd
+    integer :: nd, k
     nd = s%cfg%ndim
     call scalars(s, io)
-    ! gas (PartType0): own particles 1..n, halo copies n+1..n+n_ghost
-    call i8_1(io, 'gas/seq', CK_GAS, s%gas%seq)
-    call i8_1(io, 'gas/id', CK_GAS, s%gas%id)
-    call r2(io, 'gas/x', CK_GAS, nd, s%gas%x)
-    call r2(io, 'gas/v', CK_GAS, nd, s%gas%v)
-    call r1(io, 'gas/m', CK_GAS, s%gas%m)
-    call r1(io, 'gas/u', CK_GAS, s%gas%u)
-    call r1(io, 'gas/rho', CK_GAS, s%gas%rho)
-    call r1(io, 'gas/h', CK_GAS, s%gas%h)
-    call r2(io, 'gas/acc', CK_GAS, nd, s%gas%acc)
-    call r1(io, 'gas/dudt', CK_GAS, s%gas%dudt)
-    call r1(io, 'gas/divv', CK_GAS, s%gas%divv)
-    call r1(io, 'gas/pres', CK_GAS, s%gas%pres)
-    call r1(io, 'gas/cs', CK_GAS, s%gas%cs)
-    call r1(io, 'gas/mu_max', CK_GAS, s%gas%mu_max)
-    call r1(io, 'gas/visc_on', CK_GAS, s%gas%visc_on)
-    call r2(io, 'gas/vf', CK_GAS, nd, s%gas%vf)
-    call r1(io, 'gas/uf', CK_GAS, s%gas%uf)
-    call r3(io, 'gas/metric', CK_GAS, nd, s%gas%metric)
-    call r3(io, 'gas/gmap', CK_GAS, nd, s%gas%gmap)
-    call r1(io, 'gas/h_lo', CK_GAS, s%gas%h_lo)
-    call r1(io, 'gas/h_hi', CK_GAS, s%gas%h_hi)
-    call r3(io, 'gas/sigma', CK_GAS, nd, s%gas%sigma)
-    call i4_1(io, 'gas/visc_hold', CK_GAS, s%gas%visc_hold)
-    call r1(io, 'gas/approach', CK_GAS, s%gas%approach)
-    call r3(io, 'gas/psi', CK_GAS, nd, s%gas%psi)
-    call r2(io, 'gas/gacc', CK_GAS, nd, s%gas%gacc)
-    call i4_1(io, 'gas/tbin', CK_GAS, s%gas%tbin)
-    call i8_1(io, 'gas/ti_beg', CK_GAS, s%gas%ti_beg)
-    call i8_1(io, 'gas/ti_end', CK_GAS, s%gas%ti_end)
-    ! dark matter (PartType1)
-    call i8_1(io, 'dm/seq', CK_DM, s%dm%seq)
-    call i8_1(io, 'dm/id', CK_DM, s%dm%id)
-    call r2(io, 'dm/x', CK_DM, nd, s%dm%x)
-    call r2(io, 'dm/v', CK_DM, nd, s%dm%v)
-    call r1(io, 'dm/m', CK_DM, s%dm%m)
-    call r2(io, 'dm/acc', CK_DM, nd, s%dm%acc)
-    call i4_1(io, 'dm/tbin', CK_DM, s%dm%tbin)
-    call i8_1(io, 'dm/ti_beg', CK_DM, s%dm%ti_beg)
-    call i8_1(io, 'dm/ti_end', CK_DM, s%dm%ti_end)
+    ! gas (PartType0): own particles 1..n, halo copies n+1..n+n_ghost; dark matter
+    ! (PartType1): every run-state row of the field table
+    do k = 1, size(gas_fields)
+      if (gas_fields(k)%run_state) call gas_field_io(io, s, k)
+    end do
+    do k = 1, size(dm_fields)
+      if (dm_fields(k)%run_state) call dm_field_io(io, s, k)
+    end do
     ! the pair list of the last build (PHYSICS.md §3.6: reused while complete) and the halo
     ! routing it was built with: rebuilt at another step they would give other sums
     call i4_1(io, 'pairs/i', CK_LIST, s%pairs%i)
@@ -222,6 +193,117 @@ contains
       s%tl%wakes = int(rv(14 + n_phases), i8)
     end if
   end subroutine scalars
+
+  ! ------------------------------------------------ one field of the table to or from the io
+  !> Row k of gas_fields as the checkpoint's 'gas/<name>': all its allocated items (own
+  !> particles and halo copies); read back into a field allocated to the stored count.
+  subroutine gas_field_io(io, s, k)
+    class(field_io_t), intent(inout) :: io
+    type(state_t), intent(inout), target :: s
+    integer, intent(in) :: k
+    character(len=:), allocatable :: name
+    real(dp), allocatable :: rbuf(:)
+    integer(i8), allocatable :: ibuf(:)
+    integer :: n
+    name = 'gas/'//trim(gas_fields(k)%name)
+    if (io%writing) then
+      call write_view(io, name, CK_GAS, gas_fields(k)%kind, words(gas_fields(k)%comps, s%cfg%ndim), &
+                      gas_view(s%gas, k))
+      return
+    end if
+    call read_buffer(io, name, CK_GAS, gas_fields(k)%kind, words(gas_fields(k)%comps, s%cfg%ndim), rbuf, ibuf, n)
+    call set_gas_field(s%gas, k, s%cfg%ndim, n)            ! n < 0 (not stored): released
+    if (n >= 0) call fill_view(gas_view(s%gas, k), rbuf, ibuf)
+  end subroutine gas_field_io
+
+  !> Row k of dm_fields as 'dm/<name>'.
+  subroutine dm_field_io(io, s, k)
+    class(field_io_t), intent(inout) :: io
+    type(state_t), intent(inout), target :: s
+    integer, intent(in) :: k
+    character(len=:), allocatable :: name
+    real(dp), allocatable :: rbuf(:)
+    integer(i8), allocatable :: ibuf(:)
+    integer :: n
+    name = 'dm/'//trim(dm_fields(k)%name)
+    if (io%writing) then
+      call write_view(io, name, CK_DM, dm_fields(k)%kind, words(dm_fields(k)%comps, s%cfg%ndim), dm_view(s%dm, k))
+      return
+    end if
+    call read_buffer(io, name, CK_DM, dm_fields(k)%kind, words(dm_fields(k)%comps, s%cfg%ndim), rbuf, ibuf, n)
+    call set_dm_field(s%dm, k, s%cfg%ndim, n)
+    if (n >= 0) call fill_view(dm_view(s%dm, k), rbuf, ibuf)
+  end subroutine dm_field_io
+
+  !> Words per particle of a field with `comps` components in nd dimensions.
+  integer function words(comps, nd)
+    integer, intent(in) :: comps, nd
+    select case (comps)
+    case (COMP_ONE)
+      words = 1
+    case (COMP_VEC)
+      words = nd
+    case default
+      words = nd*nd
+    end select
+  end function words
+
+  !> A field's data to the io (marked absent when it is not allocated): reals as they are,
+  !> integers as int64 (exact).
+  subroutine write_view(io, name, ck, kind, nc, v)
+    class(field_io_t), intent(inout) :: io
+    character(len=*), intent(in) :: name
+    integer, intent(in) :: ck, kind, nc
+    type(field_view_t), intent(in) :: v
+    real(dp), allocatable :: rbuf(:)
+    integer(i8), allocatable :: ibuf(:)
+    integer :: ncomp
+    logical :: found
+    ncomp = nc
+    if (kind == KIND_REAL) then
+      found = associated(v%r)
+      if (found) rbuf = reshape(v%r, [size(v%r)])
+      call io%reals(name, ck, ncomp, rbuf, found)
+    else
+      found = associated(v%i) .or. associated(v%l)
+      if (associated(v%i)) ibuf = int(reshape(v%i, [size(v%i)]), i8)
+      if (associated(v%l)) ibuf = reshape(v%l, [size(v%l)])
+      call io%ints(name, ck, ncomp, ibuf, found)
+    end if
+  end subroutine write_view
+
+  !> A stored field into rbuf (reals) or ibuf (integers); n its particle count, -1 if the
+  !> checkpoint does not hold it.
+  subroutine read_buffer(io, name, ck, kind, nc, rbuf, ibuf, n)
+    class(field_io_t), intent(inout) :: io
+    character(len=*), intent(in) :: name
+    integer, intent(in) :: ck, kind, nc
+    real(dp), allocatable, intent(inout) :: rbuf(:)
+    integer(i8), allocatable, intent(inout) :: ibuf(:)
+    integer, intent(out) :: n
+    integer :: ncomp
+    logical :: found
+    ncomp = nc
+    found = .false.
+    n = -1
+    if (kind == KIND_REAL) then
+      call io%reals(name, ck, ncomp, rbuf, found)
+      if (found) n = size(rbuf)/max(1, ncomp)
+    else
+      call io%ints(name, ck, ncomp, ibuf, found)
+      if (found) n = size(ibuf)/max(1, ncomp)
+    end if
+  end subroutine read_buffer
+
+  !> The freshly allocated field's view filled from the buffer read_buffer gave.
+  subroutine fill_view(v, rbuf, ibuf)
+    type(field_view_t), intent(in) :: v
+    real(dp), allocatable, intent(in) :: rbuf(:)
+    integer(i8), allocatable, intent(in) :: ibuf(:)
+    if (associated(v%r)) v%r = reshape(rbuf, shape(v%r))
+    if (associated(v%i)) v%i = int(reshape(ibuf, shape(v%i)))
+    if (associated(v%l)) v%l = reshape(ibuf, shape(v%l))
+  end subroutine fill_view
 
   ! ------------------------------------------------ one array to or from the io
   subroutine r1(io, name, kind, a)
