@@ -338,20 +338,21 @@ contains
   subroutine api_bins(collective, counters, gas_hist, dm_hist)
     use asph_session, only: sim
     use asph_timebins, only: bin_histogram
-    use mpi_f08, only: MPI_Allreduce, MPI_INTEGER, MPI_SUM
+    use asph_domain, only: sum_ints_across
     integer(c_int), intent(in) :: collective
     integer(8), intent(out) :: counters(4)
     integer(c_int), intent(out) :: gas_hist(0:50), dm_hist(0:50)
-    integer :: mine(0:50, 2), total(0:50, 2), e
+    integer :: mine(0:50, 2)
     counters = [sim%tl%syncs, sim%tl%gas_updates, sim%tl%dm_updates, sim%tl%wakes]
     mine = 0
     if (allocated(sim%gas%tbin)) mine(:, 1) = bin_histogram(50, sim%gas%tbin(1:sim%gas%n))
     if (allocated(sim%dm%tbin)) mine(:, 2) = bin_histogram(50, sim%dm%tbin(1:sim%dm%n))
-    total = mine
-    if (sim%dom%nranks > 1 .and. sim%shared_out .and. collective /= 0) &
-      call MPI_Allreduce(mine, total, size(mine), MPI_INTEGER, MPI_SUM, sim%dom%comm, e)
-    gas_hist = total(:, 1)
-    dm_hist = total(:, 2)
+    if (sim%shared_out .and. collective /= 0) then
+      call sum_ints_across(sim%dom, mine(:, 1))
+      call sum_ints_across(sim%dom, mine(:, 2))
+    end if
+    gas_hist = mine(:, 1)
+    dm_hist = mine(:, 2)
   end subroutine api_bins
 
   !> Each particle's time bin in the loaded order (-1: no bins, timestep = 'global' or not

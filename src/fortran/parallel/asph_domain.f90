@@ -16,7 +16,7 @@ module asph_domain
   private
   public :: domain_t, domain_init, min_across, max_across, &
             set_slabs, owner_of, slab_distance, agree_on_error, all_across, &
-            allgather_reals, sum_across, range_across, min_with_facts
+            allgather_reals, sum_across, range_across, min_with_facts, sum_ints_across, minloc_across
 
   type :: domain_t
     type(MPI_Comm) :: comm
@@ -224,6 +224,26 @@ contains
     call MPI_Bcast(tag, 1, MPI_INTEGER, owner, dom%comm, e)
     call MPI_Bcast(id, 1, MPI_INTEGER8, owner, dom%comm, e)
   end subroutine min_with_facts
+
+  !> a becomes its elementwise sum over the ranks (counts, histograms).  Collective.
+  subroutine sum_ints_across(dom, a)
+    type(domain_t), intent(in) :: dom
+    integer, intent(inout) :: a(:)
+    integer :: e
+    if (dom%nranks > 1) call MPI_Allreduce(MPI_IN_PLACE, a, size(a), MPI_INTEGER, MPI_SUM, dom%comm, e)
+  end subroutine sum_ints_across
+
+  !> pair = (value, tag) becomes the pair of the smallest value over the ranks (the smallest
+  !> tag on a tie: MPI's MINLOC), the same everywhere.  Collective.
+  subroutine minloc_across(dom, pair)
+    type(domain_t), intent(in) :: dom
+    real(dp), intent(inout) :: pair(2)
+    real(dp) :: best(2)
+    integer :: e
+    if (dom%nranks == 1) return
+    call MPI_Allreduce(pair, best, 1, MPI_2DOUBLE_PRECISION, MPI_MINLOC, dom%comm, e)
+    pair = best
+  end subroutine minloc_across
 
   real(dp) function max_across(dom, x)
     type(domain_t), intent(in) :: dom

@@ -16,7 +16,7 @@
 module asph_exchange
   use mpi_f08
   use asph_kinds, only: dp, i8
-  use asph_domain, only: domain_t, owner_of, slab_distance
+  use asph_domain, only: domain_t, owner_of, slab_distance, max_across
   use asph_particles, only: gas_t, dm_t, resize_gas, resize_dm, allocate_gas_like, allocate_dm_like, &
                             gas_fields, dm_fields, field_view_t, gas_view, dm_view, field_index
   use asph_sort, only: sort_by_keys
@@ -223,7 +223,7 @@ contains
   logical function dm_outside_slab(dom, dm) result(any_out)
     type(domain_t), intent(in) :: dom
     type(dm_t), intent(in) :: dm
-    integer :: i, e, outside
+    integer :: i, outside
     real(dp) :: mine, worst
     any_out = .false.
     if (dom%nranks == 1) return            ! one slab: the whole box
@@ -233,7 +233,7 @@ contains
     end do
     mine = real(outside, dp)/real(max(1, dm%n), dp)
     if (outside > 0 .and. dm%n < dm_stray_min) mine = 1.0_dp   ! a few particles: keep them home
-    call MPI_Allreduce(mine, worst, 1, MPI_DOUBLE_PRECISION, MPI_MAX, dom%comm, e)
+    worst = max_across(dom, mine)
     any_out = worst > dm_stray_fraction
   end function dm_outside_slab
 

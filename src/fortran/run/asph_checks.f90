@@ -12,7 +12,7 @@ module asph_checks
   use asph_box, only: min_image
   use asph_kernel, only: kernel_w
   use asph_matrix, only: sym_eigen
-  use mpi_f08, only: MPI_Allreduce, MPI_INTEGER, MPI_SUM, MPI_2DOUBLE_PRECISION, MPI_MINLOC
+  use asph_domain, only: sum_across, minloc_across
   implicit none
   private
   public :: check_gas, check_dm, check_neighbours, check_clamps, is_pinned, step_context, state_error
@@ -402,10 +402,8 @@ contains
     end do
     n_bad_all = n_bad
     worst_all = worst
-    if (s%dom%nranks > 1) then
-      call MPI_Allreduce(n_bad, n_bad_all, 1, MPI_INTEGER, MPI_SUM, s%dom%comm, e)
-      call MPI_Allreduce(worst, worst_all, 1, MPI_2DOUBLE_PRECISION, MPI_MINLOC, s%dom%comm, e)
-    end if
+    n_bad_all = sum_across(s%dom, n_bad)
+    call minloc_across(s%dom, worst_all)
     if (real(n_bad_all, dp) <= sampled_fraction_warn*real(max(1, s%n_gas_total), dp)) return
     write(text, '(a,i0,a,i0,a,f4.2,a,i0,a,f5.3,a)') ': ', n_bad_all, ' of ', s%n_gas_total, &
       ' gas particles have an isotropic kernel whose second moment along one axis is below ', sampling_min, &
