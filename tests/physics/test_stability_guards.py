@@ -110,9 +110,11 @@ def isolated_gas(v_lone: float) -> GasParticles:
                         ids=np.arange(1, n + 2, dtype=np.int64))
 
 
-def test_an_isolated_particle_is_caught_during_the_run() -> None:
+@pytest.mark.parametrize("timestep", ["global", "bins"])
+def test_an_isolated_particle_is_caught_during_the_run(timestep: str) -> None:
+    # with time bins too: the check runs on every tick, not only on the global step's path
     scene = scene_from("&scene ndim = 1 / &box size = 4.0 periodic = .false. / "
-                       "&physics hydro = 'sph' viscosity = 'none' / &time t_end = 0.2 /")
+                       f"&physics hydro = 'sph' viscosity = 'none' / &time t_end = 0.2 timestep = '{timestep}' /")
     sim = Simulation(scene)
     sim.load_gas(isolated_gas(v_lone=5.0))     # sound speed 1.05: it leaves the others (3h = 0.036)
     with pytest.raises(FortranError) as info:

@@ -359,6 +359,7 @@ contains
     w_old = w_now(s)
     w_new = w_at(s%tl, real(ti_next, dp))
     fd = w_new - w_old
+    s%dt_try = fd                     ! this tick (what an error during it reports)
     s%tl%ti = ti_next
     if (has_gas(s)) then
       n = s%gas%n
@@ -464,9 +465,10 @@ contains
     integer, allocatable :: kmax(:), sub(:)
     logical, allocatable :: active(:), all_gas(:)
     real(dp), allocatable :: reach(:)
-    real(dp) :: w, w_mid, w_beg, kh, kg, kh_old, kg_old, w_mid_old, dt_i, floor
+    real(dp) :: w, w_mid, w_beg, kh, kg, kh_old, kg_old, w_mid_old, dt_i, floor, dt_least
     logical :: gravity
-    integer :: crit
+    integer :: crit, crit_least
+    integer(i8) :: id_least
     ierr = 0
     call timer_start(s%timers, PH_TIMESTEP)
     gravity = s%cfg%phys%gravitating
@@ -476,9 +478,17 @@ contains
     if (has_gas(s)) then
       n = s%gas%n
       active = s%gas%ti_end == ti      ! own and halo copies (refreshed by the force pass)
+      dt_least = huge(1.0_dp)
+      crit_least = 1
+      id_least = -1
       do i = 1, n
         if (.not. active(i)) cycle
         dt_i = gas_timestep(s, i, crit)
+        if (dt_i < dt_least) then      ! what limited the shortest new step (error reports)
+          dt_least = dt_i
+          crit_least = max(1, crit)
+          id_least = s%gas%id(i)
+        end if
         call check_dt_floor(s, 'gas', s%gas%id(i), dt_i, criterion_names(max(1, crit)), floor, ierr)
         if (ierr /= 0) exit
         kb = bin_for_step(s%tl, dt_i)
@@ -492,6 +502,11 @@ contains
       if (ierr /= 0) then
         call timer_stop(s%timers, PH_TIMESTEP)
         return
+      end if
+      call min_with_facts(s%dom, dt_least, crit_least, id_least)
+      if (id_least >= 0) then
+        s%dt_criterion = criterion_names(crit_least)
+        s%dt_particle = id_least
       end if
       ! the limiter: the neighbours' present bins (the active ones' new ones)
       if (.not. s%cfg%time%bin_limiter) then
@@ -906,29 +921,34 @@ contains
     logical, allocatable :: active(:)
     integer, allocatable :: sub(:)
     integer :: nsub
+    logical :: by_bins
+    by_bins = .false.
+    if (present(bins)) by_bins = bins
     call refresh_and_check_pairs(s, ierr)
     if (ierr /= 0) return
     if (s%forces_ready) call check_sampling(s, s%pairs%i, s%pairs%j, s%pairs%n)   ! a warning only
     call timer_start(s%timers, PH_DENSITY)
-    if (present(bins)) then
-      if (bins) then              ! after the refresh: the halo copies' steps are current
-        active = active_gas(s)
-        call active_pairs(s%pairs, active, sub, nsub, s%tl%syncs)
-        call density_sum(s%cfg%box, s%gas, s%pairs, flavour(s), active, sub(1:nsub))
-        call flavour_update_smoothing(flavour(s), s%cfg%ndim, s%cfg%smoothing, s%cfg%asph, s%rho_bar_gas, &
-                                      s%gas, active)
-        call timer_stop(s%timers, PH_DENSITY)
-        return
-      end if
+    if (by_bins) then             ! after the refresh: the halo copies' steps are current
+      active = active_gas(s)
+      call active_pairs(s%pairs, active, sub, nsub, s%tl%syncs)
+      call density_sum(s%cfg%box, s%gas, s%pairs, flavour(s), active, sub(1:nsub))
+    else
+      call density_sum(s%cfg%box, s%gas, s%pairs, flavour(s))
     end if
-    call density_sum(s%cfg%box, s%gas, s%pairs, flavour(s))
+    ! the always-on checks, with time bins too (the inactive particles' densities and
+    ! kernels are their predicted ones): an isolated particle, kernels pinned at a clamp
     call check_neighbours(s, .not. s%forces_ready, ierr)
     call agree_on_error(s%dom, ierr)
     if (ierr /= 0) then
       call timer_stop(s%timers, PH_DENSITY)
       return
     end if
-    call flavour_update_smoothing(flavour(s), s%cfg%ndim, s%cfg%smoothing, s%cfg%asph, s%rho_bar_gas, s%gas)
+    if (by_bins) then
+      call flavour_update_smoothing(flavour(s), s%cfg%ndim, s%cfg%smoothing, s%cfg%asph, s%rho_bar_gas, &
+                                    s%gas, active)
+    else
+      call flavour_update_smoothing(flavour(s), s%cfg%ndim, s%cfg%smoothing, s%cfg%asph, s%rho_bar_gas, s%gas)
+    end if
     if (flavour_clamps(flavour(s))) call check_pinned(s, ierr)
     call timer_stop(s%timers, PH_DENSITY)
   end subroutine density_pass
