@@ -107,17 +107,12 @@ contains
     nloop = pairs%n
     if (present(subset)) nloop = size(subset)
     do kk = 1, nloop
-      if (present(subset)) then
-        k = subset(kk)
-        i = pairs%i(k)
-        j = pairs%j(k)
-      else
-        k = kk
-        i = pairs%i(k)
-        j = pairs%j(k)
-        if (present(active)) then
-          if (.not. (active(i) .or. active(j))) cycle
-        end if
+      k = kk
+      if (present(subset)) k = subset(kk)     ! the subset holds only pairs with an active member
+      i = pairs%i(k)
+      j = pairs%j(k)
+      if (present(active) .and. .not. present(subset)) then
+        if (.not. (active(i) .or. active(j))) cycle
       end if
       call min_image(box, gas%x(:, i), gas%x(:, j), dx)
       w = flavour_pair_w(flavour, ndim, gas, i, j, dx, norm_h, inv_h2)
@@ -191,17 +186,12 @@ contains
     nloop = pairs%n
     if (present(subset)) nloop = size(subset)
     do kk = 1, nloop
-      if (present(subset)) then
-        k = subset(kk)
-        i = pairs%i(k)
-        j = pairs%j(k)
-      else
-        k = kk
-        i = pairs%i(k)
-        j = pairs%j(k)
-        if (present(active)) then
-          if (.not. (active(i) .or. active(j))) cycle
-        end if
+      k = kk
+      if (present(subset)) k = subset(kk)     ! the subset holds only pairs with an active member
+      i = pairs%i(k)
+      j = pairs%j(k)
+      if (present(active) .and. .not. present(subset)) then
+        if (.not. (active(i) .or. active(j))) cycle
       end if
       call min_image(box, gas%x(:, i), gas%x(:, j), dx)
       r2 = 0.0_dp

@@ -401,26 +401,6 @@ contains
     end if
   end subroutine i4_1
 
-  subroutine i8_1(io, name, kind, a)
-    class(field_io_t), intent(inout) :: io
-    character(len=*), intent(in) :: name
-    integer, intent(in) :: kind
-    integer(i8), allocatable, intent(inout) :: a(:)
-    integer(i8), allocatable :: buf(:)
-    integer :: nc
-    logical :: found
-    nc = 1
-    found = allocated(a)
-    if (io%writing) then
-      if (found) buf = a
-      call io%ints(name, kind, nc, buf, found)
-      return
-    end if
-    call io%ints(name, kind, nc, buf, found)
-    if (allocated(a)) deallocate(a)
-    if (found) call move_alloc(buf, a)
-  end subroutine i8_1
-
   ! ------------------------------------------------ in memory
   subroutine mem_add(io, entry)
     class(mem_io_t), intent(inout) :: io
