@@ -18,7 +18,9 @@ worst pixel left/right: swiftsimio 0.7 %/0.8 %, pynbody 1.6 %/1.5 %, yt 0.2 %/0.
 """
 from __future__ import annotations
 
+import importlib
 import math
+import os
 import warnings
 from pathlib import Path
 from typing import Any
@@ -33,6 +35,16 @@ from asph.units import code_units
 from conftest import RUNS, asph_cli
 
 pytestmark = pytest.mark.filterwarnings("ignore")
+
+
+def _reader(name: str) -> Any:
+    """The reader module, or a skip naming the extra that installs it.
+
+    tools/test.sh (the project's test command) sets ASPH_REQUIRE_READERS=1, so that there a
+    missing reader is an error rather than a silent skip."""
+    if os.environ.get("ASPH_REQUIRE_READERS") == "1":
+        return importlib.import_module(name)
+    return pytest.importorskip(name, reason=f"{name} is in the readers extra: pip install -e '.[readers]'")
 
 CASES = {
     "sod1d": ("sod1d.nml", ["shocktube.n_left=200", "time.t_end=0.02", "time.outputs=0.02"]),
@@ -115,7 +127,7 @@ def pad(x: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------------------ swiftsimio
 @pytest.mark.parametrize("case", list(CASES))
 def test_swiftsimio(runs: dict[str, Any], case: str) -> None:
-    import swiftsimio
+    swiftsimio = _reader("swiftsimio")
 
     run = runs[case]
     t = run["truth"]
@@ -159,7 +171,7 @@ def check_pynbody(sim: Any, t: dict[str, Any], smooth: np.ndarray) -> None:
 
 
 def test_pynbody_reads_a_3d_cosmological_snapshot(runs: dict[str, Any]) -> None:
-    import pynbody
+    pynbody = _reader("pynbody")
 
     t = runs["dm3d"]["truth"]
     sim = pynbody.load(str(runs["dm3d"]["path"]))
@@ -174,7 +186,7 @@ def test_pynbody_reads_a_3d_cosmological_snapshot(runs: dict[str, Any]) -> None:
 
 
 def test_swiftsimio_reads_a_3d_cosmological_snapshot(runs: dict[str, Any]) -> None:
-    import swiftsimio
+    swiftsimio = _reader("swiftsimio")
 
     t = runs["dm3d"]["truth"]
     data = swiftsimio.load(runs["dm3d"]["path"])
@@ -187,7 +199,7 @@ def test_swiftsimio_reads_a_3d_cosmological_snapshot(runs: dict[str, Any]) -> No
 
 
 def test_pynbody_reads_3d_snapshots(runs: dict[str, Any]) -> None:
-    import pynbody
+    pynbody = _reader("pynbody")
 
     t = runs["sod3d"]["truth"]
     sim = pynbody.load(str(runs["sod3d"]["path"]))
@@ -197,6 +209,7 @@ def test_pynbody_reads_3d_snapshots(runs: dict[str, Any]) -> None:
 
 @pytest.mark.parametrize("case", list(CASES))
 def test_asph_readers_pynbody_load(runs: dict[str, Any], case: str) -> None:
+    _reader("pynbody")
     run = runs[case]
     t = run["truth"]
     sim = readers.pynbody_load(run["path"])
@@ -215,7 +228,7 @@ def test_asph_readers_pynbody_load(runs: dict[str, Any], case: str) -> None:
 # ------------------------------------------------------------------------------ yt
 @pytest.mark.parametrize("case", list(CASES))
 def test_asph_readers_yt_load(runs: dict[str, Any], case: str) -> None:
-    import yt
+    yt = _reader("yt")
 
     yt.set_log_level(40)
     run = runs[case]
@@ -276,7 +289,7 @@ def column_ok(image: np.ndarray, want: float) -> float:
 
 @pytest.mark.parametrize("side", list(REGIONS))
 def test_projected_column_density_swiftsimio(runs: dict[str, Any], side: str) -> None:
-    import swiftsimio
+    swiftsimio = _reader("swiftsimio")
     from swiftsimio.visualisation.projection import project_gas
 
     (x0, x1, y0, y1), rho = widened(REGIONS[side][0]), REGIONS[side][1]
@@ -289,7 +302,7 @@ def test_projected_column_density_swiftsimio(runs: dict[str, Any], side: str) ->
 
 @pytest.mark.parametrize("side", list(REGIONS))
 def test_projected_column_density_pynbody(runs: dict[str, Any], side: str) -> None:
-    import pynbody
+    pynbody = _reader("pynbody")
 
     (x0, x1, y0, y1), rho = widened(REGIONS[side][0]), REGIONS[side][1]
     sim = pynbody.load(str(runs["sod3d"]["path"]))
@@ -301,7 +314,7 @@ def test_projected_column_density_pynbody(runs: dict[str, Any], side: str) -> No
 
 @pytest.mark.parametrize("side", list(REGIONS))
 def test_projected_column_density_yt(runs: dict[str, Any], side: str) -> None:
-    import yt
+    yt = _reader("yt")
 
     (x0, x1, y0, y1), rho = widened(REGIONS[side][0]), REGIONS[side][1]
     ds = readers.yt_load(runs["sod3d"]["path"])
