@@ -25,6 +25,10 @@ module asph_gravity
     integer(i8) :: evaluations = 0          !< force evaluations since gravity_start
     logical :: sheets = .false.             !< 1D exact sheet gravity instead of the PM
     real(dp) :: box = 0.0_dp                !< the box side (sheets)
+    !> timestep = 'bins' with long_range = 'step' (docs/timebins.md): the long-range step
+    !> [lr_beg, lr_end] on the block's timeline (ticks) and its bin; the solve is at its ends.
+    integer :: lr_bin = 0
+    integer(i8) :: lr_beg = 0, lr_end = 0
   end type gravity_t
 
 contains

@@ -137,7 +137,8 @@ contains
             int(s%n_gas_total, i8), int(s%n_dm_total, i8), &
             int(s%pairs%n, i8), int(s%pairs%builds, i8), int(s%pairs%reuses, i8), int(s%pairs%total_reuses, i8), &
             int(s%pairs%candidates, i8), int(s%halo%nsend, i8), int(s%halo%nrecv, i8), &
-            merge(1_i8, 0_i8, s%tl%open), int(s%tl%max_bins, i8), s%tl%nticks, s%tl%ti, s%grav%evaluations]
+            merge(1_i8, 0_i8, s%tl%open), int(s%tl%max_bins, i8), s%tl%nticks, s%tl%ti, s%grav%evaluations, &
+            int(s%grav%lr_bin, i8), s%grav%lr_beg, s%grav%lr_end]
       rv = [s%t, s%dt, s%tau, s%hubble_tau, s%dt_try, s%rho_bar_gas, s%pairs%eta_build, s%pairs%median_build, &
             s%tl%w0, s%tl%dw, real(s%tl%syncs, dp), real(s%tl%gas_updates, dp), s%timers%seconds, &
             real(s%tl%dm_updates, dp), real(s%tl%wakes, dp)]   ! counters: exact below 2^53
@@ -172,6 +173,11 @@ contains
       s%tl%nticks = iv(20)
       s%tl%ti = iv(21)
       s%grav%evaluations = iv(22)
+      if (size(iv) >= 25) then          ! the long-range step (checkpoints before it: none)
+        s%grav%lr_bin = int(iv(23))
+        s%grav%lr_beg = iv(24)
+        s%grav%lr_end = iv(25)
+      end if
     end if
     found = .false.
     call io%reals('state/reals', CK_LIST, nc, rv, found)

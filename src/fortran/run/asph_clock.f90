@@ -26,6 +26,10 @@ module asph_clock
     integer :: max_bins = 30                   !< bins: the deepest bin (the timeline's resolution)
     real(dp) :: dt_max = 0.0_dp                !< bins: the longest step (t, or tau with expansion); 0: to the next output
     logical :: bin_limiter = .true.            !< bins: the neighbour limiter and wake-up (off only to show why)
+    !> bins with gravity: 'step': the long-range force (PM, sheets) solved and kicked on its own
+    !> step, the finest of every particle's gravity criteria (GADGET-2's split); 'tick': solved
+    !> at every tick with an active particle (docs/timebins.md)
+    character(len=8) :: long_range = 'step'
     !> A warning when the steps to t_end projected from the last few steps exceed this
     !> many times what the first steps projected (asph_checks' check_pace); 0: never.
     real(dp) :: slow_factor = 100.0_dp
@@ -41,10 +45,12 @@ contains
     integer :: max_steps, ios, k, nout, max_bins
     character(len=8) :: timestep
     logical :: bin_limiter
+    character(len=8) :: long_range
     character(len=msg_len) :: iom
     namelist /time/ t_end, outputs, cfl, force_coeff, max_steps, a_start, dt_min_fraction, timestep, max_bins, &
-                    dt_max, bin_limiter, slow_factor
+                    dt_max, bin_limiter, slow_factor, long_range
     t_end = p%t_end
+    long_range = p%long_range
     bin_limiter = p%bin_limiter
     timestep = p%timestep
     max_bins = p%max_bins
@@ -106,12 +112,16 @@ contains
       call raise_error(ERR_INPUT, 'scene group &time: timestep must be ''global'' or ''bins''', ierr)
       return
     end if
+    if (long_range /= 'step' .and. long_range /= 'tick') then
+      call raise_error(ERR_INPUT, 'scene group &time: long_range must be ''step'' or ''tick''', ierr)
+      return
+    end if
     if (max_bins < 1 .or. max_bins > 50 .or. dt_max < 0.0_dp) then
       call raise_error(ERR_INPUT, 'scene group &time: max_bins must lie in [1, 50] and dt_max >= 0', ierr)
       return
     end if
     p = time_params_t(t_end, outputs, cfl, force_coeff, max_steps, a_start, dt_min_fraction, timestep, max_bins, &
-                      dt_max, bin_limiter, slow_factor)
+                      dt_max, bin_limiter, long_range, slow_factor)
   end subroutine read_time_nml
 
   subroutine write_time_nml(unit, p)
@@ -121,9 +131,11 @@ contains
     integer :: max_steps, max_bins
     character(len=8) :: timestep
     logical :: bin_limiter
+    character(len=8) :: long_range
     namelist /time/ t_end, outputs, cfl, force_coeff, max_steps, a_start, dt_min_fraction, timestep, max_bins, &
-                    dt_max, bin_limiter, slow_factor
+                    dt_max, bin_limiter, slow_factor, long_range
     t_end = p%t_end
+    long_range = p%long_range
     bin_limiter = p%bin_limiter
     timestep = p%timestep
     max_bins = p%max_bins

@@ -345,10 +345,12 @@ contains
     integer(i8) :: ti_next, local
     real(dp) :: w_old, w_new, fd, kh, kg, w_mid
     real(dp), allocatable :: gacc_kept(:, :), dmacc_kept(:, :)
-    logical :: gravity
+    logical :: gravity, split
+    real(dp) :: kg_lr
     integer :: i, n
     ierr = 0
     gravity = s%cfg%phys%gravitating
+    split = long_range_split(s)
     call timer_start(s%timers, PH_INTEGRATE)
     local = s%tl%nticks
     if (has_gas(s)) then
@@ -361,6 +363,7 @@ contains
     fd = w_new - w_old
     s%dt_try = fd                     ! this tick (what an error during it reports)
     s%tl%ti = ti_next
+    if (split) kg_lr = long_range_kick(s, w_new)
     if (has_gas(s)) then
       n = s%gas%n
       s%gas%x(:, 1:n) = s%gas%x(:, 1:n) + fd*s%gas%v(:, 1:n)
@@ -368,6 +371,7 @@ contains
       do i = 1, n                     ! the state the forces see, from each particle's last kick
         w_mid = w_at(s%tl, 0.5_dp*real(s%gas%ti_beg(i) + s%gas%ti_end(i), dp))
         call kick_factors(s, w_mid, w_new, kh, kg)
+        if (split) kg = kg_lr         ! g~ is kicked on the long-range step
         s%gas%vf(:, i) = s%gas%v(:, i) + kh*s%gas%acc(:, i)
         if (gravity) s%gas%vf(:, i) = s%gas%vf(:, i) + kg*s%gas%gacc(:, i)
         s%gas%uf(i) = s%gas%u(i) + kh*s%gas%dudt(i)
@@ -387,8 +391,12 @@ contains
     end if
     call timer_stop(s%timers, PH_INTEGRATE)
 
-    ! the long-range force of the present positions, kept by the active particles only
-    if (gravity) then
+    ! the long-range force of the present positions: on its own step (solved at its end,
+    ! where every particle's step ends), or at every tick, kept by the active particles only
+    if (split) then
+      if (ti_next == s%grav%lr_end) call gravity_pass(s, ierr)
+      if (ierr /= 0) return
+    else if (gravity) then
       if (has_gas(s)) gacc_kept = s%gas%gacc(:, 1:s%gas%n)
       if (allocated(s%dm%m)) dmacc_kept = s%dm%acc
       call gravity_pass(s, ierr)
@@ -416,7 +424,7 @@ contains
         w_mid = w_at(s%tl, 0.5_dp*real(s%gas%ti_beg(i) + s%gas%ti_end(i), dp))
         call kick_factors(s, w_mid, w_new, kh, kg)
         s%gas%v(:, i) = s%gas%v(:, i) + kh*s%gas%acc(:, i)
-        if (gravity) s%gas%v(:, i) = s%gas%v(:, i) + kg*s%gas%gacc(:, i)
+        if (gravity .and. .not. split) s%gas%v(:, i) = s%gas%v(:, i) + kg*s%gas%gacc(:, i)
         s%gas%u(i) = s%gas%u(i) + kh*s%gas%dudt(i)
         s%tl%gas_updates = s%tl%gas_updates + 1
       end do
@@ -430,6 +438,8 @@ contains
         s%tl%dm_updates = s%tl%dm_updates + 1
       end do
     end if
+    if (split .and. has_gas(s) .and. ti_next == s%grav%lr_end) &     ! the long-range closing half kick
+      s%gas%v(:, 1:s%gas%n) = s%gas%v(:, 1:s%gas%n) + kg_lr*s%gas%gacc(:, 1:s%gas%n)
     s%dt = fd
     s%step = s%step + 1
     s%tl%syncs = s%tl%syncs + 1
@@ -467,14 +477,23 @@ contains
     real(dp), allocatable :: reach(:)
     real(dp) :: w, w_mid, w_beg, kh, kg, kh_old, kg_old, w_mid_old, dt_i, floor, dt_least
     logical :: gravity
-    integer :: crit, crit_least
+    integer :: crit, crit_least, lr_floor
     integer(i8) :: id_least
     ierr = 0
     call timer_start(s%timers, PH_TIMESTEP)
-    gravity = s%cfg%phys%gravitating
     ti = s%tl%ti
     w = w_at(s%tl, real(ti, dp))
     floor = bins_dt_floor(s)
+    lr_floor = 0                       ! no gas step longer than the long-range step
+    if (long_range_split(s)) then
+      if (ti == 0 .or. ti == s%grav%lr_end) call long_range_step(s, ierr)   ! everyone is synchronised
+      if (ierr /= 0) then
+        call timer_stop(s%timers, PH_TIMESTEP)
+        return
+      end if
+      lr_floor = s%grav%lr_bin
+    end if
+    gravity = s%cfg%phys%gravitating .and. .not. long_range_split(s)   ! g~ kicked on the gas's own steps
     if (has_gas(s)) then
       n = s%gas%n
       active = s%gas%ti_end == ti      ! own and halo copies (refreshed by the force pass)
@@ -496,7 +515,7 @@ contains
           call report_too_deep(s, 'gas', s%gas%id(i), gas_timestep(s, i), ierr)
           exit
         end if
-        s%gas%tbin(i) = max(kb, sync_bin(s%tl, ti))
+        s%gas%tbin(i) = max(kb, sync_bin(s%tl, ti), lr_floor)
       end do
       call agree_on_error(s%dom, ierr)
       if (ierr /= 0) then
@@ -570,6 +589,65 @@ contains
     end do
   end subroutine open_steps
 
+  !> Bins with gravity and `&time long_range = 'step'`: the long-range force (the PM, or the
+  !> 1D sheets) is solved and kicked on a step of its own (GADGET-2, Springel 2005 §4), not at
+  !> every tick: docs/timebins.md.
+  logical function long_range_split(s)
+    type(state_t), intent(in) :: s
+    long_range_split = s%cfg%phys%gravitating .and. s%cfg%time%long_range == 'step'
+  end function long_range_split
+
+  !> The gravity kick factor from the long-range step's midpoint to w (PHYSICS.md §1.4).
+  real(dp) function long_range_kick(s, w) result(kg)
+    type(state_t), intent(in) :: s
+    real(dp), intent(in) :: w
+    real(dp) :: kh
+    call kick_factors(s, w_at(s%tl, 0.5_dp*real(s%grav%lr_beg + s%grav%lr_end, dp)), w, kh, kg)
+  end function long_range_kick
+
+  !> A new long-range step at the present tick (where every particle is synchronised): the
+  !> finest over all particles of the gravity criteria, C_f sqrt(Delta_PM/(a |g~|)) (the dark
+  !> matter's force criterion, PHYSICS.md §1.5, for gas and dark matter alike) and the
+  !> expansion's Delta ln a <= dlna_max, no coarser than the tick allows; then the opening
+  !> half kick of g~ for all gas (the dark matter's step is this one: new_dm_steps kicks it).
+  !> The gas bins are kept no coarser than it, so its ends are ends of every particle's step.
+  !> Collective; a function of the particles alone.
+  subroutine long_range_step(s, ierr)
+    type(state_t), intent(inout) :: s
+    integer, intent(out) :: ierr
+    real(dp) :: dt, a, amag, w, kh, kg
+    integer :: i, kb
+    integer(i8) :: ti
+    ierr = 0
+    ti = s%tl%ti
+    a = 1.0_dp
+    if (expanding(s)) a = s%t
+    dt = huge(1.0_dp)
+    if (expanding(s)) dt = s%cfg%cosmo%dlna_max/s%hubble_tau
+    if (has_gas(s)) then
+      do i = 1, s%gas%n
+        amag = a*sqrt(sum(s%gas%gacc(:, i)**2))
+        if (amag > 0.0_dp) dt = min(dt, s%cfg%time%force_coeff*sqrt(s%grav%cell/amag))
+      end do
+    end if
+    do i = 1, s%dm%n
+      dt = min(dt, dm_timestep(s, i))
+    end do
+    dt = min_across(s%dom, dt)
+    kb = bin_for_step(s%tl, dt)
+    if (kb > s%tl%max_bins) then
+      call report_too_deep(s, 'long-range (gravity)', -1_i8, dt, ierr)
+      return
+    end if
+    s%grav%lr_bin = max(kb, sync_bin(s%tl, ti))
+    s%grav%lr_beg = ti
+    s%grav%lr_end = ti + bin_ticks(s%tl, s%grav%lr_bin)
+    if (.not. has_gas(s)) return
+    w = w_at(s%tl, real(ti, dp))
+    call kick_factors(s, w, w_at(s%tl, 0.5_dp*real(s%grav%lr_beg + s%grav%lr_end, dp)), kh, kg)
+    s%gas%v(:, 1:s%gas%n) = s%gas%v(:, 1:s%gas%n) + kg*s%gas%gacc(:, 1:s%gas%n)
+  end subroutine long_range_step
+
   !> The dark matter whose step ended takes a new one: its own criteria (force and
   !> expansion), no coarser than the tick allows; no limiter (collisionless).  Collective.
   subroutine new_dm_steps(s, ierr)
@@ -577,17 +655,17 @@ contains
     integer, intent(inout) :: ierr
     integer :: i, kb, crit
     integer(i8) :: ti
-    real(dp) :: w, w_mid, kh, kg, dt_i
+    real(dp) :: w, w_mid, kh, kg, dt_i, floor
     if (ierr /= 0 .or. .not. allocated(s%dm%m)) return
     call timer_start(s%timers, PH_TIMESTEP)
     ti = s%tl%ti
     w = w_at(s%tl, real(ti, dp))
+    floor = bins_dt_floor(s)          ! once, not per particle (it walks the output times)
     if (allocated(s%dm%m)) then
       do i = 1, s%dm%n
         if (s%dm%ti_end(i) /= ti) cycle
         dt_i = dm_timestep(s, i, crit)
-        call check_dt_floor(s, 'dark-matter', s%dm%id(i), dt_i, criterion_names(max(1, crit)), bins_dt_floor(s), &
-                            ierr)
+        call check_dt_floor(s, 'dark-matter', s%dm%id(i), dt_i, criterion_names(max(1, crit)), floor, ierr)
         if (ierr /= 0) exit
         kb = bin_for_step(s%tl, dt_i)
         if (kb > s%tl%max_bins) then
@@ -595,6 +673,7 @@ contains
           exit
         end if
         s%dm%tbin(i) = max(kb, sync_bin(s%tl, ti))
+        if (long_range_split(s)) s%dm%tbin(i) = s%grav%lr_bin   ! only g~ acts: the long-range step
         s%dm%ti_beg(i) = ti
         s%dm%ti_end(i) = ti + bin_ticks(s%tl, s%dm%tbin(i))
         w_mid = w_at(s%tl, 0.5_dp*real(ti + s%dm%ti_end(i), dp))

@@ -149,6 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--budget", type=float, default=180.0, help="--hdm2d: wall seconds to run (default 180)")
     p.add_argument("--no-small", action="store_true",
                    help="--hdm2d: skip the small universe's step count (used for the extrapolation)")
+    p.add_argument("--set", action="append", default=[], metavar="GROUP.KEY=VALUE", dest="overrides",
+                   help="--hdm2d: a scene override for both universes (repeatable), e.g. "
+                        "--set \"time.timestep='bins'\"")
 
     p = sub.add_parser("study", help="error against wall time of every method: runs, table, frontier figure, fits",
                        description="Run a study (a namelist in runs/studies/, docs/study.md): every combination of "
@@ -351,7 +354,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return power_command(args.snapshot, args.species, args.mesh, args.top, args.out)
         if args.command == "bench" and args.hdm2d:
             from .bench.hdm2d import main as bench_hdm2d_main
-            return bench_hdm2d_main(budget=args.budget, small=not args.no_small)
+            return bench_hdm2d_main(budget=args.budget, small=not args.no_small, overrides=args.overrides)
         if args.command == "bench" and args.pancake2d:
             from .bench.hydro import pancake2d as bench_pancake2d
             return bench_pancake2d(quick=args.quick, repeat=args.repeat)

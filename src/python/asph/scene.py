@@ -130,6 +130,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "bin_limiter": Key("bool", True, "timestep = 'bins': no gas bin more than 2 coarser than a kernel "
                            "neighbour's, and inactive particles woken by a neighbour 2+ bins finer (Saitoh & "
                            "Makino 2009); .false. only to show what goes wrong without it"),
+        "long_range": Key("str", "step", "timestep = 'bins' with gravity: 'step': the long-range force (PM or "
+                          "sheets) solved and kicked on its own step, the finest of every particle's gravity "
+                          "criterion C_f sqrt(Delta_PM/(a|g|)) and the expansion's, with no gas bin coarser "
+                          "(GADGET-2's split, docs/timebins.md); 'tick': solved at every tick that has an "
+                          "active particle, each particle kicked with it on its own step",
+                          choices=("step", "tick")),
     },
     "pm": {
         "n_mesh": Key("int", 64, "gravity = 'pm': mesh points per dimension (discrete Green's function; "
