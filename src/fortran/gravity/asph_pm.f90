@@ -618,13 +618,23 @@ contains
     end if
   end subroutine check_input
 
-  !> Non-finite positions or masses, or positions beyond `far` (one pass, no temporaries).
+  !> Non-finite positions or masses, or positions beyond `far`.  The common case (all good)
+  !> is one counting pass that vectorises (.not. (|x| <= far) is true for NaN and Inf too);
+  !> only when it finds something is the reason looked for.
   subroutine scan_particles(x, m, far, local_err, why)
     real(dp), intent(in) :: x(:, :), m(:), far
     integer, intent(inout) :: local_err
     character(len=*), intent(inout) :: why
-    integer :: p, d
+    integer :: p, d, nbad
     logical :: bad_x, bad_m, bad_far
+    nbad = 0
+    do p = 1, size(m)
+      do d = 1, size(x, 1)
+        nbad = nbad + merge(1, 0, .not. (abs(x(d, p)) <= far))
+      end do
+      nbad = nbad + merge(1, 0, .not. (abs(m(p)) <= huge(1.0_dp)))
+    end do
+    if (nbad == 0) return
     bad_x = .false.
     bad_m = .false.
     bad_far = .false.

@@ -292,6 +292,7 @@ contains
     real(dp), intent(out), optional :: pot(:)
     integer :: p, p0, q, nb, ic(blk, 3), n, nloc, kl0, kl1, k1, i0, i1, im2, im1, ip2, ip3, kk
     real(dp) :: fc(blk, 3), fx, fz, gx, c1, c2, w, ax, az, sx(2), sz(2), sp(2)
+    real(dp) :: a(-2:3), b(-2:3), ax0, ax1, az0, az1
     logical :: want_pot, inside(2)
     n = pm%n
     nloc = pm%nloc
@@ -317,6 +318,24 @@ contains
             im2 = i0 - 2; im1 = i0 - 1; i1 = i0 + 1; ip2 = i0 + 2; ip3 = i0 + 3
           else
             im2 = pm%im2(i0); im1 = pm%im1(i0); i1 = pm%ip1(i0); ip2 = pm%ip2(i0); ip3 = pm%ip2(i1)
+          end if
+          if (inside(1) .and. inside(2) .and. kl1 == kl0 + 1) then
+            ! both planes here and adjacent (all but the slab edges): the same sums as below,
+            ! each mesh value loaded once (columns i0, i1 on planes kl0-2 .. kl0+3)
+            kk = kl0
+            a = phi(i0, 1, kk - 2:kk + 3)
+            b = phi(i1, 1, kk - 2:kk + 3)
+            ax0 = gx*(c1*(b(0) - phi(im1, 1, kk)) + c2*(phi(ip2, 1, kk) - phi(im2, 1, kk))) &
+                  + fx*(c1*(phi(ip2, 1, kk) - a(0)) + c2*(phi(ip3, 1, kk) - phi(im1, 1, kk)))
+            az0 = gx*(c1*(a(1) - a(-1)) + c2*(a(2) - a(-2))) + fx*(c1*(b(1) - b(-1)) + c2*(b(2) - b(-2)))
+            ax1 = gx*(c1*(b(1) - phi(im1, 1, kk + 1)) + c2*(phi(ip2, 1, kk + 1) - phi(im2, 1, kk + 1))) &
+                  + fx*(c1*(phi(ip2, 1, kk + 1) - a(1)) + c2*(phi(ip3, 1, kk + 1) - phi(im1, 1, kk + 1)))
+            az1 = gx*(c1*(a(2) - a(0)) + c2*(a(3) - a(-1))) + fx*(c1*(b(2) - b(0)) + c2*(b(3) - b(-1)))
+            w = 1.0_dp - fz
+            acc(1, p) = w*ax0 + fz*ax1
+            acc(2, p) = w*az0 + fz*az1
+            if (want_pot) pot(p) = w*(gx*a(0) + fx*b(0)) + fz*(gx*a(1) + fx*b(1))
+            cycle
           end if
           sx = 0.0_dp
           sz = 0.0_dp
