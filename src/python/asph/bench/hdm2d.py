@@ -21,6 +21,8 @@ import resource
 import time
 from pathlib import Path
 
+import numpy as np
+
 #: Paper I: "approximately 10 hours of Cray Y-MP time running at 153 Megaflops"
 PAPER_SECONDS = 10 * 3600.0
 
@@ -103,12 +105,18 @@ def main(budget: float = 180.0, small: bool = True, overrides: list[str] | None 
             break
     a, steps = run.sim.time, run.sim.steps
     timers = _timers_max(comm, run.sim.timers())
+    bins = run.sim.bins() if scene["time"]["timestep"] == "bins" else None
     peak_mb = comm.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, op=MPI.MAX)
     table = rank_table(comm, run.sim)
     run.close()
     per_step = wall / max(steps, 1)
     say(f"  initial conditions + first forces {t_ic:.1f} s; {steps} steps from a = {a0:g} to a = {a:.4g} "
         f"(z = {1 / a - 1:.2f}) in {wall:.1f} s: {per_step:.3f} s per step; peak memory per rank {peak_mb:.0f} MB")
+    if bins is not None:
+        n_dm = max(int(bins["dm_hist"].sum()), 1)
+        say(f"  time bins: {bins['syncs']} ticks, {bins['gas_updates']} gas and {bins['dm_updates']} dark-matter "
+            f"updates ({bins['dm_updates'] / n_dm:.0f} per dark-matter particle: with &time long_range = 'step' "
+            f"the long-range steps, i.e. PM solves), gas on bins {np.nonzero(bins['gas_hist'])[0].tolist()}")
     total = sum(timers.values()) or 1.0
     say(f"  {'phase':14} {'seconds':>8} {'share %':>8}")
     for k, v in sorted(timers.items(), key=lambda kv: -kv[1]):
