@@ -342,7 +342,7 @@ contains
   subroutine bins_step(s, ierr)
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
-    integer(i8) :: ti_next, local
+    integer(i8) :: ti_next, local, last
     real(dp) :: w_old, w_new, fd, kh, kg, w_mid
     real(dp), allocatable :: gacc_kept(:, :), dmacc_kept(:, :)
     logical :: gravity, split
@@ -430,10 +430,14 @@ contains
       end do
     end if
     if (allocated(s%dm%m)) then
+      last = -1
       do i = 1, s%dm%n
         if (s%dm%ti_end(i) /= ti_next) cycle
-        w_mid = w_at(s%tl, 0.5_dp*real(s%dm%ti_beg(i) + s%dm%ti_end(i), dp))
-        call kick_factors(s, w_mid, w_new, kh, kg)
+        if (s%dm%ti_beg(i) /= last) then    ! the factors once per distinct step (one on the long-range step)
+          last = s%dm%ti_beg(i)
+          w_mid = w_at(s%tl, 0.5_dp*real(s%dm%ti_beg(i) + s%dm%ti_end(i), dp))
+          call kick_factors(s, w_mid, w_new, kh, kg)
+        end if
         s%dm%v(:, i) = s%dm%v(:, i) + kg*s%dm%acc(:, i)
         s%tl%dm_updates = s%tl%dm_updates + 1
       end do
@@ -654,10 +658,13 @@ contains
     type(state_t), intent(inout) :: s
     integer, intent(inout) :: ierr
     integer :: i, kb, crit
-    integer(i8) :: ti
+    integer(i8) :: ti, last
     real(dp) :: w, w_mid, kh, kg, dt_i, floor
+    logical :: split
     if (ierr /= 0 .or. .not. allocated(s%dm%m)) return
     call timer_start(s%timers, PH_TIMESTEP)
+    split = long_range_split(s)
+    last = -1
     ti = s%tl%ti
     w = w_at(s%tl, real(ti, dp))
     floor = bins_dt_floor(s)          ! once, not per particle (it walks the output times)
@@ -667,17 +674,23 @@ contains
         dt_i = dm_timestep(s, i, crit)
         call check_dt_floor(s, 'dark-matter', s%dm%id(i), dt_i, criterion_names(max(1, crit)), floor, ierr)
         if (ierr /= 0) exit
-        kb = bin_for_step(s%tl, dt_i)
-        if (kb > s%tl%max_bins) then
-          call report_too_deep(s, 'dark-matter', s%dm%id(i), dm_timestep(s, i), ierr)
-          exit
+        if (split) then              ! only g~ acts: the long-range step (whose criteria include this one)
+          s%dm%tbin(i) = s%grav%lr_bin
+        else
+          kb = bin_for_step(s%tl, dt_i)
+          if (kb > s%tl%max_bins) then
+            call report_too_deep(s, 'dark-matter', s%dm%id(i), dm_timestep(s, i), ierr)
+            exit
+          end if
+          s%dm%tbin(i) = max(kb, sync_bin(s%tl, ti))
         end if
-        s%dm%tbin(i) = max(kb, sync_bin(s%tl, ti))
-        if (long_range_split(s)) s%dm%tbin(i) = s%grav%lr_bin   ! only g~ acts: the long-range step
         s%dm%ti_beg(i) = ti
         s%dm%ti_end(i) = ti + bin_ticks(s%tl, s%dm%tbin(i))
-        w_mid = w_at(s%tl, 0.5_dp*real(ti + s%dm%ti_end(i), dp))
-        call kick_factors(s, w, w_mid, kh, kg)
+        if (s%dm%ti_end(i) /= last) then     ! the factors once per distinct step
+          last = s%dm%ti_end(i)
+          w_mid = w_at(s%tl, 0.5_dp*real(ti + s%dm%ti_end(i), dp))
+          call kick_factors(s, w, w_mid, kh, kg)
+        end if
         s%dm%v(:, i) = s%dm%v(:, i) + kg*s%dm%acc(:, i)
       end do
       call agree_on_error(s%dom, ierr)
