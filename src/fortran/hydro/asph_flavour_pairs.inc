@@ -4,7 +4,12 @@
 !> call them inline, as SWIFT's hydro/<flavour>/hydro_iact.h headers are (gfortran inlines
 !> nothing across modules without LTO).  A new flavour adds its case here too
 !> (docs/DESIGN.md, "Hydro flavours").  The including module provides: dp, max_dim
-!> (asph_kinds), gas_t, HYDRO_ASPH, kernel_w, kernel_w_grad_factor, sym_quadratic.
+!> (asph_kinds), box_t, gas_t, HYDRO_ASPH, eta_max2, kernel_w_grad_factor, sym_quadratic.
+!> The small pieces of geometry every pair needs (the nearest image in the pair loops, x^T M x
+!> and the Gaussian here) are written out rather than called from asph_box, asph_matrix and
+!> asph_kernel: as calls (gfortran inlines only tiny procedures, and none across modules)
+!> they were 40 % of a 2D ASPH step (docs/timebins.md, "The pair arithmetic").  Each is the
+!> same arithmetic as its original, bit for bit.
 
   !> The pair kernel W_ij = (W_i(x_ij) + W_j(x_ij))/2 (eq. 2.3 / 3.2) at dx = x_i - x_j.
   pure real(dp) function flavour_pair_w(kind, ndim, gas, i, j, dx, norm_h, inv_h2) result(w)
@@ -12,18 +17,29 @@
     type(gas_t), intent(in) :: gas
     real(dp), intent(in) :: dx(max_dim)
     real(dp), intent(in), contiguous :: norm_h(:), inv_h2(:)
-    real(dp) :: r2
+    real(dp) :: r2, q2i, q2j
     integer :: d
     select case (kind)
     case (HYDRO_ASPH)
-      w = 0.5_dp*(kernel_w(sym_quadratic(ndim, gas%metric(:, :, i), dx), norm_h(i), 1.0_dp) + &
-                  kernel_w(sym_quadratic(ndim, gas%metric(:, :, j), dx), norm_h(j), 1.0_dp))
+      if (ndim == 2) then     ! x^T M x: asph_matrix's sym_quadratic, written out to inline
+        q2i = gas%metric(1, 1, i)*dx(1)*dx(1) + 2.0_dp*gas%metric(1, 2, i)*dx(1)*dx(2) + &
+              gas%metric(2, 2, i)*dx(2)*dx(2)
+        q2j = gas%metric(1, 1, j)*dx(1)*dx(1) + 2.0_dp*gas%metric(1, 2, j)*dx(1)*dx(2) + &
+              gas%metric(2, 2, j)*dx(2)*dx(2)
+      else if (ndim == 1) then
+        q2i = gas%metric(1, 1, i)*dx(1)*dx(1)
+        q2j = gas%metric(1, 1, j)*dx(1)*dx(1)
+      else
+        q2i = sym_quadratic(ndim, gas%metric(:, :, i), dx)
+        q2j = sym_quadratic(ndim, gas%metric(:, :, j), dx)
+      end if
+      w = 0.5_dp*(gauss_w(q2i, norm_h(i)) + gauss_w(q2j, norm_h(j)))
     case default
       r2 = 0.0_dp
       do d = 1, ndim
         r2 = r2 + dx(d)*dx(d)
       end do
-      w = 0.5_dp*(kernel_w(r2, norm_h(i), inv_h2(i)) + kernel_w(r2, norm_h(j), inv_h2(j)))
+      w = 0.5_dp*(gauss_w(r2*inv_h2(i), norm_h(i)) + gauss_w(r2*inv_h2(j), norm_h(j)))
     end select
   end function flavour_pair_w
 
@@ -43,17 +59,27 @@
     real(dp) :: g
     select case (kind)
     case (HYDRO_ASPH)
-      q2i = sym_quadratic(ndim, gas%metric(:, :, i), dx)
-      q2j = sym_quadratic(ndim, gas%metric(:, :, j), dx)
-      wi = kernel_w(q2i, norm_h(i), 1.0_dp)
-      wj = kernel_w(q2j, norm_h(j), 1.0_dp)
+      if (ndim == 2) then     ! x^T M x: asph_matrix's sym_quadratic, written out to inline
+        q2i = gas%metric(1, 1, i)*dx(1)*dx(1) + 2.0_dp*gas%metric(1, 2, i)*dx(1)*dx(2) + &
+              gas%metric(2, 2, i)*dx(2)*dx(2)
+        q2j = gas%metric(1, 1, j)*dx(1)*dx(1) + 2.0_dp*gas%metric(1, 2, j)*dx(1)*dx(2) + &
+              gas%metric(2, 2, j)*dx(2)*dx(2)
+      else if (ndim == 1) then
+        q2i = gas%metric(1, 1, i)*dx(1)*dx(1)
+        q2j = gas%metric(1, 1, j)*dx(1)*dx(1)
+      else
+        q2i = sym_quadratic(ndim, gas%metric(:, :, i), dx)
+        q2j = sym_quadratic(ndim, gas%metric(:, :, j), dx)
+      end if
+      wi = gauss_w(q2i, norm_h(i))
+      wj = gauss_w(q2j, norm_h(j))
       touching = .not. (wi == 0.0_dp .and. wj == 0.0_dp)
       if (touching) call aniso_pair_gradient(ndim, gas%metric(:, :, i), gas%metric(:, :, j), wi, wj, dx, gw)
     case default
       q2i = 0.0_dp
       q2j = 0.0_dp
-      wi = kernel_w(r2, norm_h(i), inv_h2(i))
-      wj = kernel_w(r2, norm_h(j), inv_h2(j))
+      wi = gauss_w(r2*inv_h2(i), norm_h(i))
+      wj = gauss_w(r2*inv_h2(j), norm_h(j))
       g = 0.5_dp*(kernel_w_grad_factor(wi, inv_h2(i)) + kernel_w_grad_factor(wj, inv_h2(j)))
       touching = g /= 0.0_dp
       if (touching) gw(1:ndim) = g*dx(1:ndim)
@@ -106,3 +132,11 @@
       end do
     end do
   end subroutine matvec
+
+  !> The truncated Gaussian at squared eta distance q2 (asph_kernel's kernel_w: C exp(-q2)
+  !> inside eta_max, eq. 2.1), given its constant `norm`.
+  pure real(dp) function gauss_w(q2, norm) result(w)
+    real(dp), intent(in) :: q2, norm
+    w = 0.0_dp
+    if (q2 < eta_max2) w = norm*exp(-q2)
+  end function gauss_w

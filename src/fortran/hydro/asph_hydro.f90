@@ -14,12 +14,12 @@
 module asph_hydro
   use asph_kinds, only: dp, max_dim, msg_len
   use asph_errors, only: ERR_INPUT, raise_error
-  use asph_box, only: box_t, min_image
+  use asph_box, only: box_t
   use asph_particles, only: gas_t
   use asph_neighbours, only: pairs_t
   use asph_physics, only: HYDRO_SPH, HYDRO_ASPH
   use asph_flavour, only: flavour_kernel_constants
-  use asph_kernel, only: kernel_w, kernel_w_grad_factor
+  use asph_kernel, only: eta_max2, kernel_w_grad_factor
   use asph_viscosity, only: viscosity_params_t, monaghan_pi, balsara_factor
   use asph_matrix, only: inverse, sym_quadratic
   implicit none
@@ -95,11 +95,12 @@ contains
     integer, intent(in) :: flavour
     logical, intent(in), optional :: active(:)
     integer, intent(in), optional :: subset(:)
-    integer :: k, kk, nloop, i, j, ndim
-    real(dp) :: dx(max_dim), w
+    integer :: k, kk, nloop, i, j, ndim, a
+    real(dp) :: dx(max_dim), w, half(max_dim)
     real(dp), allocatable :: norm_h(:), inv_h2(:), rho_kept(:)
 
     ndim = box%ndim
+    half = nearest_image_bound(box)
     call flavour_kernel_constants(flavour, ndim, gas, norm_h, inv_h2)
     if (present(active)) rho_kept = gas%rho
     gas%rho = 0.0_dp
@@ -114,7 +115,10 @@ contains
       if (present(active) .and. .not. present(subset)) then
         if (.not. (active(i) .or. active(j))) cycle
       end if
-      call min_image(box, gas%x(:, i), gas%x(:, j), dx)
+      do a = 1, ndim        ! the nearest image: asph_box's min_image, bit for bit (written out
+        dx(a) = gas%x(a, i) - gas%x(a, j)      ! to inline; anint(dx/L) = 0 below half the box)
+        if (abs(dx(a)) >= half(a)) dx(a) = dx(a) - box%size(a)*anint(dx(a)/box%size(a))
+      end do
       w = flavour_pair_w(flavour, ndim, gas, i, j, dx, norm_h, inv_h2)
       gas%rho(i) = gas%rho(i) + gas%m(j)*w
       gas%rho(j) = gas%rho(j) + gas%m(i)*w
@@ -153,12 +157,13 @@ contains
     type(gas_t) :: kept
     integer :: k, kk, nloop, i, j, a, b, ndim, nall
     real(dp) :: dx(max_dim), dv(max_dim), gw(max_dim), eta_i(max_dim), eta_j(max_dim), binv(max_dim, max_dim)
-    real(dp) :: dvh(max_dim), vdotx_h, xg, vg
+    real(dp) :: dvh(max_dim), vdotx_h, xg, vg, half(max_dim)
     real(dp) :: r2, wi, wj, vdotx, vdotg, q2i, q2j, mu_s, pi_ij, mu, fi, fj, common, vi, vj, share, dtc
     real(dp), allocatable :: norm_h(:), inv_h2(:), p_rho2(:), bmat(:, :, :), cmat(:, :, :), limiter(:)
     logical :: ok, pair_viscous, touching
 
     ndim = box%ndim
+    half = nearest_image_bound(box)
     call flavour_kernel_constants(opt%flavour, ndim, gas, norm_h, inv_h2)
     nall = size(gas%m)                      ! own particles and halo copies
     allocate(p_rho2(nall))
@@ -193,7 +198,10 @@ contains
       if (present(active) .and. .not. present(subset)) then
         if (.not. (active(i) .or. active(j))) cycle
       end if
-      call min_image(box, gas%x(:, i), gas%x(:, j), dx)
+      do a = 1, ndim        ! the nearest image: asph_box's min_image, bit for bit (written out
+        dx(a) = gas%x(a, i) - gas%x(a, j)      ! to inline; anint(dx/L) = 0 below half the box)
+        if (abs(dx(a)) >= half(a)) dx(a) = dx(a) - box%size(a)*anint(dx(a)/box%size(a))
+      end do
       r2 = 0.0_dp
       vdotx = 0.0_dp
       do a = 1, ndim
@@ -319,6 +327,15 @@ contains
       if (opt%dt_cross > 0.0_dp) gas%approach(i) = kept%approach(i)
     end do
   end subroutine keep_results
+
+  !> Half the box along each axis (periodic), beyond which a separation takes its nearer
+  !> image; huge for walls (no image).
+  pure function nearest_image_bound(box) result(half)
+    type(box_t), intent(in) :: box
+    real(dp) :: half(max_dim)
+    half = huge(1.0_dp)
+    if (box%periodic) half = 0.5_dp*box%size
+  end function nearest_image_bound
 
   pure subroutine add_direction(psi, eta, w)
     real(dp), intent(inout) :: psi(:, :)

@@ -536,8 +536,8 @@ contains
     real(dp) :: rmax, rmin, side, cell(max_dim), dx(max_dim), r2, ri2, frac(max_dim), gap2(3)
     logical :: whole(max_dim), ellip
     integer, allocatable :: cell_of(:), start(:), order(:), fill(:)
-    real(dp), allocatable :: ext(:, :)
-    real(dp) :: minv(max_dim, max_dim), cut2, q2i, q2j
+    real(dp), allocatable :: ext(:, :), xs(:, :)
+    real(dp) :: minv(max_dim, max_dim), cut2, q2i, q2j, mi(max_dim, max_dim), half(max_dim)
     logical :: ok
     character(len=200) :: text
 
@@ -618,6 +618,12 @@ contains
       order(start(c) + fill(c)) = i
       fill(c) = fill(c) + 1
     end do
+    allocate(xs(ndim, n))
+    do jj = 1, n
+      xs(:, jj) = x(1:ndim, order(jj))
+    end do
+    half = huge(1.0_dp)
+    if (box%periodic) half = 0.5_dp*box%size
 
     ! Particle i scans the cells within its own radius and lists j when r < r_i and
     ! either j cannot see i (r >= r_j) or both see each other and i < j: every pair with
@@ -626,6 +632,7 @@ contains
     pairs%candidates = 0
     do i = i_lo, i_hi
       ri2 = radius(i)*radius(i)
+      if (ellip) mi(1:ndim, 1:ndim) = metric(:, :, i)
       do d = 1, max_dim
         lo(d) = 0
         hi(d) = 0
@@ -683,17 +690,29 @@ contains
               if (j == i) cycle
               if (i > nown .and. j > nown) cycle             ! two halo copies: not ours
               pairs%candidates = pairs%candidates + 1
-              call min_image(box, x(:, i), x(:, j), dx)
-              r2 = 0.0_dp
+              ! the separation (asph_box's min_image, bit for bit), from the positions in
+              ! cell order (contiguous within a cell); written out so that it inlines
               do k = 1, ndim
-                r2 = r2 + dx(k)*dx(k)
+                dx(k) = x(k, i) - xs(k, jj)
+                if (abs(dx(k)) >= half(k)) dx(k) = dx(k) - box%size(k)*anint(dx(k)/box%size(k))
               end do
-              if (ellip) then
-                q2i = sym_quadratic(ndim, metric(:, :, i), dx)
-                if (q2i >= cut2) cycle
-                q2j = sym_quadratic(ndim, metric(:, :, j), dx)
+              if (ellip) then       ! x^T M x (asph_matrix's sym_quadratic, written out in 2D)
+                if (ndim == 2) then
+                  q2i = mi(1, 1)*dx(1)*dx(1) + 2.0_dp*mi(1, 2)*dx(1)*dx(2) + mi(2, 2)*dx(2)*dx(2)
+                  if (q2i >= cut2) cycle
+                  q2j = metric(1, 1, j)*dx(1)*dx(1) + 2.0_dp*metric(1, 2, j)*dx(1)*dx(2) + &
+                        metric(2, 2, j)*dx(2)*dx(2)
+                else
+                  q2i = sym_quadratic(ndim, mi, dx)
+                  if (q2i >= cut2) cycle
+                  q2j = sym_quadratic(ndim, metric(:, :, j), dx)
+                end if
                 if (q2j < cut2 .and. j < i) cycle               ! j lists it
               else
+                r2 = 0.0_dp
+                do k = 1, ndim
+                  r2 = r2 + dx(k)*dx(k)
+                end do
                 if (r2 >= ri2) cycle
                 if (r2 < radius(j)*radius(j) .and. j < i) cycle   ! j lists it
               end if
