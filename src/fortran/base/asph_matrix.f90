@@ -132,6 +132,10 @@ contains
       e(1, 1) = exp(a(1, 1))
       return
     end if
+    if (n == 2) then       ! the same series on fixed-size arrays: no temporaries (the ASPH tensor, per particle and step)
+      e = expm_2(a)
+      return
+    end if
     norm = maxval(sum(abs(a), dim=1))
     s = 0
     if (norm > 0.5_dp) s = ceiling(log(norm/0.5_dp)/log(2.0_dp))
@@ -150,6 +154,27 @@ contains
       e = matmul(e, e)
     end do
   end function expm
+
+  !> expm for n = 2: the same scaling, Taylor terms and squarings as expm.
+  pure function expm_2(a) result(e)
+    real(dp), intent(in) :: a(2, 2)
+    real(dp) :: e(2, 2), b(2, 2), term(2, 2)
+    real(dp) :: norm
+    integer :: s, k
+    norm = maxval(sum(abs(a), dim=1))
+    s = 0
+    if (norm > 0.5_dp) s = ceiling(log(norm/0.5_dp)/log(2.0_dp))
+    b = a/2.0_dp**s
+    e = reshape([1.0_dp, 0.0_dp, 0.0_dp, 1.0_dp], [2, 2])
+    term = e
+    do k = 1, 12
+      term = matmul(term, b)/k
+      e = e + term
+    end do
+    do k = 1, s
+      e = matmul(e, e)
+    end do
+  end function expm_2
 
   pure real(dp) function determinant(n, a)
     integer, intent(in) :: n

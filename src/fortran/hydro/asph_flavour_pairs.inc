@@ -74,7 +74,15 @@
       wi = gauss_w(q2i, norm_h(i))
       wj = gauss_w(q2j, norm_h(j))
       touching = .not. (wi == 0.0_dp .and. wj == 0.0_dp)
-      if (touching) call aniso_pair_gradient(ndim, gas%metric(:, :, i), gas%metric(:, :, j), wi, wj, dx, gw)
+      if (.not. touching) return
+      if (ndim == 2) then     ! aniso_pair_gradient written out (the same arithmetic) to inline
+        gw(1) = -(wi*(gas%metric(1, 1, i)*dx(1) + gas%metric(1, 2, i)*dx(2)) + &
+                  wj*(gas%metric(1, 1, j)*dx(1) + gas%metric(1, 2, j)*dx(2)))
+        gw(2) = -(wi*(gas%metric(2, 1, i)*dx(1) + gas%metric(2, 2, i)*dx(2)) + &
+                  wj*(gas%metric(2, 1, j)*dx(1) + gas%metric(2, 2, j)*dx(2)))
+      else
+        call aniso_pair_gradient(ndim, gas%metric(:, :, i), gas%metric(:, :, j), wi, wj, dx, gw)
+      end if
     case default
       q2i = 0.0_dp
       q2j = 0.0_dp

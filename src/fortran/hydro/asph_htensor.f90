@@ -139,10 +139,23 @@ contains
       m(1, 1) = m(1, 1)*exp(-2.0_dp*dt*sigma(1, 1))
       return
     end if
+    if (ndim == 2) then           ! fixed-size arrays: the same products without temporaries
+      call evolve_metric_2(dt, sigma, m)
+      return
+    end if
     e = expm(ndim, -dt*sigma)
     m = matmul(transpose(e), matmul(m, e))
     m = 0.5_dp*(m + transpose(m))
   end subroutine evolve_metric
+
+  pure subroutine evolve_metric_2(dt, sigma, m)
+    real(dp), intent(in) :: dt, sigma(2, 2)
+    real(dp), intent(inout) :: m(2, 2)
+    real(dp) :: e(2, 2)
+    e = expm(2, -dt*sigma)
+    m = matmul(transpose(e), matmul(m, e))
+    m = 0.5_dp*(m + transpose(m))
+  end subroutine evolve_metric_2
 
   !> Scale M so that prod h_k = h_factor^D m / rho, then clamp the principal lengths;
   !> also returns the derived shape (as derive_shape) from the same decomposition.

@@ -159,7 +159,7 @@ contains
     real(dp) :: dx(max_dim), dv(max_dim), gw(max_dim), eta_i(max_dim), eta_j(max_dim), binv(max_dim, max_dim)
     real(dp) :: dvh(max_dim), vdotx_h, xg, vg, half(max_dim)
     real(dp) :: r2, wi, wj, vdotx, vdotg, q2i, q2j, mu_s, pi_ij, mu, fi, fj, common, vi, vj, share, dtc
-    real(dp), allocatable :: norm_h(:), inv_h2(:), p_rho2(:), bmat(:, :, :), cmat(:, :, :), limiter(:)
+    real(dp), allocatable :: norm_h(:), inv_h2(:), p_rho2(:), bmat(:, :, :), cmat(:, :, :), limiter(:), vol(:)
     logical :: ok, pair_viscous, touching
 
     ndim = box%ndim
@@ -176,6 +176,7 @@ contains
     end if
     if (opt%gradient) then
       allocate(bmat(ndim, ndim, nall), cmat(ndim, ndim, nall))
+      vol = gas%m/gas%rho                   ! each particle's volume m/rho, once
       bmat = 0.0_dp
       cmat = 0.0_dp
     end if
@@ -203,16 +204,19 @@ contains
         if (abs(dx(a)) >= half(a)) dx(a) = dx(a) - box%size(a)*anint(dx(a)/box%size(a))
       end do
       r2 = 0.0_dp
-      vdotx = 0.0_dp
       do a = 1, ndim
-        dv(a) = gas%vf(a, i) - gas%vf(a, j)
         r2 = r2 + dx(a)*dx(a)
-        vdotx = vdotx + dv(a)*dx(a)
       end do
-      ! the pair kernel's gradient grad_i W_ij = gw (eq. 2.2 / 3.2)
+      ! the pair kernel's gradient grad_i W_ij = gw (eq. 2.2 / 3.2); a third of the listed
+      ! pairs (the list's skin) do not touch and are left here
       call flavour_pair_gradient(opt%flavour, ndim, gas, i, j, dx, r2, norm_h, inv_h2, q2i, q2j, wi, wj, gw, &
                                  touching)
       if (.not. touching) cycle
+      vdotx = 0.0_dp
+      do a = 1, ndim
+        dv(a) = gas%vf(a, i) - gas%vf(a, j)
+        vdotx = vdotx + dv(a)*dx(a)
+      end do
 
       vdotg = 0.0_dp
       do a = 1, ndim
@@ -260,8 +264,8 @@ contains
       end if
 
       if (opt%gradient) then   ! B = -sum V_j x_ij (x) grad W, C = -sum V_j v_ij (x) grad W
-        vi = gas%m(i)/gas%rho(i)
-        vj = gas%m(j)/gas%rho(j)
+        vi = vol(i)
+        vj = vol(j)
         do b = 1, ndim
           do a = 1, ndim
             xg = dx(a)*gw(b)            ! the same outer products serve i and j
