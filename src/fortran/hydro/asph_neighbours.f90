@@ -531,7 +531,7 @@ contains
     real(dp), intent(in), optional :: eta_cut          !< the ellipsoids' size in eta space
     integer, intent(in), optional :: n_owned           !< particles beyond it are halo copies
 
-    integer :: n, ndim, d, i, j, k, c, ncell, a1, a2, a3, jj, reach, nown
+    integer :: n, ndim, d, i, j, k, c, ncell, a1, a2, a3, jj, reach, nown, lo1, hi1
     integer :: nc(max_dim), ci(max_dim), lo(max_dim), hi(max_dim), cc(max_dim)
     real(dp) :: rmax, rmin, side, cell(max_dim), dx(max_dim), r2, ri2, frac(max_dim), gap2(3)
     logical :: whole(max_dim), ellip
@@ -676,7 +676,17 @@ contains
             gap2(2) = 0.0_dp
           end if
           if (gap2(2) >= ri2) cycle
-          do a1 = lo(1), hi(1)
+          lo1 = lo(1)
+          hi1 = hi(1)
+          if (ellip .and. ndim == 2 .and. .not. (whole(1) .or. whole(2))) then
+            ! a tilted, elongated ellipse covers a small part of its bounding box: scan in
+            ! this row of cells only the cells its x-extent over the row's y-range reaches
+            call ellipse_row_cells(mi, cut2, ext(:, i), (a2 - ci(2))*cell(2) - frac(2), cell(2), frac(1), &
+                                   cell(1), lo1, hi1)
+            lo1 = max(lo(1), ci(1) + lo1)
+            hi1 = min(hi(1), ci(1) + hi1)
+          end if
+          do a1 = lo1, hi1
             gap2(1) = gap2(2) + axis_gap2(a1 - ci(1), frac(1), cell(1), whole(1))
             if (ellip) then
               if (gap2(1) >= ext(1, i)**2) cycle
@@ -912,6 +922,29 @@ contains
       deallocate(pairs%m_build)
     end if
   end subroutine record_build
+
+  !> 2D: the cell offsets o_lo ... o_hi along x (relative to the particle's cell, in which it
+  !> sits at `frac_x`) that the ellipse x^T M x < cut2 around it reaches within the row of
+  !> cells spanning [y0, y0 + cell_y) relative to it.  The ellipse's right edge x_r(y) is
+  !> concave, so its largest value over the row is at the row's point nearest the y of the
+  !> rightmost point (-M12/M22 ext_x); likewise the left edge.  Widened by a relative 1e-9
+  !> (the candidates' own test decides; a cell is never dropped that holds one).
+  pure subroutine ellipse_row_cells(m, cut2, ext, y0, cell_y, frac_x, cell_x, o_lo, o_hi)
+    real(dp), intent(in) :: m(max_dim, max_dim), cut2, ext(:), y0, cell_y, frac_x, cell_x
+    integer, intent(out) :: o_lo, o_hi
+    real(dp) :: ylo, yhi, y, xl, xr, margin
+    ylo = max(y0, -ext(2))
+    yhi = min(y0 + cell_y, ext(2))
+    margin = 1e-9_dp*ext(1)
+    y = min(max(-m(1, 2)/m(2, 2)*ext(1), ylo), yhi)
+    xr = (-m(1, 2)*y + sqrt(max(0.0_dp, m(1, 2)**2*y*y - m(1, 1)*(m(2, 2)*y*y - cut2))))/m(1, 1) + margin
+    y = min(max(m(1, 2)/m(2, 2)*ext(1), ylo), yhi)
+    xl = (-m(1, 2)*y - sqrt(max(0.0_dp, m(1, 2)**2*y*y - m(1, 1)*(m(2, 2)*y*y - cut2))))/m(1, 1) - margin
+    xr = min(xr, ext(1) + margin)
+    xl = max(xl, -ext(1) - margin)
+    o_lo = floor((frac_x + xl)/cell_x)
+    o_hi = floor((frac_x + xr)/cell_x)
+  end subroutine ellipse_row_cells
 
   !> Squared distance along one axis from a point (at `frac` inside its cell) to the cell
   !> `o` cells away; 0 when the axis is scanned whole (offsets are then not distances).
