@@ -161,6 +161,8 @@ contains
     real(dp) :: r2, wi, wj, vdotx, vdotg, q2i, q2j, mu_s, pi_ij, mu, fi, fj, common, vi, vj, share, dtc
     real(dp), allocatable :: norm_h(:), inv_h2(:), p_rho2(:), bmat(:, :, :), cmat(:, :, :), limiter(:), vol(:)
     logical :: ok, pair_viscous, touching
+    integer :: i_cur                        ! the particle whose sums are held below
+    real(dp) :: acc_i(max_dim), dudt_i, divv_i, mu_i, appr_i, b_i(max_dim, max_dim), c_i(max_dim, max_dim)
 
     ndim = box%ndim
     half = nearest_image_bound(box)
@@ -191,6 +193,7 @@ contains
     gw = 0.0_dp
     nloop = pairs%n
     if (present(subset)) nloop = size(subset)
+    i_cur = 0
     do kk = 1, nloop
       k = kk
       if (present(subset)) k = subset(kk)     ! the subset holds only pairs with an active member
@@ -199,6 +202,9 @@ contains
       if (present(active) .and. .not. present(subset)) then
         if (.not. (active(i) .or. active(j))) cycle
       end if
+      ! the list runs through each lister's pairs in turn: i's sums stay in registers over
+      ! its run (the same additions in the same order as in memory)
+      if (i /= i_cur) call take_row(i)
       do a = 1, ndim        ! the nearest image: asph_box's min_image, bit for bit (written out
         dx(a) = gas%x(a, i) - gas%x(a, j)      ! to inline; anint(dx/L) = 0 below half the box)
         if (abs(dx(a)) >= half(a)) dx(a) = dx(a) - box%size(a)*anint(dx(a)/box%size(a))
@@ -235,31 +241,31 @@ contains
         mu_s = flavour_pair_mu(opt%flavour, ndim, gas, i, j, dx, dvh, vdotx_h, r2, q2i, q2j, vp%eps2)
         call monaghan_pi(vp, mu_s, 0.5_dp*(gas%cs(i) + gas%cs(j)), 0.5_dp*(gas%rho(i) + gas%rho(j)), pi_ij, mu)
         if (opt%balsara) pi_ij = pi_ij*0.5_dp*(limiter(i) + limiter(j))
-        gas%mu_max(i) = max(gas%mu_max(i), mu)
+        mu_i = max(mu_i, mu)
         gas%mu_max(j) = max(gas%mu_max(j), mu)
       end if
       if (opt%dt_cross > 0.0_dp .and. vdotx_h < 0.0_dp) then
         dtc = opt%dt_cross
         if (allocated(opt%dt_own)) dtc = max(dtc, opt%dt_own(i), opt%dt_own(j))
         if (r2 < -vdotx_h*dtc) then            ! would cross within a step (§4.1 safety net)
-          gas%approach(i) = 1.0_dp
+          appr_i = 1.0_dp
           gas%approach(j) = 1.0_dp
         end if
       end if
 
       common = p_rho2(i) + p_rho2(j) + pi_ij
       do a = 1, ndim
-        gas%acc(a, i) = gas%acc(a, i) - gas%m(j)*common*gw(a)
+        acc_i(a) = acc_i(a) - gas%m(j)*common*gw(a)
         gas%acc(a, j) = gas%acc(a, j) + gas%m(i)*common*gw(a)
       end do
       share = 0.5_dp      ! i's part of the pair's viscous heat (PHYSICS.md §4.1, asph_viscosity)
       if (opt%heat_switched .and. pi_ij > 0.0_dp) share = gas%visc_on(i)/(gas%visc_on(i) + gas%visc_on(j))
       fi = p_rho2(i) + share*pi_ij
       fj = p_rho2(j) + (1.0_dp - share)*pi_ij
-      gas%dudt(i) = gas%dudt(i) + gas%m(j)*fi*vdotg
+      dudt_i = dudt_i + gas%m(j)*fi*vdotg
       gas%dudt(j) = gas%dudt(j) + gas%m(i)*fj*vdotg
       if (opt%divv) then
-        gas%divv(i) = gas%divv(i) - gas%m(j)*vdotg
+        divv_i = divv_i - gas%m(j)*vdotg
         gas%divv(j) = gas%divv(j) - gas%m(i)*vdotg
       end if
 
@@ -270,9 +276,9 @@ contains
           do a = 1, ndim
             xg = dx(a)*gw(b)            ! the same outer products serve i and j
             vg = dv(a)*gw(b)
-            bmat(a, b, i) = bmat(a, b, i) - vj*xg
+            b_i(a, b) = b_i(a, b) - vj*xg
             bmat(a, b, j) = bmat(a, b, j) - vi*xg
-            cmat(a, b, i) = cmat(a, b, i) - vj*vg
+            c_i(a, b) = c_i(a, b) - vj*vg
             cmat(a, b, j) = cmat(a, b, j) - vi*vg
           end do
         end do
@@ -288,6 +294,7 @@ contains
         end if
       end if
     end do
+    call take_row(0)
     if (opt%divv) gas%divv = gas%divv/gas%rho
     if (opt%gradient) then
       do i = 1, gas%n
@@ -300,6 +307,33 @@ contains
       end do
     end if
     if (present(active)) call keep_results(gas, opt, kept, .false., active)
+  contains
+    !> Store the sums of particle i_cur (its run of pairs ends) and load those of inew.
+    subroutine take_row(inew)
+      integer, intent(in) :: inew
+      if (i_cur > 0) then
+        gas%acc(1:ndim, i_cur) = acc_i(1:ndim)
+        gas%dudt(i_cur) = dudt_i
+        if (opt%divv) gas%divv(i_cur) = divv_i
+        if (opt%viscous) gas%mu_max(i_cur) = mu_i
+        if (opt%dt_cross > 0.0_dp) gas%approach(i_cur) = appr_i
+        if (opt%gradient) then
+          bmat(:, :, i_cur) = b_i(1:ndim, 1:ndim)
+          cmat(:, :, i_cur) = c_i(1:ndim, 1:ndim)
+        end if
+      end if
+      i_cur = inew
+      if (inew == 0) return
+      acc_i(1:ndim) = gas%acc(1:ndim, inew)
+      dudt_i = gas%dudt(inew)
+      if (opt%divv) divv_i = gas%divv(inew)
+      if (opt%viscous) mu_i = gas%mu_max(inew)
+      if (opt%dt_cross > 0.0_dp) appr_i = gas%approach(inew)
+      if (opt%gradient) then
+        b_i(1:ndim, 1:ndim) = bmat(:, :, inew)
+        c_i(1:ndim, 1:ndim) = cmat(:, :, inew)
+      end if
+    end subroutine take_row
   end subroutine force_sum
 
   !> Time bins: save (`save`) the force results of every particle, or put the saved ones
