@@ -95,8 +95,8 @@ contains
     integer, intent(in) :: flavour
     logical, intent(in), optional :: active(:)
     integer, intent(in), optional :: subset(:)
-    integer :: k, kk, nloop, i, j, ndim, a
-    real(dp) :: dx(max_dim), w, half(max_dim)
+    integer :: k, kk, nloop, i, j, ndim, a, i_cur
+    real(dp) :: dx(max_dim), w, half(max_dim), rho_i
     real(dp), allocatable :: norm_h(:), inv_h2(:), rho_kept(:)
 
     ndim = box%ndim
@@ -107,6 +107,8 @@ contains
     dx = 0.0_dp
     nloop = pairs%n
     if (present(subset)) nloop = size(subset)
+    i_cur = 0
+    rho_i = 0.0_dp
     do kk = 1, nloop
       k = kk
       if (present(subset)) k = subset(kk)     ! the subset holds only pairs with an active member
@@ -115,14 +117,20 @@ contains
       if (present(active) .and. .not. present(subset)) then
         if (.not. (active(i) .or. active(j))) cycle
       end if
+      if (i /= i_cur) then    ! the lister's sum in a register over its run of pairs (as force_sum)
+        if (i_cur > 0) gas%rho(i_cur) = rho_i
+        i_cur = i
+        rho_i = gas%rho(i)
+      end if
       do a = 1, ndim        ! the nearest image: asph_box's min_image, bit for bit (written out
         dx(a) = gas%x(a, i) - gas%x(a, j)      ! to inline; anint(dx/L) = 0 below half the box)
         if (abs(dx(a)) >= half(a)) dx(a) = dx(a) - box%size(a)*anint(dx(a)/box%size(a))
       end do
       w = flavour_pair_w(flavour, ndim, gas, i, j, dx, norm_h, inv_h2)
-      gas%rho(i) = gas%rho(i) + gas%m(j)*w
+      rho_i = rho_i + gas%m(j)*w
       gas%rho(j) = gas%rho(j) + gas%m(i)*w
     end do
+    if (i_cur > 0) gas%rho(i_cur) = rho_i
     gas%rho = gas%rho + gas%m*norm_h      ! self term W_i(0)
     if (present(active)) where (.not. active) gas%rho = rho_kept
   end subroutine density_sum
