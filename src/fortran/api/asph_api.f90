@@ -7,7 +7,7 @@ module asph_api
   public :: api_init, api_load_gas, api_evolve, api_counts, api_get_gas, api_clock, &
             api_timers, api_phase_names, api_error_message, api_error_facts, api_write_resolved, api_pairs, &
             api_pair_list, &
-            api_physics, api_release, api_kernel, api_find_pairs, &
+            api_physics, api_release, api_kernel, api_find_pairs, api_find_pairs_aniso, &
             api_load_tensors, api_get_tensors, api_kernel_aniso, api_evolve_metric, api_inverts_within, &
             api_decomposition, api_bins, api_get_bins, api_next_warning, api_warning_counts, api_warning_summary, &
             api_field_count, api_field_info, api_get_fields
@@ -486,6 +486,33 @@ contains
       pj(k) = pairs%j(k)
     end do
   end subroutine api_find_pairs
+
+  !> The same with ASPH metrics: a pair is listed when x^T M_i x or x^T M_j x is below
+  !> eta_cut^2 (build_pairs' ellipsoids); `radius` (eta_cut times each longest axis) only
+  !> sizes the cells.
+  subroutine api_find_pairs_aniso(ndim, n, x, metric, radius, eta_cut, box_size, periodic, maxpairs, pi, pj, &
+                                  npairs, ierr)
+    use asph_box, only: box_t
+    use asph_neighbours, only: pairs_t, build_pairs
+    integer(c_int), intent(in) :: ndim, n, periodic, maxpairs
+    real(c_double), intent(in) :: x(ndim, n), metric(ndim, ndim, n), radius(n), eta_cut, box_size(ndim)
+    integer(c_int), intent(out) :: pi(maxpairs), pj(maxpairs), npairs, ierr
+    type(box_t) :: box
+    type(pairs_t) :: pairs
+    integer :: e, k
+    box%ndim = ndim
+    box%size(1:ndim) = box_size
+    box%periodic = periodic /= 0
+    call build_pairs(box, x, radius, 1, int(n), pairs, e, metric, eta_cut)
+    ierr = e
+    npairs = pairs%n
+    pi = 0
+    pj = 0
+    do k = 1, min(pairs%n, int(maxpairs))
+      pi(k) = pairs%i(k)
+      pj(k) = pairs%j(k)
+    end do
+  end subroutine api_find_pairs_aniso
   !> ASPH: set the particles' smoothing tensors from length tensors H (eigenvalues = the
   !> principal smoothing lengths); call after api_load_gas, before the first evolve.
   subroutine api_load_tensors(ndim, n, h, ierr)

@@ -927,15 +927,16 @@ contains
   !> sits at `frac_x`) that the ellipse x^T M x < cut2 around it reaches within the row of
   !> cells spanning [y0, y0 + cell_y) relative to it.  The ellipse's right edge x_r(y) is
   !> concave, so its largest value over the row is at the row's point nearest the y of the
-  !> rightmost point (-M12/M22 ext_x); likewise the left edge.  Widened by a relative 1e-9
-  !> (the candidates' own test decides; a cell is never dropped that holds one).
+  !> rightmost point (-M12/M22 ext_x); likewise the left edge.  Widened by 1e-6 ext_x, far
+  !> beyond the rounding of the square root near the ellipse's top (~1e-8 ext_x): the
+  !> candidates' own test decides, and no cell that holds one of its pairs is dropped.
   pure subroutine ellipse_row_cells(m, cut2, ext, y0, cell_y, frac_x, cell_x, o_lo, o_hi)
     real(dp), intent(in) :: m(max_dim, max_dim), cut2, ext(:), y0, cell_y, frac_x, cell_x
     integer, intent(out) :: o_lo, o_hi
     real(dp) :: ylo, yhi, y, xl, xr, margin
     ylo = max(y0, -ext(2))
     yhi = min(y0 + cell_y, ext(2))
-    margin = 1e-9_dp*ext(1)
+    margin = 1e-6_dp*ext(1)
     y = min(max(-m(1, 2)/m(2, 2)*ext(1), ylo), yhi)
     xr = (-m(1, 2)*y + sqrt(max(0.0_dp, m(1, 2)**2*y*y - m(1, 1)*(m(2, 2)*y*y - cut2))))/m(1, 1) + margin
     y = min(max(m(1, 2)/m(2, 2)*ext(1), ylo), yhi)
