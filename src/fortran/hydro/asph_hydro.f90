@@ -14,12 +14,12 @@
 module asph_hydro
   use asph_kinds, only: dp, max_dim, msg_len
   use asph_errors, only: ERR_INPUT, raise_error
-  use asph_box, only: box_t, min_image
+  use asph_box, only: box_t
   use asph_particles, only: gas_t
   use asph_neighbours, only: pairs_t
   use asph_physics, only: HYDRO_SPH, HYDRO_ASPH
   use asph_flavour, only: flavour_kernel_constants
-  use asph_kernel, only: kernel_w, kernel_w_grad_factor
+  use asph_kernel, only: eta_max2, kernel_w_grad_factor
   use asph_viscosity, only: viscosity_params_t, monaghan_pi, balsara_factor
   use asph_matrix, only: inverse, sym_quadratic
   implicit none
@@ -95,17 +95,20 @@ contains
     integer, intent(in) :: flavour
     logical, intent(in), optional :: active(:)
     integer, intent(in), optional :: subset(:)
-    integer :: k, kk, nloop, i, j, ndim
-    real(dp) :: dx(max_dim), w
+    integer :: k, kk, nloop, i, j, ndim, a, i_cur
+    real(dp) :: dx(max_dim), w, half(max_dim), rho_i
     real(dp), allocatable :: norm_h(:), inv_h2(:), rho_kept(:)
 
     ndim = box%ndim
+    half = nearest_image_bound(box)
     call flavour_kernel_constants(flavour, ndim, gas, norm_h, inv_h2)
     if (present(active)) rho_kept = gas%rho
     gas%rho = 0.0_dp
     dx = 0.0_dp
     nloop = pairs%n
     if (present(subset)) nloop = size(subset)
+    i_cur = 0
+    rho_i = 0.0_dp
     do kk = 1, nloop
       k = kk
       if (present(subset)) k = subset(kk)     ! the subset holds only pairs with an active member
@@ -114,11 +117,20 @@ contains
       if (present(active) .and. .not. present(subset)) then
         if (.not. (active(i) .or. active(j))) cycle
       end if
-      call min_image(box, gas%x(:, i), gas%x(:, j), dx)
+      if (i /= i_cur) then    ! the lister's sum in a register over its run of pairs (as force_sum)
+        if (i_cur > 0) gas%rho(i_cur) = rho_i
+        i_cur = i
+        rho_i = gas%rho(i)
+      end if
+      do a = 1, ndim        ! the nearest image: asph_box's min_image, bit for bit (written out
+        dx(a) = gas%x(a, i) - gas%x(a, j)      ! to inline; anint(dx/L) = 0 below half the box)
+        if (abs(dx(a)) >= half(a)) dx(a) = dx(a) - box%size(a)*anint(dx(a)/box%size(a))
+      end do
       w = flavour_pair_w(flavour, ndim, gas, i, j, dx, norm_h, inv_h2)
-      gas%rho(i) = gas%rho(i) + gas%m(j)*w
+      rho_i = rho_i + gas%m(j)*w
       gas%rho(j) = gas%rho(j) + gas%m(i)*w
     end do
+    if (i_cur > 0) gas%rho(i_cur) = rho_i
     gas%rho = gas%rho + gas%m*norm_h      ! self term W_i(0)
     if (present(active)) where (.not. active) gas%rho = rho_kept
   end subroutine density_sum
@@ -153,12 +165,15 @@ contains
     type(gas_t) :: kept
     integer :: k, kk, nloop, i, j, a, b, ndim, nall
     real(dp) :: dx(max_dim), dv(max_dim), gw(max_dim), eta_i(max_dim), eta_j(max_dim), binv(max_dim, max_dim)
-    real(dp) :: dvh(max_dim), vdotx_h, xg, vg
+    real(dp) :: dvh(max_dim), vdotx_h, xg, vg, half(max_dim)
     real(dp) :: r2, wi, wj, vdotx, vdotg, q2i, q2j, mu_s, pi_ij, mu, fi, fj, common, vi, vj, share, dtc
-    real(dp), allocatable :: norm_h(:), inv_h2(:), p_rho2(:), bmat(:, :, :), cmat(:, :, :), limiter(:)
+    real(dp), allocatable :: norm_h(:), inv_h2(:), p_rho2(:), bmat(:, :, :), cmat(:, :, :), limiter(:), vol(:)
     logical :: ok, pair_viscous, touching
+    integer :: i_cur                        ! the particle whose sums are held below
+    real(dp) :: acc_i(max_dim), dudt_i, divv_i, mu_i, appr_i, b_i(max_dim, max_dim), c_i(max_dim, max_dim)
 
     ndim = box%ndim
+    half = nearest_image_bound(box)
     call flavour_kernel_constants(opt%flavour, ndim, gas, norm_h, inv_h2)
     nall = size(gas%m)                      ! own particles and halo copies
     allocate(p_rho2(nall))
@@ -171,6 +186,7 @@ contains
     end if
     if (opt%gradient) then
       allocate(bmat(ndim, ndim, nall), cmat(ndim, ndim, nall))
+      vol = gas%m/gas%rho                   ! each particle's volume m/rho, once
       bmat = 0.0_dp
       cmat = 0.0_dp
     end if
@@ -185,6 +201,7 @@ contains
     gw = 0.0_dp
     nloop = pairs%n
     if (present(subset)) nloop = size(subset)
+    i_cur = 0
     do kk = 1, nloop
       k = kk
       if (present(subset)) k = subset(kk)     ! the subset holds only pairs with an active member
@@ -193,18 +210,27 @@ contains
       if (present(active) .and. .not. present(subset)) then
         if (.not. (active(i) .or. active(j))) cycle
       end if
-      call min_image(box, gas%x(:, i), gas%x(:, j), dx)
-      r2 = 0.0_dp
-      vdotx = 0.0_dp
-      do a = 1, ndim
-        dv(a) = gas%vf(a, i) - gas%vf(a, j)
-        r2 = r2 + dx(a)*dx(a)
-        vdotx = vdotx + dv(a)*dx(a)
+      ! the list runs through each lister's pairs in turn: i's sums stay in registers over
+      ! its run (the same additions in the same order as in memory)
+      if (i /= i_cur) call take_row(i)
+      do a = 1, ndim        ! the nearest image: asph_box's min_image, bit for bit (written out
+        dx(a) = gas%x(a, i) - gas%x(a, j)      ! to inline; anint(dx/L) = 0 below half the box)
+        if (abs(dx(a)) >= half(a)) dx(a) = dx(a) - box%size(a)*anint(dx(a)/box%size(a))
       end do
-      ! the pair kernel's gradient grad_i W_ij = gw (eq. 2.2 / 3.2)
+      r2 = 0.0_dp
+      do a = 1, ndim
+        r2 = r2 + dx(a)*dx(a)
+      end do
+      ! the pair kernel's gradient grad_i W_ij = gw (eq. 2.2 / 3.2); a third of the listed
+      ! pairs (the list's skin) do not touch and are left here
       call flavour_pair_gradient(opt%flavour, ndim, gas, i, j, dx, r2, norm_h, inv_h2, q2i, q2j, wi, wj, gw, &
                                  touching)
       if (.not. touching) cycle
+      vdotx = 0.0_dp
+      do a = 1, ndim
+        dv(a) = gas%vf(a, i) - gas%vf(a, j)
+        vdotx = vdotx + dv(a)*dx(a)
+      end do
 
       vdotg = 0.0_dp
       do a = 1, ndim
@@ -223,44 +249,44 @@ contains
         mu_s = flavour_pair_mu(opt%flavour, ndim, gas, i, j, dx, dvh, vdotx_h, r2, q2i, q2j, vp%eps2)
         call monaghan_pi(vp, mu_s, 0.5_dp*(gas%cs(i) + gas%cs(j)), 0.5_dp*(gas%rho(i) + gas%rho(j)), pi_ij, mu)
         if (opt%balsara) pi_ij = pi_ij*0.5_dp*(limiter(i) + limiter(j))
-        gas%mu_max(i) = max(gas%mu_max(i), mu)
+        mu_i = max(mu_i, mu)
         gas%mu_max(j) = max(gas%mu_max(j), mu)
       end if
       if (opt%dt_cross > 0.0_dp .and. vdotx_h < 0.0_dp) then
         dtc = opt%dt_cross
         if (allocated(opt%dt_own)) dtc = max(dtc, opt%dt_own(i), opt%dt_own(j))
         if (r2 < -vdotx_h*dtc) then            ! would cross within a step (§4.1 safety net)
-          gas%approach(i) = 1.0_dp
+          appr_i = 1.0_dp
           gas%approach(j) = 1.0_dp
         end if
       end if
 
       common = p_rho2(i) + p_rho2(j) + pi_ij
       do a = 1, ndim
-        gas%acc(a, i) = gas%acc(a, i) - gas%m(j)*common*gw(a)
+        acc_i(a) = acc_i(a) - gas%m(j)*common*gw(a)
         gas%acc(a, j) = gas%acc(a, j) + gas%m(i)*common*gw(a)
       end do
       share = 0.5_dp      ! i's part of the pair's viscous heat (PHYSICS.md §4.1, asph_viscosity)
       if (opt%heat_switched .and. pi_ij > 0.0_dp) share = gas%visc_on(i)/(gas%visc_on(i) + gas%visc_on(j))
       fi = p_rho2(i) + share*pi_ij
       fj = p_rho2(j) + (1.0_dp - share)*pi_ij
-      gas%dudt(i) = gas%dudt(i) + gas%m(j)*fi*vdotg
+      dudt_i = dudt_i + gas%m(j)*fi*vdotg
       gas%dudt(j) = gas%dudt(j) + gas%m(i)*fj*vdotg
       if (opt%divv) then
-        gas%divv(i) = gas%divv(i) - gas%m(j)*vdotg
+        divv_i = divv_i - gas%m(j)*vdotg
         gas%divv(j) = gas%divv(j) - gas%m(i)*vdotg
       end if
 
       if (opt%gradient) then   ! B = -sum V_j x_ij (x) grad W, C = -sum V_j v_ij (x) grad W
-        vi = gas%m(i)/gas%rho(i)
-        vj = gas%m(j)/gas%rho(j)
+        vi = vol(i)
+        vj = vol(j)
         do b = 1, ndim
           do a = 1, ndim
             xg = dx(a)*gw(b)            ! the same outer products serve i and j
             vg = dv(a)*gw(b)
-            bmat(a, b, i) = bmat(a, b, i) - vj*xg
+            b_i(a, b) = b_i(a, b) - vj*xg
             bmat(a, b, j) = bmat(a, b, j) - vi*xg
-            cmat(a, b, i) = cmat(a, b, i) - vj*vg
+            c_i(a, b) = c_i(a, b) - vj*vg
             cmat(a, b, j) = cmat(a, b, j) - vi*vg
           end do
         end do
@@ -276,6 +302,7 @@ contains
         end if
       end if
     end do
+    call take_row(0)
     if (opt%divv) gas%divv = gas%divv/gas%rho
     if (opt%gradient) then
       do i = 1, gas%n
@@ -288,6 +315,33 @@ contains
       end do
     end if
     if (present(active)) call keep_results(gas, opt, kept, .false., active)
+  contains
+    !> Store the sums of particle i_cur (its run of pairs ends) and load those of inew.
+    subroutine take_row(inew)
+      integer, intent(in) :: inew
+      if (i_cur > 0) then
+        gas%acc(1:ndim, i_cur) = acc_i(1:ndim)
+        gas%dudt(i_cur) = dudt_i
+        if (opt%divv) gas%divv(i_cur) = divv_i
+        if (opt%viscous) gas%mu_max(i_cur) = mu_i
+        if (opt%dt_cross > 0.0_dp) gas%approach(i_cur) = appr_i
+        if (opt%gradient) then
+          bmat(:, :, i_cur) = b_i(1:ndim, 1:ndim)
+          cmat(:, :, i_cur) = c_i(1:ndim, 1:ndim)
+        end if
+      end if
+      i_cur = inew
+      if (inew == 0) return
+      acc_i(1:ndim) = gas%acc(1:ndim, inew)
+      dudt_i = gas%dudt(inew)
+      if (opt%divv) divv_i = gas%divv(inew)
+      if (opt%viscous) mu_i = gas%mu_max(inew)
+      if (opt%dt_cross > 0.0_dp) appr_i = gas%approach(inew)
+      if (opt%gradient) then
+        b_i(1:ndim, 1:ndim) = bmat(:, :, inew)
+        c_i(1:ndim, 1:ndim) = cmat(:, :, inew)
+      end if
+    end subroutine take_row
   end subroutine force_sum
 
   !> Time bins: save (`save`) the force results of every particle, or put the saved ones
@@ -319,6 +373,15 @@ contains
       if (opt%dt_cross > 0.0_dp) gas%approach(i) = kept%approach(i)
     end do
   end subroutine keep_results
+
+  !> Half the box along each axis (periodic), beyond which a separation takes its nearer
+  !> image; huge for walls (no image).
+  pure function nearest_image_bound(box) result(half)
+    type(box_t), intent(in) :: box
+    real(dp) :: half(max_dim)
+    half = huge(1.0_dp)
+    if (box%periodic) half = 0.5_dp*box%size
+  end function nearest_image_bound
 
   pure subroutine add_direction(psi, eta, w)
     real(dp), intent(inout) :: psi(:, :)
