@@ -61,3 +61,42 @@ def test_glass_is_uniform_isotropic_and_reproducible(ndim, n_side):
 def test_glass_refused_in_1d():
     with pytest.raises(SceneError, match="glass"):
         Scene.read(Path(__file__).resolve().parents[2] / "runs" / "pancake1d.nml", ["zeldovich.lattice='glass'"])
+
+
+
+def _tilted_scene(n_side: int, wavevector: str) -> Scene:
+    root = Path(__file__).resolve().parents[2]
+    return Scene.read(root / "runs" / "pancake2d_tilted.nml",
+                      [f"zeldovich.n_side={n_side}", f"pm.n_mesh={2 * n_side}", f"zeldovich.wavevector={wavevector}"])
+
+
+@pytest.mark.parametrize("wavevector", ["1, 1", "1, 0", "2, 1"])
+def test_rows_of_a_lattice_are_its_planes_of_equal_phase(wavevector):
+    # an N x N lattice and an integer wave vector: N rows of N sites, one phase q.n mod 1 each
+    from asph.analysis.errors import lattice_positions
+    from asph.analysis.rows import row_index
+    n_side = 16
+    scene = _tilted_scene(n_side, wavevector)
+    ids = np.arange(1, n_side**2 + 1)
+    r = row_index(scene, ids)
+    assert np.unique(r).size == n_side and np.all(np.bincount(r) == n_side)
+    n = np.array([float(v) for v in wavevector.split(",")])
+    turn = np.exp(2j * np.pi * (lattice_positions(scene, ids) @ n))
+    for k in range(n_side):
+        assert np.ptp(turn[r == k].real) < 1e-9 and np.ptp(turn[r == k].imag) < 1e-9
+
+
+def test_row_scatter_separates_alternation_from_the_profile():
+    from asph.analysis.rows import neighbour_scatter, row_table
+    # 10 rows per side, a steep smooth entropy profile log A = 10 q (0.25 dex per row, as at
+    # 32^2) plus +-0.1 dex alternation: against the profile neighbours differ by 0.2 dex and
+    # each row by 0.2 from its neighbours' mean; the raw differences count the gradient too
+    k = np.arange(20) % 10
+    q_row = (k + 0.5) / 40.0
+    side = np.where(np.arange(20) < 10, 1.0, -1.0)
+    log_a = 10.0 * q_row + 0.1 * (-1.0) ** k
+    rows = np.repeat(np.arange(20), 5)
+    tab = row_table(rows, np.repeat(side * q_row, 5), np.repeat(10.0**log_a, 5), np.ones(100))
+    res = neighbour_scatter(tab, 0.0, 1.0, ref_log_a=10.0 * tab.q)
+    assert res["median"] == pytest.approx(0.2) and res["alternation"] == pytest.approx(0.2)
+    assert neighbour_scatter(tab, 0.0, 1.0)["mean"] == pytest.approx((4 * 0.45 + 5 * 0.05) / 9)
