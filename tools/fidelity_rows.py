@@ -122,11 +122,11 @@ def main() -> int:
           f"err/h_n {e.shock_error_h:+.2f}  preheat {e.preheat_max:.3f}")
     if glass:
         return 0
-    tab = rw.row_table(rows, f.q, f.T, f.rho, f.viscosity_on)
+    tab = rw.row_table(rows, f.q, f.T, f.rho, f.viscosity_on, f.s)
     ref_a = np.log10(interpolate_at_q(ref, tab.q, "T")) - (2.0 / 3.0) * np.log10(interpolate_at_q(ref, tab.q, "rho"))
     sc = rw.neighbour_scatter(tab, 0.02, ref.shock_q, ref_a)
     print(f"  row scatter of log A - log A_ref: neighbours median {sc['median']:.3f} mean {sc['mean']:.3f}  "
-          f"alternation {sc['alternation']:.3f}")
+          f"alternation {sc['alternation']:.3f}  rows overtaken {rw.overtaken(tab, 0.02, ref.shock_q)}")
     if args.quiet:
         return 0
     k_of = {int(k): i for i, k in enumerate(log.keys)}

@@ -56,11 +56,12 @@ class RowTable:
     log_rho: np.ndarray
     spread: np.ndarray
     switch_on: np.ndarray
+    s: np.ndarray | None = None   # mean |s|/lambda_p (the row's distance from the central plane), if given
 
 
 def row_table(rows: np.ndarray, q: np.ndarray, T: np.ndarray, rho: np.ndarray,
-              viscosity_on: np.ndarray | None = None) -> RowTable:
-    """Row means of a folded state's particles (q = signed q_n/lambda_p, T, rho as Folded)."""
+              viscosity_on: np.ndarray | None = None, s: np.ndarray | None = None) -> RowTable:
+    """Row means of a folded state's particles (q = signed q_n/lambda_p, T, rho, s as Folded)."""
     keys, inv = np.unique(rows, return_inverse=True)
     count = np.bincount(inv)
     la = np.log10(T) - (2.0 / 3.0) * np.log10(rho)
@@ -77,7 +78,22 @@ def row_table(rows: np.ndarray, q: np.ndarray, T: np.ndarray, rho: np.ndarray,
     order = np.argsort(np.abs(qm), kind="stable")
     return RowTable(row=keys[order], side=np.sign(qm[order]).astype(int), q=np.abs(qm[order]),
                     count=count[order], log_a=mean(la)[order], log_t=mean(np.log10(T))[order],
-                    log_rho=mean(np.log10(rho))[order], spread=(hi - lo)[order], switch_on=von[order])
+                    log_rho=mean(np.log10(rho))[order], spread=(hi - lo)[order], switch_on=von[order],
+                    s=None if s is None else mean(np.abs(s))[order])
+
+
+def overtaken(table: RowTable, q_min: float, q_max: float) -> int:
+    """Rows over q_min < |q_n| < q_max (each side) that lie closer to the central plane than
+    the row Lagrangian-inside them: a row has passed through the one ahead of it (a 1D flow
+    keeps the order of its sheets).  Needs the table's s."""
+    if table.s is None:
+        raise ValueError("row_table was made without s")
+    count = 0
+    for side in (-1, 1):
+        sel = (table.side == side) & (table.q > q_min) & (table.q < q_max)
+        d = table.s[sel][np.argsort(table.q[sel])]
+        count += int(np.sum(np.diff(d) < 0.0))
+    return count
 
 
 def neighbour_scatter(table: RowTable, q_min: float, q_max: float,
