@@ -4,7 +4,10 @@ its entropy first jumps, and print the rows of shocked gas at the end with the m
 
     python tools/fidelity_rows.py runs/pancake2d_tilted.nml --set zeldovich.n_side=32 --set pm.n_mesh=64
 
---rows N: how many rows on each side to print (from the centre out).
+--rows N: how many rows on each side to print (from the centre out).  The run goes straight
+to t_end unless --stop-at-outputs: asph run stops at every output time, which changes the
+step sequence, and the shocked layer is sensitive to it at the 5-10 % level in L1 (0 deg
+23^2: 0.203 / 0.269 straight, 0.212 / 0.301 as asph run).
 --lattice: experiment lattices (unperturbed positions replaced for this run only; H
 rescaled to h_factor x the lattice's own mean spacing):
   'staggered M'  2M rows along x at spacing 1/(2M), M sites per row at spacing 1/M, odd rows
@@ -84,6 +87,9 @@ def main() -> int:
     ap.add_argument("--rows", type=int, default=16)
     ap.add_argument("--chunk", type=int, default=1, help="steps between switch samples")
     ap.add_argument("--quiet", action="store_true", help="metrics only, no row table")
+    ap.add_argument("--stop-at-outputs", action="store_true",
+                    help="stop at the scene's output times on the way, as asph run does (the step "
+                         "sequence, and so the shocked layer, differs from a straight run)")
     ap.add_argument("--dump", type=float, nargs="*", default=[], metavar="A_OVER_AC",
                     help="save the folded state (npz) at the first step past each a/a_c")
     ap.add_argument("--dump-to", default="rows_dump", help="npz file prefix for --dump")
@@ -102,7 +108,15 @@ def main() -> int:
     log = None if glass else rw.SwitchLog(rows)
     t_end = float(scene["time"]["t_end"])
     dumps = sorted(args.dump)
-    for t in run.sim.steps_to(t_end, args.chunk):
+    targets = [t_end]
+    if args.stop_at_outputs:
+        targets = sorted({float(v) for v in scene["time"]["outputs"] if float(v) < t_end} | {t_end})
+
+    def steps():
+        for target in targets:
+            yield from run.sim.steps_to(target, args.chunk)
+
+    for t in steps():
         if log is not None:
             f = fold_run(scene, run.sim)
             log.record(t / g.a_c, f.T, f.rho, f.viscosity_on)
