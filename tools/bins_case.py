@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 import time
 
-from asph import bench_bins as bb
+from asph.bench import bins as bb
 from asph.driver import Run
 
 

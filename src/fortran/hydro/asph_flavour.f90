@@ -17,7 +17,7 @@
 !>                includes so that the compiler inlines them into its loops (gfortran
 !>                inlines nothing across modules without LTO)
 module asph_flavour
-  use asph_kinds, only: dp, msg_len
+  use asph_kinds, only: dp, i8, msg_len
   use asph_errors, only: ERR_INPUT, raise_error
   use asph_physics, only: HYDRO_ASPH
   use asph_box, only: box_t, box_volume
@@ -206,21 +206,27 @@ contains
 
   !> The pair list still holds every pair within the kernels' reach eta_cut: spheres of
   !> radius eta_cut h (SPH), or either ellipsoid |G x| < eta_cut (ASPH) (asph_neighbours).
-  logical function flavour_pairs_complete(kind, box, p, gas, eta_cut, pairs, d2max, local, fail) result(ok)
+  !> `key`, `only`: pairs_still_complete's (time bins: a second test at the same positions
+  !> retests only the particles whose kernels changed).
+  logical function flavour_pairs_complete(kind, box, p, gas, eta_cut, pairs, d2max, local, fail, key, only) &
+      result(ok)
     integer, intent(in) :: kind
     type(box_t), intent(in) :: box
     type(neighbour_params_t), intent(in) :: p
     type(gas_t), intent(in) :: gas
     real(dp), intent(in) :: eta_cut, d2max
-    type(pairs_t), intent(in) :: pairs
+    type(pairs_t), intent(inout) :: pairs
     logical, intent(in) :: local
     logical, allocatable, intent(inout), optional :: fail(:)   !< per particle (time bins, one rank)
+    integer(i8), intent(in), optional :: key
+    logical, intent(in), optional :: only(:)
     select case (kind)
     case (HYDRO_ASPH)
       ok = pairs_still_complete(box, p, gas%x, eta_cut*gas%h_hi, pairs, d2max, gas%gmap, gas%h_lo, local=local, &
-                                fail=fail)
+                                fail=fail, key=key, only=only)
     case default
-      ok = pairs_still_complete(box, p, gas%x, eta_cut*gas%h, pairs, d2max, local=local, fail=fail)
+      ok = pairs_still_complete(box, p, gas%x, eta_cut*gas%h, pairs, d2max, local=local, fail=fail, key=key, &
+                                only=only)
     end select
   end function flavour_pairs_complete
 

@@ -22,7 +22,7 @@ module asph_neighbours
   private
   public :: pairs_t, neighbour_params_t, read_neighbours_nml, write_neighbours_nml, &
             build_pairs, pairs_still_complete, max_displacement2, count_reuse, active_pairs, &
-            rebuild_rows, widen_failing
+            rebuild_rows, widen_failing, test_still_valid
 
   type :: neighbour_params_t
     real(dp) :: skin = 0.2_dp      !< search radius 3h (1 + skin)
@@ -54,6 +54,12 @@ module asph_neighbours
     integer :: nsub = 0
     integer :: sub_version = -1
     integer(i8) :: sub_key = -1
+    ! time bins: the last completeness test that passed (pairs_still_complete's `key`), so
+    ! that a second test at the same positions and list retests only the changed kernels
+    real(dp), allocatable :: close(:)         !< its close(i): how far an unlisted pair of i can have closed
+    real(dp) :: test_d2max = 0.0_dp           !< its d2max
+    integer :: test_version = -1              !< the list's version it passed for (-1: none)
+    integer(i8) :: test_key = -1              !< the caller's key of its positions
   end type pairs_t
 
 contains
@@ -104,11 +110,44 @@ contains
     d2max = 0.0_dp
     if (.not. allocated(pairs%x_build)) return
     if (size(pairs%x_build, 2) /= size(x, 2)) return
+    dx = 0.0_dp
     do i = 1, size(x, 2)
-      call min_image(box, x(:, i), pairs%x_build(:, i), dx)
+      call image_of(box, x(:, i), pairs%x_build(:, i), dx)
       d2max = max(d2max, sum(dx(1:box%ndim)**2))
     end do
   end function max_displacement2
+
+  !> Whether the last completeness test passed at the positions and list `key` names
+  !> (time bins: the caller's count of ticks; positions change only with it) and the list
+  !> is unchanged since: then a second test need retest only the particles whose kernels
+  !> changed (pairs_still_complete's `only`), with its d2max (pairs%test_d2max).
+  logical function test_still_valid(pairs, key) result(valid)
+    type(pairs_t), intent(in) :: pairs
+    integer(i8), intent(in) :: key
+    valid = key == pairs%test_key .and. pairs%test_version == pairs%version .and. allocated(pairs%close)
+  end function test_still_valid
+
+  !> The minimum image of two points inside the box, here so that the compiler inlines it
+  !> into the per-tick loops of this module (gfortran inlines nothing across modules).
+  !> Both lie in [0, L), so |dx| < L and one shift by L suffices: min_image's value
+  !> (dx - L anint(dx/L)) without the call to round, except exactly at |dx| = L/2, where
+  !> either image is as far and no kernel reaches (they stay below L/2).
+  pure subroutine image_of(box, xi, xj, dx)
+    type(box_t), intent(in) :: box
+    real(dp), intent(in) :: xi(:), xj(:)
+    real(dp), intent(inout) :: dx(:)
+    integer :: d
+    do d = 1, box%ndim
+      dx(d) = xi(d) - xj(d)
+      if (box%periodic) then
+        if (dx(d) > 0.5_dp*box%size(d)) then
+          dx(d) = dx(d) - box%size(d)
+        else if (dx(d) < -0.5_dp*box%size(d)) then
+          dx(d) = dx(d) + box%size(d)
+        end if
+      end if
+    end do
+  end subroutine image_of
 
   !> May the list be used for kernel radii `cut` at positions x, given the largest squared
   !> displacement d2max of any particle (on any rank) since the build?  No side effects:
@@ -125,19 +164,32 @@ contains
   !> `fail` (time bins, one rank): every particle is tested and fail(i) says whether
   !> particle i's own test fails (all .true. when the list as a whole cannot be reused), so
   !> that only those are re-searched (rebuild_rows).
-  logical function pairs_still_complete(box, p, x, cut, pairs, d2max, gmap, h_lo, local, fail) result(ok)
+  !> `key` (time bins: the caller's count of ticks, which names the positions): a test that
+  !> passes is remembered with its close(i) and the list's version.  `only` (with the same
+  !> key, when test_still_valid says so): the positions, the list and so close(i) are those
+  !> of that test, which every particle passed, and only the kernels (cut, gmap, h_lo) of
+  !> the particles in `only` have changed since; a particle's own test depends on nothing
+  !> else, so the others still pass and only these are tested (fail(i) = .false. for the
+  !> others).  The time bins' force pass: only the active particles' kernels changed since
+  !> the density pass's test.
+  logical function pairs_still_complete(box, p, x, cut, pairs, d2max, gmap, h_lo, local, fail, key, only) &
+      result(ok)
     type(box_t), intent(in) :: box
     type(neighbour_params_t), intent(in) :: p
     real(dp), intent(in) :: x(:, :), cut(:), d2max
-    type(pairs_t), intent(in) :: pairs
+    type(pairs_t), intent(inout) :: pairs
     real(dp), intent(in), optional :: gmap(:, :, :), h_lo(:)
     logical, intent(in), optional :: local
     logical, allocatable, intent(inout), optional :: fail(:)
+    integer(i8), intent(in), optional :: key
+    logical, intent(in), optional :: only(:)
     integer :: i, nd
     real(dp) :: hinv(max_dim, max_dim), a(max_dim, max_dim), c2
     real(dp), allocatable :: close(:)
-    logical :: inv_ok
+    logical :: inv_ok, retest
     ok = .false.
+    retest = .false.
+    if (present(only) .and. present(key)) retest = test_still_valid(pairs, key) .and. size(only) == size(cut)
     if (present(fail)) then
       if (allocated(fail)) deallocate(fail)
       allocate(fail(size(cut)))
@@ -147,15 +199,25 @@ contains
     if (size(pairs%r_build) /= size(cut) .or. pairs%reuses >= p%max_reuse) return
     if (present(gmap) .neqv. allocated(pairs%m_build)) return
     if (size(pairs%x_build, 2) /= size(x, 2)) return
-    allocate(close(size(cut)))
-    close = 2.0_dp*sqrt(d2max)       ! how far an unlisted pair of i can have closed
-    if (present(local)) then
-      if (local) call local_displacements(box, x, cut, pairs, sqrt(d2max), close)
+    if (retest) then
+      call move_alloc(pairs%close, close)
+    else
+      allocate(close(size(cut)))
+      close = 2.0_dp*sqrt(d2max)     ! how far an unlisted pair of i can have closed
+      if (present(local)) then
+        if (local) call local_displacements(box, x, cut, pairs, sqrt(d2max), close)
+      end if
     end if
     if (present(gmap) .and. present(h_lo)) then
       nd = box%ndim
       ok = .true.
       do i = 1, size(cut)
+        if (retest) then
+          if (.not. only(i)) then
+            if (present(fail)) fail(i) = .false.
+            cycle
+          end if
+        end if
         if (nd == 1) then            ! c^2 = M_b / M
           inv_ok = .true.
           c2 = pairs%m_build(1, 1, i)/(gmap(1, 1, i)*gmap(1, 1, i))
@@ -171,9 +233,19 @@ contains
           fail(i) = .false.
         end if
       end do
+    else if (retest) then
+      ok = .not. any(only .and. cut + close > pairs%r_build)
+      if (present(fail)) fail = only .and. cut + close > pairs%r_build
     else
       ok = all(cut + close <= pairs%r_build)
       if (present(fail)) fail = cut + close > pairs%r_build
+    end if
+    pairs%test_version = -1
+    if (present(key) .and. ok) then  ! remembered for a second test at these positions
+      pairs%test_key = key
+      pairs%test_version = pairs%version
+      pairs%test_d2max = d2max
+      call move_alloc(close, pairs%close)
     end if
   end function pairs_still_complete
 
@@ -202,7 +274,7 @@ contains
     allocate(disp(n), cell_of(n), dvec(nd, n))
     dx = 0.0_dp
     do i = 1, n
-      call min_image(box, x(:, i), pairs%x_build(:, i), dx)
+      call image_of(box, x(:, i), pairs%x_build(:, i), dx)
       dvec(:, i) = dx(1:nd)
       disp(i) = sqrt(sum(dx(1:nd)**2))
     end do
@@ -438,7 +510,7 @@ contains
       c = cell_index(ci, nc)
       cell_of(i) = c
       start(c + 1) = start(c + 1) + 1
-      call min_image(box, x(:, i), pairs%x_build(:, i), dx)
+      call image_of(box, x(:, i), pairs%x_build(:, i), dx)
       dvec(:, i) = dx
       disp(i) = sqrt(sum(dx(1:nd)**2))
       if (fail0(i)) cycle
@@ -728,7 +800,7 @@ contains
     integer :: nc(max_dim), ci(max_dim), lo(max_dim), hi(max_dim), cc(max_dim), reach(max_dim)
     real(dp) :: side, cell(max_dim), frac(max_dim), dx(max_dim), gap(max_dim), e_all, e_c, r2, cut2
     real(dp) :: minv(max_dim, max_dim)
-    logical :: ellip, ok, whole(max_dim)
+    logical :: ellip, ok, whole(max_dim), far
     integer, allocatable :: cell_of(:), start(:), order(:), fill(:)
     real(dp), allocatable :: cell_e(:)
     n = size(x, 2)
@@ -855,7 +927,15 @@ contains
               j = order(jj)
               if (j == f) cycle
               if (fail(j) .and. j < f) cycle          ! both re-searched: listed from j
-              call min_image(box, pairs%x_build(:, f), pairs%x_build(:, j), dx)
+              ! the minimum image (inline: this is the hot loop), and a prefilter: neither kernel holds a point beyond its half-width (with a
+              ! margin of 1e-9 for the round-off of the half-width, so it never drops a pair)
+              e_c = (1.0_dp + 1.0e-9_dp)*max(pairs%e_build(f), pairs%e_build(j))
+              call image_of(box, pairs%x_build(:, f), pairs%x_build(:, j), dx)
+              far = .false.
+              do d = 1, nd
+                if (abs(dx(d)) >= e_c) far = .true.
+              end do
+              if (far) cycle
               if (ellip) then
                 if (sym_quadratic(nd, pairs%m_build(:, :, f), dx) >= cut2 .and. &
                     sym_quadratic(nd, pairs%m_build(:, :, j), dx) >= cut2) cycle

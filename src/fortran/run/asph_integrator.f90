@@ -20,7 +20,7 @@ module asph_integrator
   use asph_state, only: state_t, run_field_needs
   use asph_box, only: wrap_or_reflect, box_volume
   use asph_kernel, only: eta_max
-  use asph_neighbours, only: max_displacement2, count_reuse, active_pairs, widen_failing
+  use asph_neighbours, only: max_displacement2, count_reuse, active_pairs, widen_failing, test_still_valid
   use asph_hydro, only: density_sum, force_sum, equation_of_state, force_options_t
   use asph_flavour, only: flavour_check_limits, flavour_start, flavour_clamps, flavour_needs_gradient, &
                           flavour_predict_smoothing, flavour_update_smoothing, flavour_timestep, flavour_support, &
@@ -445,7 +445,7 @@ contains
       s%tl%open = .false.
       return
     end if
-    call new_steps(s, ierr)
+    call new_steps(s, ierr, s%tl%syncs - 1)   ! the force pass's active set (syncs has moved on)
   end subroutine bins_step
 
   !> The particles whose step ended at the present tick take a new one: the bin of their
@@ -456,10 +456,12 @@ contains
   !> its step ends at that neighbour's next step, and its opening half kick is corrected to
   !> the shortened step (Durier & Dalla Vecchia 2012), so that it has received exactly
   !> K(t_begin, t_mid') when its new midpoint t_mid' is reached.  Then the opening half
-  !> kick of the new steps.  Collective.
-  subroutine new_steps(s, ierr)
+  !> kick of the new steps.  `key` (after a tick's forces): the force pass's key of the
+  !> active pairs, whose active set this is.  Collective.
+  subroutine new_steps(s, ierr, key)
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
+    integer(i8), intent(in), optional :: key
     integer :: i, n, kb, nsub
     integer(i8) :: ti, t_wake
     integer, allocatable :: kmax(:), sub(:)
@@ -519,7 +521,7 @@ contains
       allocate(kmax(size(s%gas%m)), all_gas(size(s%gas%m)))
       all_gas = .true.
       call refresh_halo_ints(s%dom, n, s%halo, s%gas%tbin)
-      call active_pairs(s%pairs, active, sub, nsub)     ! both passes visit these pairs only
+      call active_pairs(s%pairs, active, sub, nsub, key)     ! both passes visit these pairs only
       call max_neighbour_bin(s%cfg%box, s%gas%x, reach, s%pairs, s%gas%tbin, active, all_gas, kmax, sub(1:nsub))
       do i = 1, n
         if (active(i)) s%gas%tbin(i) = min(s%tl%max_bins, max(s%gas%tbin(i), kmax(i) - 2))
@@ -804,17 +806,29 @@ contains
   !> the test uses the largest displacement of any particle), else rebuilt with radii
   !> 3h (1 + skin): the particles migrate to their slabs, the halo is rebuilt for these
   !> radii, and the pairs are listed.  Collective.
-  subroutine ensure_pairs(s, ierr)
+  !> Time bins: `key` (the count of ticks: the positions) and `only` (the particles whose
+  !> kernels may have changed since the last test at this key): a second test at the same
+  !> positions and list retests only those (pairs_still_complete), with the d2max of the
+  !> first; every rank agrees whether it can.
+  subroutine ensure_pairs(s, ierr, key, only)
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
+    integer(i8), intent(in), optional :: key
+    logical, intent(in), optional :: only(:)
     real(dp) :: d2max, eta_cut
     real(dp), allocatable :: radius(:)
     logical, allocatable :: fail(:)
     real(dp), allocatable :: shift(:, :)
-    logical :: ok, local, per_particle, done
+    logical :: ok, local, per_particle, done, retest
     ierr = 0
     call timer_start(s%timers, PH_NEIGHBOURS)
-    d2max = max_across(s%dom, max_displacement2(s%cfg%box, s%gas%x, s%pairs))
+    retest = .false.
+    if (present(key) .and. present(only)) retest = all_across(s%dom, test_still_valid(s%pairs, key))
+    if (retest) then
+      d2max = s%pairs%test_d2max     ! the same positions: the same largest displacement
+    else
+      d2max = max_across(s%dom, max_displacement2(s%cfg%box, s%gas%x, s%pairs))
+    end if
     local = s%cfg%time%timestep == 'bins'    ! the sharper, local test (the global step keeps its own)
     ! bins on one rank: each particle is tested, and only the failing ones are re-searched
     per_particle = local .and. s%dom%nranks == 1
@@ -833,6 +847,7 @@ contains
         call flavour_rebuild_rows(flavour(s), s%cfg%box, s%gas, eta_cut, s%pairs, fail, shift, done)
         if (done) then             ! the re-searched particles pass now, unless a neighbour's
           per_particle = .false.   ! displacement still fails them: then the full build
+          retest = .false.         ! (a new list: every particle is tested)
           if (pairs_test(max_displacement2(s%cfg%box, s%gas%x, s%pairs))) then
             call count_reuse(s%pairs)
             call timer_stop(s%timers, PH_NEIGHBOURS)
@@ -852,12 +867,18 @@ contains
     !> The completeness test for displacement d2 (fail: per particle, when per_particle).
     logical function pairs_test(d2) result(complete)
       real(dp), intent(in) :: d2
-      if (per_particle) then
+      if (per_particle .and. retest) then
         complete = flavour_pairs_complete(flavour(s), s%cfg%box, s%cfg%neighbours, s%gas, eta_max, s%pairs, d2, &
-                                          local, fail)
+                                          local, fail, key=key, only=only)
+      else if (per_particle) then
+        complete = flavour_pairs_complete(flavour(s), s%cfg%box, s%cfg%neighbours, s%gas, eta_max, s%pairs, d2, &
+                                          local, fail, key=key)
+      else if (retest) then
+        complete = flavour_pairs_complete(flavour(s), s%cfg%box, s%cfg%neighbours, s%gas, eta_max, s%pairs, d2, &
+                                          local, key=key, only=only)
       else
         complete = flavour_pairs_complete(flavour(s), s%cfg%box, s%cfg%neighbours, s%gas, eta_max, s%pairs, d2, &
-                                          local)
+                                          local, key=key)
       end if
     end function pairs_test
   end subroutine ensure_pairs
@@ -903,13 +924,20 @@ contains
 
   !> Before every pair sum: the halo takes its owners' present values, then the pair list is
   !> checked (and if need be rebuilt) for them.  Collective.
-  subroutine refresh_and_check_pairs(s, ierr)
+  !> Time bins (`bins`): the test is keyed by the tick, and the force pass, at the density
+  !> pass's positions, retests only the active particles, whose kernels alone it changed.
+  subroutine refresh_and_check_pairs(s, ierr, bins)
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
+    logical, intent(in) :: bins
     call timer_start(s%timers, PH_NEIGHBOURS)
     call refresh_halo(s%dom, s%cfg%ndim, s%gas, s%halo)
     call timer_stop(s%timers, PH_NEIGHBOURS)
-    call ensure_pairs(s, ierr)
+    if (bins) then
+      call ensure_pairs(s, ierr, s%tl%syncs, active_gas(s))
+    else
+      call ensure_pairs(s, ierr)
+    end if
   end subroutine refresh_and_check_pairs
 
   !> The halo takes its owners' values, the pair list is checked, and the density of the
@@ -924,7 +952,7 @@ contains
     logical :: by_bins
     by_bins = .false.
     if (present(bins)) by_bins = bins
-    call refresh_and_check_pairs(s, ierr)
+    call refresh_and_check_pairs(s, ierr, by_bins)
     if (ierr /= 0) return
     if (s%forces_ready) call check_sampling(s, s%pairs%i, s%pairs%j, s%pairs%n)   ! a warning only
     call timer_start(s%timers, PH_DENSITY)
@@ -983,7 +1011,7 @@ contains
     logical :: by_bins, needs(N_NEEDS)
     by_bins = .false.
     if (present(bins)) by_bins = bins
-    call refresh_and_check_pairs(s, ierr)
+    call refresh_and_check_pairs(s, ierr, by_bins)
     if (ierr /= 0) return
     call timer_start(s%timers, PH_FORCES)
     n = s%gas%n

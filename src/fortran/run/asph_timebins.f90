@@ -9,7 +9,7 @@
 !> integrator (asph_integrator) does the kicks, drifts and forces.
 module asph_timebins
   use asph_kinds, only: dp, i8, max_dim
-  use asph_box, only: box_t, min_image
+  use asph_box, only: box_t
   use asph_neighbours, only: pairs_t
   implicit none
   private
@@ -103,7 +103,7 @@ contains
     logical, intent(in) :: involved(:), counted(:)
     integer, intent(out) :: kmax(:)
     integer, intent(in), optional :: subset(:)
-    integer :: k, kk, nloop, i, j
+    integer :: k, kk, nloop, i, j, d
     real(dp) :: dx(max_dim), r
     kmax = -1
     dx = 0.0_dp
@@ -116,7 +116,16 @@ contains
       j = pairs%j(k)
       if (.not. (involved(i) .or. involved(j))) cycle
       if (.not. (counted(i) .or. counted(j))) cycle
-      call min_image(box, x(:, i), x(:, j), dx)
+      do d = 1, box%ndim             ! the minimum image, inline (the hot loop): both in
+        dx(d) = x(d, i) - x(d, j)    ! [0, L), one shift suffices (as min_image but at |dx| = L/2)
+        if (box%periodic) then
+          if (dx(d) > 0.5_dp*box%size(d)) then
+            dx(d) = dx(d) - box%size(d)
+          else if (dx(d) < -0.5_dp*box%size(d)) then
+            dx(d) = dx(d) + box%size(d)
+          end if
+        end if
+      end do
       r = max(reach(i), reach(j))
       if (sum(dx(1:box%ndim)**2) >= r*r) cycle
       if (counted(j)) kmax(i) = max(kmax(i), tbin(j))
