@@ -63,3 +63,76 @@ def test_pancake1d_asph_pairs_complete_after_partial_rebuilds():
     # measured: 551 partial and 75 whole rebuilds, 0 of 486 pairs inside a kernel missing
     assert counts["partial"] > 0
     assert needed > 100 and missing == 0
+
+
+def missing_active_pairs(run: Run, box: np.ndarray) -> tuple[int, int, int]:
+    """After a tick: the pairs with a member active at that tick and closer than
+    3 max(h_i, h_j) (inside either kernel; ASPH in 1D: its h) that the list lacks, the
+    number of such pairs, and the number of active particles.  These are the pairs the
+    tick's sums used: the completeness test is taken only for the particles they need."""
+    gas = run.sim.gas()
+    x = np.asarray(gas.x).reshape(gas.m.size, -1)
+    pos = {int(k): n for n, k in enumerate(gas.ids)}
+    ids, active_own = run.sim.last_active()
+    active = np.zeros(gas.m.size, dtype=bool)
+    active[[pos[int(k)] for k in ids[active_own]]] = True
+    pi, pj = run.sim.pair_list()
+    listed = {(min(pos[int(a)], pos[int(b)]), max(pos[int(a)], pos[int(b)])) for a, b in zip(pi, pj)}
+    dx = x[:, None, :] - x[None, :, :]
+    dx -= box * np.round(dx / box)
+    r = np.sqrt(np.sum(dx * dx, axis=2))
+    reach = 3.0 * np.maximum(gas.h[:, None], gas.h[None, :]) * (1.0 - 1e-9)
+    close = np.triu(r < reach, k=1) & (active[:, None] | active[None, :])
+    need = set(zip(*(a.tolist() for a in np.nonzero(close))))
+    return len(need - listed), len(need), int(active.sum())
+
+
+def test_sedov_active_pairs_complete_every_tick():
+    """Mid-block only some particles are active, and only the particles whose kernels can
+    hold a pair with an active member are tested (the others may lack pairs among
+    themselves): after every tick of a 2D Sedov blast (SPH, a thin skin and no forced
+    rebuilds, so that the list ages), every pair with an active member inside either
+    kernel is listed."""
+    scene = Scene.from_text("&scene name='sedov2d', ndim=2, ic='sedov' /\n&box size=1.0, 1.0 /\n"
+                            "&time t_end=0.02, cfl=0.15 /\n&sedov n_side=24 /\n"
+                            "&neighbours skin=0.05, max_reuse=100000 /\n").with_override(BINS)
+    run = Run(scene)
+    worst, needed, partly = 0, 0, 0
+    for _ in run.sim.steps_to(0.02, chunk=1):
+        missing, need, n_active = missing_active_pairs(run, np.array([1.0, 1.0]))
+        worst = max(worst, missing)
+        needed += need
+        partly += 0 < n_active < 576
+    partial = run.sim.pairs()["partial"]
+    run.close()
+    # measured: 64 ticks, 63 with only part of the gas active, 134,936 needed pairs over
+    # them, 31 partial rebuilds, none missing.  With no particle tested mid-block 400 are
+    # missing; with the active particles alone tested (not their neighbours) none are
+    # here either: this run does not isolate that part of the rule, which the proof needs
+    assert needed > 10000 and worst == 0
+    assert partly > 50 and partial > 10
+
+
+def test_pancake1d_asph_active_pairs_complete_every_tick():
+    """The same after every tick of the late 1D pancake (ASPH: the ellipsoid form of the
+    test; shock, core, partial rebuilds)."""
+    scene = Scene.read(RUNS / "pancake1d.nml", ASPH + ["zeldovich.n_side=64", BINS, "time.t_end=0.16", "neighbours.max_reuse=100000",
+                                                       "time.outputs=0.16"])
+    run = Run(scene)
+    sim = run.sim
+    sim.evolve_to(0.15)                 # past the shock's formation (a_c = 0.143)
+    box = np.array([scene["box"]["size"][0]])
+    partial0 = sim.pairs()["partial"]
+    worst, needed, partly = 0, 0, 0
+    for _ in sim.steps_to(0.16, chunk=1):
+        missing, need, n_active = missing_active_pairs(run, box)
+        worst = max(worst, missing)
+        needed += need
+        partly += 0 < n_active < 64
+    partial = sim.pairs()["partial"] - partial0
+    run.close()
+    # measured: 221 ticks with only part of the gas active, 50,047 needed pairs over them,
+    # 81 partial rebuilds, none missing (none either when no particle is tested mid-block:
+    # in 1D this window does not age the list enough; the Sedov test above does)
+    assert needed > 1000 and worst == 0
+    assert partly > 100 and partial > 10

@@ -6,7 +6,7 @@ module asph_api
   private
   public :: api_init, api_load_gas, api_evolve, api_counts, api_get_gas, api_clock, &
             api_timers, api_phase_names, api_error_message, api_error_facts, api_write_resolved, api_pairs, &
-            api_pair_list, &
+            api_pair_list, api_last_active, &
             api_physics, api_release, api_kernel, api_find_pairs, &
             api_load_tensors, api_get_tensors, api_kernel_aniso, api_evolve_metric, api_inverts_within, &
             api_decomposition, api_bins, api_get_bins, api_next_warning, api_warning_counts, api_warning_summary, &
@@ -399,6 +399,24 @@ contains
       id_j(k) = sim%gas%id(sim%pairs%j(k))
     end do
   end subroutine api_pair_list
+
+  !> Time bins, for tests of the pair list: this rank's own gas particles (ids) and whether
+  !> each was active at the last tick (its step ended there: it began a new step at it, or
+  !> the tick ended the block).  All .false. without bins.
+  subroutine api_last_active(n, ids, active)
+    use asph_session, only: sim
+    integer(8), intent(in) :: n
+    integer(8), intent(out) :: ids(n)
+    integer(c_int), intent(out) :: active(n)
+    integer :: i
+    ids = -1
+    active = 0
+    do i = 1, int(min(n, int(sim%gas%n, 8)))
+      ids(i) = sim%gas%id(i)
+      if (.not. allocated(sim%gas%ti_end)) cycle
+      if (sim%gas%ti_beg(i) == sim%tl%ti .or. sim%gas%ti_end(i) == sim%tl%ti) active(i) = 1
+    end do
+  end subroutine api_last_active
 
   !> The active operators, as the run log and snapshots name them.
   subroutine api_physics(text)

@@ -206,9 +206,9 @@ contains
 
   !> The pair list still holds every pair within the kernels' reach eta_cut: spheres of
   !> radius eta_cut h (SPH), or either ellipsoid |G x| < eta_cut (ASPH) (asph_neighbours).
-  !> `key`, `only`: pairs_still_complete's (time bins: a second test at the same positions
-  !> retests only the particles whose kernels changed).
-  logical function flavour_pairs_complete(kind, box, p, gas, eta_cut, pairs, d2max, local, fail, key, only) &
+  !> `key`, `active`: pairs_still_complete's (time bins: only the particles the active ones'
+  !> pairs need are tested, and a second test at the same positions retests the active ones).
+  logical function flavour_pairs_complete(kind, box, p, gas, eta_cut, pairs, d2max, local, fail, key, active) &
       result(ok)
     integer, intent(in) :: kind
     type(box_t), intent(in) :: box
@@ -219,14 +219,14 @@ contains
     logical, intent(in) :: local
     logical, allocatable, intent(inout), optional :: fail(:)   !< per particle (time bins, one rank)
     integer(i8), intent(in), optional :: key
-    logical, intent(in), optional :: only(:)
+    logical, intent(in), optional :: active(:)
     select case (kind)
     case (HYDRO_ASPH)
       ok = pairs_still_complete(box, p, gas%x, eta_cut*gas%h_hi, pairs, d2max, gas%gmap, gas%h_lo, local=local, &
-                                fail=fail, key=key, only=only)
+                                fail=fail, key=key, active=active)
     case default
       ok = pairs_still_complete(box, p, gas%x, eta_cut*gas%h, pairs, d2max, local=local, fail=fail, key=key, &
-                                only=only)
+                                active=active)
     end select
   end function flavour_pairs_complete
 

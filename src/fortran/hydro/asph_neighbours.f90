@@ -120,7 +120,7 @@ contains
   !> Whether the last completeness test passed at the positions and list `key` names
   !> (time bins: the caller's count of ticks; positions change only with it) and the list
   !> is unchanged since: then a second test need retest only the particles whose kernels
-  !> changed (pairs_still_complete's `only`), with its d2max (pairs%test_d2max).
+  !> changed (pairs_still_complete's `active`), with its d2max (pairs%test_d2max).
   logical function test_still_valid(pairs, key) result(valid)
     type(pairs_t), intent(in) :: pairs
     integer(i8), intent(in) :: key
@@ -164,15 +164,21 @@ contains
   !> `fail` (time bins, one rank): every particle is tested and fail(i) says whether
   !> particle i's own test fails (all .true. when the list as a whole cannot be reused), so
   !> that only those are re-searched (rebuild_rows).
+  !> `active` (time bins): only the pairs with an active member are summed, so only the
+  !> particles whose kernels can hold such a pair are tested (needed_by_active: the active
+  !> ones and those with an active particle within their reach cut); fail(i) = .false. for
+  !> the others.  Particle i's test is a function of the present state and the build states
+  !> alone, and the list's invariant (an unlisted pair lies outside both build kernels) is
+  !> kept by every build, so a particle left out now is tested whenever it matters again.
+  !> At a block's end every particle is active and the whole list is tested.
   !> `key` (time bins: the caller's count of ticks, which names the positions): a test that
-  !> passes is remembered with its close(i) and the list's version.  `only` (with the same
-  !> key, when test_still_valid says so): the positions, the list and so close(i) are those
-  !> of that test, which every particle passed, and only the kernels (cut, gmap, h_lo) of
-  !> the particles in `only` have changed since; a particle's own test depends on nothing
-  !> else, so the others still pass and only these are tested (fail(i) = .false. for the
-  !> others).  The time bins' force pass: only the active particles' kernels changed since
-  !> the density pass's test.
-  logical function pairs_still_complete(box, p, x, cut, pairs, d2max, gmap, h_lo, local, fail, key, only) &
+  !> passes is remembered with its close(i) and the list's version.  A second test with the
+  !> same key (test_still_valid): the positions, the list and so close(i) are those of that
+  !> test, which every needed particle passed, and only the active particles' kernels (cut,
+  !> gmap, h_lo) have changed since, so the set of needed particles is the same and only the
+  !> active ones are retested.  The time bins' force pass: only the active particles'
+  !> kernels changed since the density pass's test.
+  logical function pairs_still_complete(box, p, x, cut, pairs, d2max, gmap, h_lo, local, fail, key, active) &
       result(ok)
     type(box_t), intent(in) :: box
     type(neighbour_params_t), intent(in) :: p
@@ -182,14 +188,15 @@ contains
     logical, intent(in), optional :: local
     logical, allocatable, intent(inout), optional :: fail(:)
     integer(i8), intent(in), optional :: key
-    logical, intent(in), optional :: only(:)
+    logical, intent(in), optional :: active(:)
     integer :: i, nd
     real(dp) :: hinv(max_dim, max_dim), a(max_dim, max_dim), c2
     real(dp), allocatable :: close(:)
+    logical, allocatable :: tested(:)
     logical :: inv_ok, retest
     ok = .false.
     retest = .false.
-    if (present(only) .and. present(key)) retest = test_still_valid(pairs, key) .and. size(only) == size(cut)
+    if (present(active) .and. present(key)) retest = test_still_valid(pairs, key) .and. size(active) == size(cut)
     if (present(fail)) then
       if (allocated(fail)) deallocate(fail)
       allocate(fail(size(cut)))
@@ -200,23 +207,28 @@ contains
     if (present(gmap) .neqv. allocated(pairs%m_build)) return
     if (size(pairs%x_build, 2) /= size(x, 2)) return
     if (retest) then
+      tested = active
       call move_alloc(pairs%close, close)
     else
+      if (present(active)) then
+        call needed_by_active(box, x, cut, pairs%median_build, active, tested)
+      else
+        allocate(tested(size(cut)))
+        tested = .true.
+      end if
       allocate(close(size(cut)))
       close = 2.0_dp*sqrt(d2max)     ! how far an unlisted pair of i can have closed
       if (present(local)) then
-        if (local) call local_displacements(box, x, cut, pairs, sqrt(d2max), close)
+        if (local) call local_displacements(box, x, cut, pairs, sqrt(d2max), close, tested)
       end if
     end if
     if (present(gmap) .and. present(h_lo)) then
       nd = box%ndim
       ok = .true.
       do i = 1, size(cut)
-        if (retest) then
-          if (.not. only(i)) then
-            if (present(fail)) fail(i) = .false.
-            cycle
-          end if
+        if (.not. tested(i)) then
+          if (present(fail)) fail(i) = .false.
+          cycle
         end if
         if (nd == 1) then            ! c^2 = M_b / M
           inv_ok = .true.
@@ -233,12 +245,9 @@ contains
           fail(i) = .false.
         end if
       end do
-    else if (retest) then
-      ok = .not. any(only .and. cut + close > pairs%r_build)
-      if (present(fail)) fail = only .and. cut + close > pairs%r_build
     else
-      ok = all(cut + close <= pairs%r_build)
-      if (present(fail)) fail = cut + close > pairs%r_build
+      ok = .not. any(tested .and. cut + close > pairs%r_build)
+      if (present(fail)) fail = tested .and. cut + close > pairs%r_build
     end if
     pairs%test_version = -1
     if (present(key) .and. ok) then  ! remembered for a second test at these positions
@@ -249,6 +258,86 @@ contains
     end if
   end function pairs_still_complete
 
+  !> Time bins: need(i) for the particles whose own completeness test the pairs with an
+  !> active member need: the active ones (pairs inside their kernels) and every particle
+  !> with an active particle within its reach cut(i) of its present position (pairs inside
+  !> its kernel with an active member).  A grid of cells (side: the median build radius, at
+  !> least a few particles' spacing) marks the cells holding an active particle; particle i
+  !> looks at the cells its ball touches, or, where that spans more than 5 cells per axis,
+  !> is tested anyway.
+  subroutine needed_by_active(box, x, cut, median, active, need)
+    type(box_t), intent(in) :: box
+    real(dp), intent(in) :: x(:, :), cut(:), median
+    logical, intent(in) :: active(:)
+    logical, allocatable, intent(out) :: need(:)
+    integer :: n, nd, i, d, c, a1, a2, a3, reach
+    integer :: nc(max_dim), ci(max_dim), lo(max_dim), hi(max_dim), cc(max_dim)
+    real(dp) :: cell(max_dim), side
+    logical, allocatable :: marked(:)
+    logical :: wide, inside
+    n = size(x, 2)
+    nd = box%ndim
+    allocate(need(n))
+    need = active
+    if (n == 0 .or. all(active)) return
+    side = max(median, (product(box%size(1:nd))/(8.0_dp*n))**(1.0_dp/nd))
+    nc = 1
+    cell = 1.0_dp
+    do d = 1, nd
+      nc(d) = max(1, min(int(box%size(d)/side), 100000))
+      cell(d) = box%size(d)/nc(d)
+    end do
+    allocate(marked(product(nc)))
+    marked = .false.
+    ci = 0
+    do i = 1, n
+      if (.not. active(i)) cycle
+      do d = 1, nd
+        ci(d) = min(max(int(x(d, i)/cell(d)), 0), nc(d) - 1)
+      end do
+      marked(cell_index(ci, nc)) = .true.
+    end do
+    do i = 1, n
+      if (need(i)) cycle
+      wide = .false.
+      lo = 0
+      hi = 0
+      do d = 1, nd
+        reach = ceiling(cut(i)/cell(d))
+        if (2*reach + 1 > 5 .or. 2*reach + 1 > nc(d)) wide = .true.
+        ci(d) = min(max(int(x(d, i)/cell(d)), 0), nc(d) - 1)
+        lo(d) = ci(d) - reach
+        hi(d) = ci(d) + reach
+      end do
+      if (wide) then
+        need(i) = .true.
+        cycle
+      end if
+      do a3 = lo(3), hi(3)
+        do a2 = lo(2), hi(2)
+          do a1 = lo(1), hi(1)
+            cc = [a1, a2, a3]
+            inside = .true.
+            do d = 1, nd               ! the window spans < nc cells: one wrap (as modulo)
+              if (box%periodic) then
+                if (cc(d) < 0) then
+                  cc(d) = cc(d) + nc(d)
+                else if (cc(d) >= nc(d)) then
+                  cc(d) = cc(d) - nc(d)
+                end if
+              else if (cc(d) < 0 .or. cc(d) >= nc(d)) then
+                inside = .false.
+              end if
+            end do
+            if (.not. inside) cycle
+            c = cell_index(cc, nc)
+            if (marked(c)) need(i) = .true.
+          end do
+        end do
+      end do
+    end do
+  end subroutine needed_by_active
+
   !> close(i): how far an unlisted pair of i can have closed, max_j |delta_i - delta_j|
   !> over the particles j built within cut_i + d_i + d_max of it (delta the displacement
   !> vector since the particle's own build, d = |delta|): the separation of two particles
@@ -257,11 +346,12 @@ contains
   !> displacement vectors; the farthest corner of it bounds |delta_i - delta_j|.  Where
   !> that ball spans more than 5 cells per axis, or reaches beyond the largest build
   !> radius (under MPI the halo is complete only that far), close(i) = d_i + d_max.
-  subroutine local_displacements(box, x, cut, pairs, dmax, close)
+  subroutine local_displacements(box, x, cut, pairs, dmax, close, tested)
     type(box_t), intent(in) :: box
     real(dp), intent(in) :: x(:, :), cut(:), dmax
     type(pairs_t), intent(in) :: pairs
     real(dp), intent(inout) :: close(:)
+    logical, intent(in) :: tested(:)    !< close(i) of these only (the others are not used)
     integer :: n, nd, i, d, c, a1, a2, a3, reach
     integer :: nc(max_dim), ci(max_dim), lo(max_dim), hi(max_dim), cc(max_dim)
     real(dp) :: cell(max_dim), dx(max_dim), side, ball, r_max, rel2, far
@@ -300,6 +390,7 @@ contains
       box_hi(:, c) = max(box_hi(:, c), dvec(:, i))
     end do
     do i = 1, n
+      if (.not. tested(i)) cycle
       ball = cut(i) + disp(i) + dmax
       fallback = ball > r_max
       lo = 0
@@ -321,9 +412,13 @@ contains
         do a2 = lo(2), hi(2)
           do a1 = lo(1), hi(1)
             cc = [a1, a2, a3]
-            do d = 1, nd
+            do d = 1, nd               ! the window spans < nc cells: one wrap (as modulo)
               if (box%periodic) then
-                cc(d) = modulo(cc(d), nc(d))
+                if (cc(d) < 0) then
+                  cc(d) = cc(d) + nc(d)
+                else if (cc(d) >= nc(d)) then
+                  cc(d) = cc(d) - nc(d)
+                end if
               else
                 cc(d) = min(max(cc(d), 0), nc(d) - 1)
               end if

@@ -342,7 +342,7 @@ contains
   subroutine bins_step(s, ierr)
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
-    integer(i8) :: ti_next, local
+    integer(i8) :: ti_next, local, mid_last
     real(dp) :: w_old, w_new, fd, kh, kg, w_mid
     real(dp), allocatable :: gacc_kept(:, :), dmacc_kept(:, :)
     logical :: gravity
@@ -365,9 +365,13 @@ contains
       n = s%gas%n
       s%gas%x(:, 1:n) = s%gas%x(:, 1:n) + fd*s%gas%v(:, 1:n)
       call wrap_or_reflect(s%cfg%box, s%gas%x(:, 1:n), s%gas%v(:, 1:n))
+      mid_last = -1                   ! (neighbours share their midpoints: factors computed once)
       do i = 1, n                     ! the state the forces see, from each particle's last kick
-        w_mid = w_at(s%tl, 0.5_dp*real(s%gas%ti_beg(i) + s%gas%ti_end(i), dp))
-        call kick_factors(s, w_mid, w_new, kh, kg)
+        if (s%gas%ti_beg(i) + s%gas%ti_end(i) /= mid_last) then
+          mid_last = s%gas%ti_beg(i) + s%gas%ti_end(i)
+          w_mid = w_at(s%tl, 0.5_dp*real(mid_last, dp))
+          call kick_factors(s, w_mid, w_new, kh, kg)
+        end if
         s%gas%vf(:, i) = s%gas%v(:, i) + kh*s%gas%acc(:, i)
         if (gravity) s%gas%vf(:, i) = s%gas%vf(:, i) + kg*s%gas%gacc(:, i)
         s%gas%uf(i) = s%gas%u(i) + kh*s%gas%dudt(i)
@@ -411,10 +415,14 @@ contains
 
     call timer_start(s%timers, PH_INTEGRATE)
     if (has_gas(s)) then              ! the closing half kick of the active particles
+      mid_last = -1
       do i = 1, s%gas%n
         if (s%gas%ti_end(i) /= ti_next) cycle
-        w_mid = w_at(s%tl, 0.5_dp*real(s%gas%ti_beg(i) + s%gas%ti_end(i), dp))
-        call kick_factors(s, w_mid, w_new, kh, kg)
+        if (s%gas%ti_beg(i) + s%gas%ti_end(i) /= mid_last) then
+          mid_last = s%gas%ti_beg(i) + s%gas%ti_end(i)
+          w_mid = w_at(s%tl, 0.5_dp*real(mid_last, dp))
+          call kick_factors(s, w_mid, w_new, kh, kg)
+        end if
         s%gas%v(:, i) = s%gas%v(:, i) + kh*s%gas%acc(:, i)
         if (gravity) s%gas%v(:, i) = s%gas%v(:, i) + kg*s%gas%gacc(:, i)
         s%gas%u(i) = s%gas%u(i) + kh*s%gas%dudt(i)
@@ -806,15 +814,16 @@ contains
   !> the test uses the largest displacement of any particle), else rebuilt with radii
   !> 3h (1 + skin): the particles migrate to their slabs, the halo is rebuilt for these
   !> radii, and the pairs are listed.  Collective.
-  !> Time bins: `key` (the count of ticks: the positions) and `only` (the particles whose
-  !> kernels may have changed since the last test at this key): a second test at the same
-  !> positions and list retests only those (pairs_still_complete), with the d2max of the
-  !> first; every rank agrees whether it can.
-  subroutine ensure_pairs(s, ierr, key, only)
+  !> Time bins: `key` (the count of ticks: the positions) and `active` (the particles whose
+  !> pairs are summed): only the particles those pairs need are tested, and a second test
+  !> at the same positions and list (the force pass) retests only the active ones, whose
+  !> kernels alone changed, with the d2max of the first (pairs_still_complete); every rank
+  !> agrees whether it can.
+  subroutine ensure_pairs(s, ierr, key, active)
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
     integer(i8), intent(in), optional :: key
-    logical, intent(in), optional :: only(:)
+    logical, intent(in), optional :: active(:)
     real(dp) :: d2max, eta_cut
     real(dp), allocatable :: radius(:)
     logical, allocatable :: fail(:)
@@ -823,7 +832,7 @@ contains
     ierr = 0
     call timer_start(s%timers, PH_NEIGHBOURS)
     retest = .false.
-    if (present(key) .and. present(only)) retest = all_across(s%dom, test_still_valid(s%pairs, key))
+    if (present(key) .and. present(active)) retest = all_across(s%dom, test_still_valid(s%pairs, key))
     if (retest) then
       d2max = s%pairs%test_d2max     ! the same positions: the same largest displacement
     else
@@ -847,7 +856,6 @@ contains
         call flavour_rebuild_rows(flavour(s), s%cfg%box, s%gas, eta_cut, s%pairs, fail, shift, done)
         if (done) then             ! the re-searched particles pass now, unless a neighbour's
           per_particle = .false.   ! displacement still fails them: then the full build
-          retest = .false.         ! (a new list: every particle is tested)
           if (pairs_test(max_displacement2(s%cfg%box, s%gas%x, s%pairs))) then
             call count_reuse(s%pairs)
             call timer_stop(s%timers, PH_NEIGHBOURS)
@@ -867,18 +875,12 @@ contains
     !> The completeness test for displacement d2 (fail: per particle, when per_particle).
     logical function pairs_test(d2) result(complete)
       real(dp), intent(in) :: d2
-      if (per_particle .and. retest) then
+      if (per_particle) then
         complete = flavour_pairs_complete(flavour(s), s%cfg%box, s%cfg%neighbours, s%gas, eta_max, s%pairs, d2, &
-                                          local, fail, key=key, only=only)
-      else if (per_particle) then
-        complete = flavour_pairs_complete(flavour(s), s%cfg%box, s%cfg%neighbours, s%gas, eta_max, s%pairs, d2, &
-                                          local, fail, key=key)
-      else if (retest) then
-        complete = flavour_pairs_complete(flavour(s), s%cfg%box, s%cfg%neighbours, s%gas, eta_max, s%pairs, d2, &
-                                          local, key=key, only=only)
+                                          local, fail, key=key, active=active)
       else
         complete = flavour_pairs_complete(flavour(s), s%cfg%box, s%cfg%neighbours, s%gas, eta_max, s%pairs, d2, &
-                                          local, key=key)
+                                          local, key=key, active=active)
       end if
     end function pairs_test
   end subroutine ensure_pairs

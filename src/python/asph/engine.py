@@ -351,6 +351,13 @@ class Simulation:
         npairs = self.ext.asph_api.api_pairs()[0]
         return self.ext.asph_api.api_pair_list(npairs)
 
+    def last_active(self) -> tuple[np.ndarray, np.ndarray]:
+        """Time bins: this rank's own gas particles' ids and whether each was active at the
+        last tick (its step ended there), for tests of what the active particles' pairs need."""
+        n = self.ext.asph_api.api_counts()[0]
+        ids, active = self.ext.asph_api.api_last_active(n)
+        return np.array(ids), np.array(active, dtype=bool)
+
     def bins(self, local: bool = False) -> dict[str, Any]:
         """Time bins (timestep = 'bins'): steps of the smallest active bin (`syncs`), gas and
         dark-matter particle updates, limiter wake-ups (this rank's), and the occupation of
