@@ -1,6 +1,6 @@
 """docs/timebins-equal-wall.png: the 1D pancake's L1(log T) of the shocked gas against the
-wall time of the evolution, ASPH on the time bins and on the global step, and SPH on the
-global step, N = 64 ... 1024 (runs/pancake1d.nml to a/a_c = 1.5; the stored 4000-zone
+wall time of the evolution, ASPH and SPH each on the time bins and on the global step
+(each method's best timestep choice is the lower of its two curves), N = 64 ... 1024 (runs/pancake1d.nml to a/a_c = 1.5; the stored 4000-zone
 reference).  Runs the cases alternately, one at a time; prints the table it draws."""
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def one(method: str, n: int, bins: bool) -> tuple[float, float]:
 
 def main(sizes: list[int]) -> None:
     curves = {"ASPH, time bins": ("asph", True), "ASPH, global step": ("asph", False),
-              "SPH, global step": ("sph", False)}
+              "SPH, global step": ("sph", False), "SPH, time bins": ("sph", True)}
     rows: dict[str, list[tuple[int, float, float]]] = {k: [] for k in curves}
     for n in sizes:
         for label, (method, bins) in curves.items():
@@ -49,7 +49,7 @@ def main(sizes: list[int]) -> None:
             rows[label].append((n, wall, err))
             print(f"{label:18} N = {n:5d}  wall {wall:8.2f} s  L1 logT {err:.4f}", flush=True)
     fig, ax = plt.subplots(figsize=(6, 4.5))
-    for (label, pts), style in zip(rows.items(), ("o-", "s--", "^-")):
+    for (label, pts), style in zip(rows.items(), ("o-", "s--", "^-", "v--")):
         ax.loglog([p[1] for p in pts], [p[2] for p in pts], style, label=label)
         for n, w, e in pts:
             ax.annotate(str(n), (w, e), textcoords="offset points", xytext=(4, 4), fontsize=7)

@@ -159,7 +159,9 @@ contains
   !> `local` (time bins): the closing of a pair is bounded by the largest relative
   !> displacement |delta_i - delta_j| of i and the particles j whose build positions lay
   !> within cut_i + d_i + d_max of particle i's (local_displacements) instead of 2 d_max:
-  !> only those can have entered its kernel.  Near a strong shock the fast gas far from the
+  !> only those can have entered its kernel.  That bound is never above 2 d_max and the
+  !> test is monotone in it, so it is computed only where 2 d_max fails (and for the
+  !> active particles, whose close a retest reuses): the same verdicts, for less work.  Near a strong shock the fast gas far from the
   !> smallest kernels, and gas carried along as a whole, no longer force a rebuild.
   !> `fail` (time bins, one rank): every particle is tested and fail(i) says whether
   !> particle i's own test fails (all .true. when the list as a whole cannot be reused), so
@@ -190,10 +192,10 @@ contains
     integer(i8), intent(in), optional :: key
     logical, intent(in), optional :: active(:)
     integer :: i, nd
-    real(dp) :: hinv(max_dim, max_dim), a(max_dim, max_dim), c2
-    real(dp), allocatable :: close(:)
-    logical, allocatable :: tested(:)
-    logical :: inv_ok, retest
+    real(dp) :: hinv(max_dim, max_dim), a(max_dim, max_dim)
+    real(dp), allocatable :: close(:), c2(:)
+    logical, allocatable :: tested(:), exact(:), inv_ok(:)
+    logical :: retest, ellip
     ok = .false.
     retest = .false.
     if (present(active) .and. present(key)) retest = test_still_valid(pairs, key) .and. size(active) == size(cut)
@@ -206,49 +208,61 @@ contains
     if (size(pairs%r_build) /= size(cut) .or. pairs%reuses >= p%max_reuse) return
     if (present(gmap) .neqv. allocated(pairs%m_build)) return
     if (size(pairs%x_build, 2) /= size(x, 2)) return
+    ellip = present(gmap) .and. present(h_lo)
     if (retest) then
       tested = active
       call move_alloc(pairs%close, close)
+    else if (present(active)) then
+      call needed_by_active(box, x, cut, pairs%median_build, active, tested)
     else
-      if (present(active)) then
-        call needed_by_active(box, x, cut, pairs%median_build, active, tested)
-      else
-        allocate(tested(size(cut)))
-        tested = .true.
-      end if
+      allocate(tested(size(cut)))
+      tested = .true.
+    end if
+    if (ellip) then                  ! the shape change c^2 = |G_b G^-1|^2 of each tested kernel
+      nd = box%ndim
+      allocate(c2(size(cut)), inv_ok(size(cut)))
+      c2 = 1.0_dp
+      inv_ok = .true.
+      do i = 1, size(cut)
+        if (.not. tested(i)) cycle
+        if (nd == 1) then            ! c^2 = M_b / M
+          c2(i) = pairs%m_build(1, 1, i)/(gmap(1, 1, i)*gmap(1, 1, i))
+        else
+          call inverse(nd, gmap(:, :, i), hinv(1:nd, 1:nd), inv_ok(i), 0.0_dp)
+          a(1:nd, 1:nd) = matmul(hinv(1:nd, 1:nd), matmul(pairs%m_build(:, :, i), hinv(1:nd, 1:nd)))
+          c2(i) = largest_eigenvalue(nd, a(1:nd, 1:nd))
+        end if
+      end do
+    end if
+    if (.not. retest) then
       allocate(close(size(cut)))
       close = 2.0_dp*sqrt(d2max)     ! how far an unlisted pair of i can have closed
       if (present(local)) then
-        if (local) call local_displacements(box, x, cut, pairs, sqrt(d2max), close, tested)
+        if (local) then
+          ! the local bound (<= 2 d_max) only where 2 d_max fails, and for the active
+          ! particles (a retest must see the same close as this test): the same verdicts
+          allocate(exact(size(cut)))
+          do i = 1, size(cut)
+            exact(i) = tested(i) .and. fails(i)
+            if (present(active)) exact(i) = exact(i) .or. active(i)
+          end do
+          if (any(exact)) call local_displacements(box, x, cut, pairs, sqrt(d2max), close, exact)
+        end if
       end if
     end if
-    if (present(gmap) .and. present(h_lo)) then
-      nd = box%ndim
-      ok = .true.
-      do i = 1, size(cut)
-        if (.not. tested(i)) then
-          if (present(fail)) fail(i) = .false.
-          cycle
-        end if
-        if (nd == 1) then            ! c^2 = M_b / M
-          inv_ok = .true.
-          c2 = pairs%m_build(1, 1, i)/(gmap(1, 1, i)*gmap(1, 1, i))
-        else
-          call inverse(nd, gmap(:, :, i), hinv(1:nd, 1:nd), inv_ok, 0.0_dp)
-          a(1:nd, 1:nd) = matmul(hinv(1:nd, 1:nd), matmul(pairs%m_build(:, :, i), hinv(1:nd, 1:nd)))
-          c2 = largest_eigenvalue(nd, a(1:nd, 1:nd))
-        end if
-        if (.not. inv_ok .or. pairs%eta_build/sqrt(c2) - close(i)/h_lo(i) < 3.0_dp) then
-          ok = .false.
-          if (.not. present(fail)) exit
-        else if (present(fail)) then
-          fail(i) = .false.
-        end if
-      end do
-    else
-      ok = .not. any(tested .and. cut + close > pairs%r_build)
-      if (present(fail)) fail = tested .and. cut + close > pairs%r_build
-    end if
+    ok = .true.
+    do i = 1, size(cut)
+      if (.not. tested(i)) then
+        if (present(fail)) fail(i) = .false.
+        cycle
+      end if
+      if (fails(i)) then
+        ok = .false.
+        if (.not. present(fail)) exit
+      else if (present(fail)) then
+        fail(i) = .false.
+      end if
+    end do
     pairs%test_version = -1
     if (present(key) .and. ok) then  ! remembered for a second test at these positions
       pairs%test_key = key
@@ -256,6 +270,18 @@ contains
       pairs%test_d2max = d2max
       call move_alloc(close, pairs%close)
     end if
+  contains
+    !> Particle i's own test fails with its present close(i): an unlisted pair may lie
+    !> inside its kernel (ASPH: eta_b / c - close / h_lo < eta_max = 3; SPH: cut + close
+    !> beyond the build radius).
+    logical function fails(i)
+      integer, intent(in) :: i
+      if (ellip) then
+        fails = .not. inv_ok(i) .or. pairs%eta_build/sqrt(c2(i)) - close(i)/h_lo(i) < 3.0_dp
+      else
+        fails = cut(i) + close(i) > pairs%r_build(i)
+      end if
+    end function fails
   end function pairs_still_complete
 
   !> Time bins: need(i) for the particles whose own completeness test the pairs with an
