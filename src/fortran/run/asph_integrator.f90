@@ -587,17 +587,17 @@ contains
     integer, intent(inout) :: ierr
     integer :: i, kb, crit
     integer(i8) :: ti
-    real(dp) :: w, w_mid, kh, kg, dt_i
+    real(dp) :: w, w_mid, kh, kg, dt_i, floor
     if (ierr /= 0 .or. .not. allocated(s%dm%m)) return
     call timer_start(s%timers, PH_TIMESTEP)
     ti = s%tl%ti
     w = w_at(s%tl, real(ti, dp))
+    floor = bins_dt_floor(s)          ! (once: it scans the outputs)
     if (allocated(s%dm%m)) then
       do i = 1, s%dm%n
         if (s%dm%ti_end(i) /= ti) cycle
         dt_i = dm_timestep(s, i, crit)
-        call check_dt_floor(s, 'dark-matter', s%dm%id(i), dt_i, criterion_names(max(1, crit)), bins_dt_floor(s), &
-                            ierr)
+        call check_dt_floor(s, 'dark-matter', s%dm%id(i), dt_i, criterion_names(max(1, crit)), floor, ierr)
         if (ierr /= 0) exit
         kb = bin_for_step(s%tl, dt_i)
         if (kb > s%tl%max_bins) then
