@@ -22,7 +22,7 @@ module asph_neighbours
   private
   public :: pairs_t, neighbour_params_t, read_neighbours_nml, write_neighbours_nml, &
             build_pairs, pairs_still_complete, max_displacement2, count_reuse, active_pairs, &
-            rebuild_rows, widen_failing
+            rebuild_rows, widen_failing, test_still_valid
 
   type :: neighbour_params_t
     real(dp) :: skin = 0.2_dp      !< search radius 3h (1 + skin)
@@ -54,6 +54,12 @@ module asph_neighbours
     integer :: nsub = 0
     integer :: sub_version = -1
     integer(i8) :: sub_key = -1
+    ! time bins: the last completeness test that passed (pairs_still_complete's `key`), so
+    ! that a second test at the same positions and list retests only the changed kernels
+    real(dp), allocatable :: close(:)         !< its close(i): how far an unlisted pair of i can have closed
+    real(dp) :: test_d2max = 0.0_dp           !< its d2max
+    integer :: test_version = -1              !< the list's version it passed for (-1: none)
+    integer(i8) :: test_key = -1              !< the caller's key of its positions
   end type pairs_t
 
 contains
@@ -104,11 +110,44 @@ contains
     d2max = 0.0_dp
     if (.not. allocated(pairs%x_build)) return
     if (size(pairs%x_build, 2) /= size(x, 2)) return
+    dx = 0.0_dp
     do i = 1, size(x, 2)
-      call min_image(box, x(:, i), pairs%x_build(:, i), dx)
+      call image_of(box, x(:, i), pairs%x_build(:, i), dx)
       d2max = max(d2max, sum(dx(1:box%ndim)**2))
     end do
   end function max_displacement2
+
+  !> Whether the last completeness test passed at the positions and list `key` names
+  !> (time bins: the caller's count of ticks; positions change only with it) and the list
+  !> is unchanged since: then a second test need retest only the particles whose kernels
+  !> changed (pairs_still_complete's `active`), with its d2max (pairs%test_d2max).
+  logical function test_still_valid(pairs, key) result(valid)
+    type(pairs_t), intent(in) :: pairs
+    integer(i8), intent(in) :: key
+    valid = key == pairs%test_key .and. pairs%test_version == pairs%version .and. allocated(pairs%close)
+  end function test_still_valid
+
+  !> The minimum image of two points inside the box, here so that the compiler inlines it
+  !> into the per-tick loops of this module (gfortran inlines nothing across modules).
+  !> Both lie in [0, L), so |dx| < L and one shift by L suffices: min_image's value
+  !> (dx - L anint(dx/L)) without the call to round, except exactly at |dx| = L/2, where
+  !> either image is as far and no kernel reaches (they stay below L/2).
+  pure subroutine image_of(box, xi, xj, dx)
+    type(box_t), intent(in) :: box
+    real(dp), intent(in) :: xi(:), xj(:)
+    real(dp), intent(inout) :: dx(:)
+    integer :: d
+    do d = 1, box%ndim
+      dx(d) = xi(d) - xj(d)
+      if (box%periodic) then
+        if (dx(d) > 0.5_dp*box%size(d)) then
+          dx(d) = dx(d) - box%size(d)
+        else if (dx(d) < -0.5_dp*box%size(d)) then
+          dx(d) = dx(d) + box%size(d)
+        end if
+      end if
+    end do
+  end subroutine image_of
 
   !> May the list be used for kernel radii `cut` at positions x, given the largest squared
   !> displacement d2max of any particle (on any rank) since the build?  No side effects:
@@ -120,24 +159,46 @@ contains
   !> `local` (time bins): the closing of a pair is bounded by the largest relative
   !> displacement |delta_i - delta_j| of i and the particles j whose build positions lay
   !> within cut_i + d_i + d_max of particle i's (local_displacements) instead of 2 d_max:
-  !> only those can have entered its kernel.  Near a strong shock the fast gas far from the
+  !> only those can have entered its kernel.  That bound is never above 2 d_max and the
+  !> test is monotone in it, so it is computed only where 2 d_max fails (and for the
+  !> active particles, whose close a retest reuses): the same verdicts, for less work.  Near a strong shock the fast gas far from the
   !> smallest kernels, and gas carried along as a whole, no longer force a rebuild.
   !> `fail` (time bins, one rank): every particle is tested and fail(i) says whether
   !> particle i's own test fails (all .true. when the list as a whole cannot be reused), so
   !> that only those are re-searched (rebuild_rows).
-  logical function pairs_still_complete(box, p, x, cut, pairs, d2max, gmap, h_lo, local, fail) result(ok)
+  !> `active` (time bins): only the pairs with an active member are summed, so only the
+  !> particles whose kernels can hold such a pair are tested (needed_by_active: the active
+  !> ones and those with an active particle within their reach cut); fail(i) = .false. for
+  !> the others.  Particle i's test is a function of the present state and the build states
+  !> alone, and the list's invariant (an unlisted pair lies outside both build kernels) is
+  !> kept by every build, so a particle left out now is tested whenever it matters again.
+  !> At a block's end every particle is active and the whole list is tested.
+  !> `key` (time bins: the caller's count of ticks, which names the positions): a test that
+  !> passes is remembered with its close(i) and the list's version.  A second test with the
+  !> same key (test_still_valid): the positions, the list and so close(i) are those of that
+  !> test, which every needed particle passed, and only the active particles' kernels (cut,
+  !> gmap, h_lo) have changed since, so the set of needed particles is the same and only the
+  !> active ones are retested.  The time bins' force pass: only the active particles'
+  !> kernels changed since the density pass's test.
+  logical function pairs_still_complete(box, p, x, cut, pairs, d2max, gmap, h_lo, local, fail, key, active) &
+      result(ok)
     type(box_t), intent(in) :: box
     type(neighbour_params_t), intent(in) :: p
     real(dp), intent(in) :: x(:, :), cut(:), d2max
-    type(pairs_t), intent(in) :: pairs
+    type(pairs_t), intent(inout) :: pairs
     real(dp), intent(in), optional :: gmap(:, :, :), h_lo(:)
     logical, intent(in), optional :: local
     logical, allocatable, intent(inout), optional :: fail(:)
+    integer(i8), intent(in), optional :: key
+    logical, intent(in), optional :: active(:)
     integer :: i, nd
-    real(dp) :: hinv(max_dim, max_dim), a(max_dim, max_dim), c2
-    real(dp), allocatable :: close(:)
-    logical :: inv_ok
+    real(dp) :: hinv(max_dim, max_dim), a(max_dim, max_dim)
+    real(dp), allocatable :: close(:), c2(:)
+    logical, allocatable :: tested(:), exact(:), inv_ok(:)
+    logical :: retest, ellip
     ok = .false.
+    retest = .false.
+    if (present(active) .and. present(key)) retest = test_still_valid(pairs, key) .and. size(active) == size(cut)
     if (present(fail)) then
       if (allocated(fail)) deallocate(fail)
       allocate(fail(size(cut)))
@@ -147,35 +208,161 @@ contains
     if (size(pairs%r_build) /= size(cut) .or. pairs%reuses >= p%max_reuse) return
     if (present(gmap) .neqv. allocated(pairs%m_build)) return
     if (size(pairs%x_build, 2) /= size(x, 2)) return
-    allocate(close(size(cut)))
-    close = 2.0_dp*sqrt(d2max)       ! how far an unlisted pair of i can have closed
-    if (present(local)) then
-      if (local) call local_displacements(box, x, cut, pairs, sqrt(d2max), close)
+    ellip = present(gmap) .and. present(h_lo)
+    if (retest) then
+      tested = active
+      call move_alloc(pairs%close, close)
+    else if (present(active)) then
+      call needed_by_active(box, x, cut, pairs%median_build, active, tested)
+    else
+      allocate(tested(size(cut)))
+      tested = .true.
     end if
-    if (present(gmap) .and. present(h_lo)) then
+    if (ellip) then                  ! the shape change c^2 = |G_b G^-1|^2 of each tested kernel
       nd = box%ndim
-      ok = .true.
+      allocate(c2(size(cut)), inv_ok(size(cut)))
+      c2 = 1.0_dp
+      inv_ok = .true.
       do i = 1, size(cut)
+        if (.not. tested(i)) cycle
         if (nd == 1) then            ! c^2 = M_b / M
-          inv_ok = .true.
-          c2 = pairs%m_build(1, 1, i)/(gmap(1, 1, i)*gmap(1, 1, i))
+          c2(i) = pairs%m_build(1, 1, i)/(gmap(1, 1, i)*gmap(1, 1, i))
         else
-          call inverse(nd, gmap(:, :, i), hinv(1:nd, 1:nd), inv_ok, 0.0_dp)
+          call inverse(nd, gmap(:, :, i), hinv(1:nd, 1:nd), inv_ok(i), 0.0_dp)
           a(1:nd, 1:nd) = matmul(hinv(1:nd, 1:nd), matmul(pairs%m_build(:, :, i), hinv(1:nd, 1:nd)))
-          c2 = largest_eigenvalue(nd, a(1:nd, 1:nd))
-        end if
-        if (.not. inv_ok .or. pairs%eta_build/sqrt(c2) - close(i)/h_lo(i) < 3.0_dp) then
-          ok = .false.
-          if (.not. present(fail)) exit
-        else if (present(fail)) then
-          fail(i) = .false.
+          c2(i) = largest_eigenvalue(nd, a(1:nd, 1:nd))
         end if
       end do
-    else
-      ok = all(cut + close <= pairs%r_build)
-      if (present(fail)) fail = cut + close > pairs%r_build
     end if
+    if (.not. retest) then
+      allocate(close(size(cut)))
+      close = 2.0_dp*sqrt(d2max)     ! how far an unlisted pair of i can have closed
+      if (present(local)) then
+        if (local) then
+          ! the local bound (<= 2 d_max) only where 2 d_max fails, and for the active
+          ! particles (a retest must see the same close as this test): the same verdicts
+          allocate(exact(size(cut)))
+          do i = 1, size(cut)
+            exact(i) = tested(i) .and. fails(i)
+            if (present(active)) exact(i) = exact(i) .or. active(i)
+          end do
+          if (any(exact)) call local_displacements(box, x, cut, pairs, sqrt(d2max), close, exact)
+        end if
+      end if
+    end if
+    ok = .true.
+    do i = 1, size(cut)
+      if (.not. tested(i)) then
+        if (present(fail)) fail(i) = .false.
+        cycle
+      end if
+      if (fails(i)) then
+        ok = .false.
+        if (.not. present(fail)) exit
+      else if (present(fail)) then
+        fail(i) = .false.
+      end if
+    end do
+    pairs%test_version = -1
+    if (present(key) .and. ok) then  ! remembered for a second test at these positions
+      pairs%test_key = key
+      pairs%test_version = pairs%version
+      pairs%test_d2max = d2max
+      call move_alloc(close, pairs%close)
+    end if
+  contains
+    !> Particle i's own test fails with its present close(i): an unlisted pair may lie
+    !> inside its kernel (ASPH: eta_b / c - close / h_lo < eta_max = 3; SPH: cut + close
+    !> beyond the build radius).
+    logical function fails(i)
+      integer, intent(in) :: i
+      if (ellip) then
+        fails = .not. inv_ok(i) .or. pairs%eta_build/sqrt(c2(i)) - close(i)/h_lo(i) < 3.0_dp
+      else
+        fails = cut(i) + close(i) > pairs%r_build(i)
+      end if
+    end function fails
   end function pairs_still_complete
+
+  !> Time bins: need(i) for the particles whose own completeness test the pairs with an
+  !> active member need: the active ones (pairs inside their kernels) and every particle
+  !> with an active particle within its reach cut(i) of its present position (pairs inside
+  !> its kernel with an active member).  A grid of cells (side: the median build radius, at
+  !> least a few particles' spacing) marks the cells holding an active particle; particle i
+  !> looks at the cells its ball touches, or, where that spans more than 5 cells per axis,
+  !> is tested anyway.
+  subroutine needed_by_active(box, x, cut, median, active, need)
+    type(box_t), intent(in) :: box
+    real(dp), intent(in) :: x(:, :), cut(:), median
+    logical, intent(in) :: active(:)
+    logical, allocatable, intent(out) :: need(:)
+    integer :: n, nd, i, d, c, a1, a2, a3, reach
+    integer :: nc(max_dim), ci(max_dim), lo(max_dim), hi(max_dim), cc(max_dim)
+    real(dp) :: cell(max_dim), side
+    logical, allocatable :: marked(:)
+    logical :: wide, inside
+    n = size(x, 2)
+    nd = box%ndim
+    allocate(need(n))
+    need = active
+    if (n == 0 .or. all(active)) return
+    side = max(median, (product(box%size(1:nd))/(8.0_dp*n))**(1.0_dp/nd))
+    nc = 1
+    cell = 1.0_dp
+    do d = 1, nd
+      nc(d) = max(1, min(int(box%size(d)/side), 100000))
+      cell(d) = box%size(d)/nc(d)
+    end do
+    allocate(marked(product(nc)))
+    marked = .false.
+    ci = 0
+    do i = 1, n
+      if (.not. active(i)) cycle
+      do d = 1, nd
+        ci(d) = min(max(int(x(d, i)/cell(d)), 0), nc(d) - 1)
+      end do
+      marked(cell_index(ci, nc)) = .true.
+    end do
+    do i = 1, n
+      if (need(i)) cycle
+      wide = .false.
+      lo = 0
+      hi = 0
+      do d = 1, nd
+        reach = ceiling(cut(i)/cell(d))
+        if (2*reach + 1 > 5 .or. 2*reach + 1 > nc(d)) wide = .true.
+        ci(d) = min(max(int(x(d, i)/cell(d)), 0), nc(d) - 1)
+        lo(d) = ci(d) - reach
+        hi(d) = ci(d) + reach
+      end do
+      if (wide) then
+        need(i) = .true.
+        cycle
+      end if
+      do a3 = lo(3), hi(3)
+        do a2 = lo(2), hi(2)
+          do a1 = lo(1), hi(1)
+            cc = [a1, a2, a3]
+            inside = .true.
+            do d = 1, nd               ! the window spans < nc cells: one wrap (as modulo)
+              if (box%periodic) then
+                if (cc(d) < 0) then
+                  cc(d) = cc(d) + nc(d)
+                else if (cc(d) >= nc(d)) then
+                  cc(d) = cc(d) - nc(d)
+                end if
+              else if (cc(d) < 0 .or. cc(d) >= nc(d)) then
+                inside = .false.
+              end if
+            end do
+            if (.not. inside) cycle
+            c = cell_index(cc, nc)
+            if (marked(c)) need(i) = .true.
+          end do
+        end do
+      end do
+    end do
+  end subroutine needed_by_active
 
   !> close(i): how far an unlisted pair of i can have closed, max_j |delta_i - delta_j|
   !> over the particles j built within cut_i + d_i + d_max of it (delta the displacement
@@ -185,11 +372,12 @@ contains
   !> displacement vectors; the farthest corner of it bounds |delta_i - delta_j|.  Where
   !> that ball spans more than 5 cells per axis, or reaches beyond the largest build
   !> radius (under MPI the halo is complete only that far), close(i) = d_i + d_max.
-  subroutine local_displacements(box, x, cut, pairs, dmax, close)
+  subroutine local_displacements(box, x, cut, pairs, dmax, close, tested)
     type(box_t), intent(in) :: box
     real(dp), intent(in) :: x(:, :), cut(:), dmax
     type(pairs_t), intent(in) :: pairs
     real(dp), intent(inout) :: close(:)
+    logical, intent(in) :: tested(:)    !< close(i) of these only (the others are not used)
     integer :: n, nd, i, d, c, a1, a2, a3, reach
     integer :: nc(max_dim), ci(max_dim), lo(max_dim), hi(max_dim), cc(max_dim)
     real(dp) :: cell(max_dim), dx(max_dim), side, ball, r_max, rel2, far
@@ -202,7 +390,7 @@ contains
     allocate(disp(n), cell_of(n), dvec(nd, n))
     dx = 0.0_dp
     do i = 1, n
-      call min_image(box, x(:, i), pairs%x_build(:, i), dx)
+      call image_of(box, x(:, i), pairs%x_build(:, i), dx)
       dvec(:, i) = dx(1:nd)
       disp(i) = sqrt(sum(dx(1:nd)**2))
     end do
@@ -228,6 +416,7 @@ contains
       box_hi(:, c) = max(box_hi(:, c), dvec(:, i))
     end do
     do i = 1, n
+      if (.not. tested(i)) cycle
       ball = cut(i) + disp(i) + dmax
       fallback = ball > r_max
       lo = 0
@@ -249,9 +438,13 @@ contains
         do a2 = lo(2), hi(2)
           do a1 = lo(1), hi(1)
             cc = [a1, a2, a3]
-            do d = 1, nd
+            do d = 1, nd               ! the window spans < nc cells: one wrap (as modulo)
               if (box%periodic) then
-                cc(d) = modulo(cc(d), nc(d))
+                if (cc(d) < 0) then
+                  cc(d) = cc(d) + nc(d)
+                else if (cc(d) >= nc(d)) then
+                  cc(d) = cc(d) - nc(d)
+                end if
               else
                 cc(d) = min(max(cc(d), 0), nc(d) - 1)
               end if
@@ -438,7 +631,7 @@ contains
       c = cell_index(ci, nc)
       cell_of(i) = c
       start(c + 1) = start(c + 1) + 1
-      call min_image(box, x(:, i), pairs%x_build(:, i), dx)
+      call image_of(box, x(:, i), pairs%x_build(:, i), dx)
       dvec(:, i) = dx
       disp(i) = sqrt(sum(dx(1:nd)**2))
       if (fail0(i)) cycle
@@ -757,7 +950,7 @@ contains
     integer :: nc(max_dim), ci(max_dim), lo(max_dim), hi(max_dim), cc(max_dim), reach(max_dim)
     real(dp) :: side, cell(max_dim), frac(max_dim), dx(max_dim), gap(max_dim), e_all, e_c, r2, cut2
     real(dp) :: minv(max_dim, max_dim)
-    logical :: ellip, ok, whole(max_dim)
+    logical :: ellip, ok, whole(max_dim), far
     integer, allocatable :: cell_of(:), start(:), order(:), fill(:)
     real(dp), allocatable :: cell_e(:)
     n = size(x, 2)
@@ -884,7 +1077,15 @@ contains
               j = order(jj)
               if (j == f) cycle
               if (fail(j) .and. j < f) cycle          ! both re-searched: listed from j
-              call min_image(box, pairs%x_build(:, f), pairs%x_build(:, j), dx)
+              ! the minimum image (inline: this is the hot loop), and a prefilter: neither kernel holds a point beyond its half-width (with a
+              ! margin of 1e-9 for the round-off of the half-width, so it never drops a pair)
+              e_c = (1.0_dp + 1.0e-9_dp)*max(pairs%e_build(f), pairs%e_build(j))
+              call image_of(box, pairs%x_build(:, f), pairs%x_build(:, j), dx)
+              far = .false.
+              do d = 1, nd
+                if (abs(dx(d)) >= e_c) far = .true.
+              end do
+              if (far) cycle
               if (ellip) then
                 if (sym_quadratic(nd, pairs%m_build(:, :, f), dx) >= cut2 .and. &
                     sym_quadratic(nd, pairs%m_build(:, :, j), dx) >= cut2) cycle

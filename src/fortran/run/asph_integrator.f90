@@ -20,7 +20,7 @@ module asph_integrator
   use asph_state, only: state_t, run_field_needs
   use asph_box, only: wrap_or_reflect, box_volume
   use asph_kernel, only: eta_max
-  use asph_neighbours, only: max_displacement2, count_reuse, active_pairs, widen_failing
+  use asph_neighbours, only: max_displacement2, count_reuse, active_pairs, widen_failing, test_still_valid
   use asph_hydro, only: density_sum, force_sum, equation_of_state, force_options_t
   use asph_flavour, only: flavour_check_limits, flavour_start, flavour_clamps, flavour_needs_gradient, &
                           flavour_predict_smoothing, flavour_update_smoothing, flavour_timestep, flavour_support, &
@@ -342,7 +342,7 @@ contains
   subroutine bins_step(s, ierr)
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
-    integer(i8) :: ti_next, local, last
+    integer(i8) :: ti_next, local, last, mid_last
     real(dp) :: w_old, w_new, fd, kh, kg, w_mid
     real(dp), allocatable :: gacc_kept(:, :), dmacc_kept(:, :)
     logical :: gravity, split
@@ -368,9 +368,13 @@ contains
       n = s%gas%n
       s%gas%x(:, 1:n) = s%gas%x(:, 1:n) + fd*s%gas%v(:, 1:n)
       call wrap_or_reflect(s%cfg%box, s%gas%x(:, 1:n), s%gas%v(:, 1:n))
+      mid_last = -1                   ! (neighbours share their midpoints: factors computed once)
       do i = 1, n                     ! the state the forces see, from each particle's last kick
-        w_mid = w_at(s%tl, 0.5_dp*real(s%gas%ti_beg(i) + s%gas%ti_end(i), dp))
-        call kick_factors(s, w_mid, w_new, kh, kg)
+        if (s%gas%ti_beg(i) + s%gas%ti_end(i) /= mid_last) then
+          mid_last = s%gas%ti_beg(i) + s%gas%ti_end(i)
+          w_mid = w_at(s%tl, 0.5_dp*real(mid_last, dp))
+          call kick_factors(s, w_mid, w_new, kh, kg)
+        end if
         if (split) kg = kg_lr         ! g~ is kicked on the long-range step
         s%gas%vf(:, i) = s%gas%v(:, i) + kh*s%gas%acc(:, i)
         if (gravity) s%gas%vf(:, i) = s%gas%vf(:, i) + kg*s%gas%gacc(:, i)
@@ -419,10 +423,14 @@ contains
 
     call timer_start(s%timers, PH_INTEGRATE)
     if (has_gas(s)) then              ! the closing half kick of the active particles
+      mid_last = -1
       do i = 1, s%gas%n
         if (s%gas%ti_end(i) /= ti_next) cycle
-        w_mid = w_at(s%tl, 0.5_dp*real(s%gas%ti_beg(i) + s%gas%ti_end(i), dp))
-        call kick_factors(s, w_mid, w_new, kh, kg)
+        if (s%gas%ti_beg(i) + s%gas%ti_end(i) /= mid_last) then
+          mid_last = s%gas%ti_beg(i) + s%gas%ti_end(i)
+          w_mid = w_at(s%tl, 0.5_dp*real(mid_last, dp))
+          call kick_factors(s, w_mid, w_new, kh, kg)
+        end if
         s%gas%v(:, i) = s%gas%v(:, i) + kh*s%gas%acc(:, i)
         if (gravity .and. .not. split) s%gas%v(:, i) = s%gas%v(:, i) + kg*s%gas%gacc(:, i)
         s%gas%u(i) = s%gas%u(i) + kh*s%gas%dudt(i)
@@ -459,7 +467,7 @@ contains
       s%tl%open = .false.
       return
     end if
-    call new_steps(s, ierr)
+    call new_steps(s, ierr, s%tl%syncs - 1)   ! the force pass's active set (syncs has moved on)
   end subroutine bins_step
 
   !> The particles whose step ended at the present tick take a new one: the bin of their
@@ -470,10 +478,12 @@ contains
   !> its step ends at that neighbour's next step, and its opening half kick is corrected to
   !> the shortened step (Durier & Dalla Vecchia 2012), so that it has received exactly
   !> K(t_begin, t_mid') when its new midpoint t_mid' is reached.  Then the opening half
-  !> kick of the new steps.  Collective.
-  subroutine new_steps(s, ierr)
+  !> kick of the new steps.  `key` (after a tick's forces): the force pass's key of the
+  !> active pairs, whose active set this is.  Collective.
+  subroutine new_steps(s, ierr, key)
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
+    integer(i8), intent(in), optional :: key
     integer :: i, n, kb, nsub
     integer(i8) :: ti, t_wake
     integer, allocatable :: kmax(:), sub(:)
@@ -542,7 +552,7 @@ contains
       allocate(kmax(size(s%gas%m)), all_gas(size(s%gas%m)))
       all_gas = .true.
       call refresh_halo_ints(s%dom, n, s%halo, s%gas%tbin)
-      call active_pairs(s%pairs, active, sub, nsub)     ! both passes visit these pairs only
+      call active_pairs(s%pairs, active, sub, nsub, key)     ! both passes visit these pairs only
       call max_neighbour_bin(s%cfg%box, s%gas%x, reach, s%pairs, s%gas%tbin, active, all_gas, kmax, sub(1:nsub))
       do i = 1, n
         if (active(i)) s%gas%tbin(i) = min(s%tl%max_bins, max(s%gas%tbin(i), kmax(i) - 2))
@@ -896,17 +906,30 @@ contains
   !> the test uses the largest displacement of any particle), else rebuilt with radii
   !> 3h (1 + skin): the particles migrate to their slabs, the halo is rebuilt for these
   !> radii, and the pairs are listed.  Collective.
-  subroutine ensure_pairs(s, ierr)
+  !> Time bins: `key` (the count of ticks: the positions) and `active` (the particles whose
+  !> pairs are summed): only the particles those pairs need are tested, and a second test
+  !> at the same positions and list (the force pass) retests only the active ones, whose
+  !> kernels alone changed, with the d2max of the first (pairs_still_complete); every rank
+  !> agrees whether it can.
+  subroutine ensure_pairs(s, ierr, key, active)
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
+    integer(i8), intent(in), optional :: key
+    logical, intent(in), optional :: active(:)
     real(dp) :: d2max, eta_cut
     real(dp), allocatable :: radius(:)
     logical, allocatable :: fail(:)
     real(dp), allocatable :: shift(:, :)
-    logical :: ok, local, per_particle, done
+    logical :: ok, local, per_particle, done, retest
     ierr = 0
     call timer_start(s%timers, PH_NEIGHBOURS)
-    d2max = max_across(s%dom, max_displacement2(s%cfg%box, s%gas%x, s%pairs))
+    retest = .false.
+    if (present(key) .and. present(active)) retest = all_across(s%dom, test_still_valid(s%pairs, key))
+    if (retest) then
+      d2max = s%pairs%test_d2max     ! the same positions: the same largest displacement
+    else
+      d2max = max_across(s%dom, max_displacement2(s%cfg%box, s%gas%x, s%pairs))
+    end if
     local = s%cfg%time%timestep == 'bins'    ! the sharper, local test (the global step keeps its own)
     ! bins on one rank: each particle is tested, and only the failing ones are re-searched
     per_particle = local .and. s%dom%nranks == 1
@@ -946,10 +969,10 @@ contains
       real(dp), intent(in) :: d2
       if (per_particle) then
         complete = flavour_pairs_complete(flavour(s), s%cfg%box, s%cfg%neighbours, s%gas, eta_max, s%pairs, d2, &
-                                          local, fail)
+                                          local, fail, key=key, active=active)
       else
         complete = flavour_pairs_complete(flavour(s), s%cfg%box, s%cfg%neighbours, s%gas, eta_max, s%pairs, d2, &
-                                          local)
+                                          local, key=key, active=active)
       end if
     end function pairs_test
   end subroutine ensure_pairs
@@ -995,13 +1018,20 @@ contains
 
   !> Before every pair sum: the halo takes its owners' present values, then the pair list is
   !> checked (and if need be rebuilt) for them.  Collective.
-  subroutine refresh_and_check_pairs(s, ierr)
+  !> Time bins (`bins`): the test is keyed by the tick, and the force pass, at the density
+  !> pass's positions, retests only the active particles, whose kernels alone it changed.
+  subroutine refresh_and_check_pairs(s, ierr, bins)
     type(state_t), intent(inout) :: s
     integer, intent(out) :: ierr
+    logical, intent(in) :: bins
     call timer_start(s%timers, PH_NEIGHBOURS)
     call refresh_halo(s%dom, s%cfg%ndim, s%gas, s%halo)
     call timer_stop(s%timers, PH_NEIGHBOURS)
-    call ensure_pairs(s, ierr)
+    if (bins) then
+      call ensure_pairs(s, ierr, s%tl%syncs, active_gas(s))
+    else
+      call ensure_pairs(s, ierr)
+    end if
   end subroutine refresh_and_check_pairs
 
   !> The halo takes its owners' values, the pair list is checked, and the density of the
@@ -1016,7 +1046,7 @@ contains
     logical :: by_bins
     by_bins = .false.
     if (present(bins)) by_bins = bins
-    call refresh_and_check_pairs(s, ierr)
+    call refresh_and_check_pairs(s, ierr, by_bins)
     if (ierr /= 0) return
     if (s%forces_ready) call check_sampling(s, s%pairs%i, s%pairs%j, s%pairs%n)   ! a warning only
     call timer_start(s%timers, PH_DENSITY)
@@ -1075,7 +1105,7 @@ contains
     logical :: by_bins, needs(N_NEEDS)
     by_bins = .false.
     if (present(bins)) by_bins = bins
-    call refresh_and_check_pairs(s, ierr)
+    call refresh_and_check_pairs(s, ierr, by_bins)
     if (ierr /= 0) return
     call timer_start(s%timers, PH_FORCES)
     n = s%gas%n
