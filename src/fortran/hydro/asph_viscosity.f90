@@ -20,7 +20,7 @@ module asph_viscosity
   implicit none
   private
   public :: viscosity_params_t, read_viscosity_nml, write_viscosity_nml, monaghan_pi, &
-            inverts_within, balsara_factor
+            inverts_within, balsara_factor, crossing_window
 
   type :: viscosity_params_t
     real(dp) :: alpha = 1.0_dp          !< linear (bulk) coefficient
@@ -30,6 +30,7 @@ module asph_viscosity
     real(dp) :: switch_horizon = 0.1_dp !< shock tracking: T = switch_horizon * t_ref
     real(dp) :: switch_time = 0.0_dp    !< shock tracking without expansion: t_ref (0: 10 t_end)
     integer :: switch_hold = 5          !< shock tracking: steps the switch stays on after firing
+    real(dp) :: switch_sound = 0.0_dp   !< safety net: also pairs meeting within this many h/c (0: off)
     character(len=8) :: heating = 'switched'  !< shock tracking: a pair's viscous heat to 'switched' or 'shared'
   end type viscosity_params_t
 
@@ -39,12 +40,13 @@ contains
     integer, intent(in) :: unit
     type(viscosity_params_t), intent(inout) :: p
     integer, intent(out) :: ierr
-    real(dp) :: alpha, beta, eps2, switch_horizon, switch_time
+    real(dp) :: alpha, beta, eps2, switch_horizon, switch_time, switch_sound
     logical :: balsara
     integer :: switch_hold, ios
     character(len=8) :: heating
     character(len=msg_len) :: iom
-    namelist /viscosity/ alpha, beta, eps2, balsara, switch_horizon, switch_time, switch_hold, heating
+    namelist /viscosity/ alpha, beta, eps2, balsara, switch_horizon, switch_time, switch_hold, switch_sound, &
+                         heating
     alpha = p%alpha
     beta = p%beta
     eps2 = p%eps2
@@ -52,6 +54,7 @@ contains
     switch_horizon = p%switch_horizon
     switch_time = p%switch_time
     switch_hold = p%switch_hold
+    switch_sound = p%switch_sound
     heating = p%heating
     ierr = 0
     rewind(unit)
@@ -64,26 +67,29 @@ contains
       call raise_error(ERR_INPUT, 'scene group &viscosity: alpha and beta must be >= 0 and eps2 > 0', ierr)
       return
     end if
-    if (.not. (switch_horizon > 0.0_dp) .or. switch_time < 0.0_dp .or. switch_hold < 0) then
+    if (.not. (switch_horizon > 0.0_dp) .or. switch_time < 0.0_dp .or. switch_hold < 0 .or. &
+        .not. (switch_sound >= 0.0_dp)) then
       call raise_error(ERR_INPUT, 'scene group &viscosity: switch_horizon must be > 0, switch_time >= 0, '// &
-                       'switch_hold >= 0', ierr)
+                       'switch_hold >= 0, switch_sound >= 0', ierr)
       return
     end if
     if (heating /= 'switched' .and. heating /= 'shared') then
       call raise_error(ERR_INPUT, 'scene group &viscosity: heating must be ''switched'' or ''shared''', ierr)
       return
     end if
-    p = viscosity_params_t(alpha, beta, eps2, balsara, switch_horizon, switch_time, switch_hold, heating)
+    p = viscosity_params_t(alpha, beta, eps2, balsara, switch_horizon, switch_time, switch_hold, switch_sound, &
+                           heating)
   end subroutine read_viscosity_nml
 
   subroutine write_viscosity_nml(unit, p)
     integer, intent(in) :: unit
     type(viscosity_params_t), intent(in) :: p
-    real(dp) :: alpha, beta, eps2, switch_horizon, switch_time
+    real(dp) :: alpha, beta, eps2, switch_horizon, switch_time, switch_sound
     logical :: balsara
     integer :: switch_hold
     character(len=8) :: heating
-    namelist /viscosity/ alpha, beta, eps2, balsara, switch_horizon, switch_time, switch_hold, heating
+    namelist /viscosity/ alpha, beta, eps2, balsara, switch_horizon, switch_time, switch_hold, switch_sound, &
+                         heating
     alpha = p%alpha
     beta = p%beta
     eps2 = p%eps2
@@ -91,6 +97,7 @@ contains
     switch_horizon = p%switch_horizon
     switch_time = p%switch_time
     switch_hold = p%switch_hold
+    switch_sound = p%switch_sound
     heating = p%heating
     write(unit, nml=viscosity)
   end subroutine write_viscosity_nml
@@ -156,6 +163,21 @@ contains
       jay = 1.0_dp + t*(c1 + t*(c2 + t*c3))
     end function jay
   end function inverts_within
+
+  !> The safety net's window for a converging pair (PHYSICS.md §4.1, extended): a pair
+  !> that would close its separation within it fires the switch.  Paper I's window is one
+  !> step; a particle that takes many steps per sound-crossing of its kernel (a global step
+  !> set by denser gas, or hot gas oscillating after a shock) never sees a neighbour coming
+  !> within one, and the two pass through each other unviscous.  So a particle whose kernel
+  !> sound-crossing time h/c is shorter than the switch's horizon widens it to
+  !> sound_factor h/c (pressure cannot part a pair closing faster than that); cold gas
+  !> (h/c beyond the horizon, where Paper I's switch keeps the infall free of viscosity)
+  !> keeps the one step.  A pair takes the wider window of its two particles.
+  pure real(dp) function crossing_window(step, h, cs, sound_factor, horizon) result(t)
+    real(dp), intent(in) :: step, h, cs, sound_factor, horizon
+    t = step
+    if (cs*horizon > h) t = max(step, sound_factor*h/cs)
+  end function crossing_window
 
   !> Balsara (1995): |div v| / (|div v| + |curl v| + 1e-4 c/h), from the velocity gradient.
   pure real(dp) function balsara_factor(ndim, sigma, cs, h) result(f)

@@ -25,7 +25,7 @@ module asph_integrator
   use asph_flavour, only: flavour_check_limits, flavour_start, flavour_clamps, flavour_needs_gradient, &
                           flavour_predict_smoothing, flavour_update_smoothing, flavour_timestep, flavour_support, &
                           flavour_pairs_complete, flavour_build_pairs, flavour_shortest, flavour_rebuild_rows
-  use asph_viscosity, only: inverts_within
+  use asph_viscosity, only: inverts_within, crossing_window
   use asph_particles, only: allocate_gas_fields, allocate_dm_fields, N_NEEDS, NEED_DIVV
   use asph_domain, only: min_across, max_across, all_across, agree_on_error, set_slabs, sum_across, &
                          range_across, min_with_facts
@@ -981,6 +981,7 @@ contains
     integer, allocatable :: sub(:)
     logical, allocatable :: active(:)
     logical :: by_bins, needs(N_NEEDS)
+    real(dp) :: horizon, own, h_c
     by_bins = .false.
     if (present(bins)) by_bins = bins
     call refresh_and_check_pairs(s, ierr)
@@ -1004,10 +1005,20 @@ contains
     needs = run_field_needs(s%cfg, .false.)
     opt%divv = needs(NEED_DIVV)
     if (opt%switched) opt%dt_cross = max(dt, s%dt)
-    if (opt%switched .and. by_bins) then      ! each particle's own step (own and halo copies)
+    if (opt%switched .and. (by_bins .or. s%cfg%visc%switch_sound > 0.0_dp)) then
+      ! each particle's window for the pair safety net (own and halo copies): its own step
+      ! (bins), widened to its kernel's sound-crossing time within the horizon (§4.1)
       allocate(opt%dt_own(size(s%gas%m)))
+      horizon = s%cfg%visc%switch_horizon*switch_reference_time(s)
       do i = 1, size(s%gas%m)
-        opt%dt_own(i) = w_at(s%tl, real(s%gas%ti_end(i), dp)) - w_at(s%tl, real(s%gas%ti_beg(i), dp))
+        own = 0.0_dp
+        if (by_bins) own = w_at(s%tl, real(s%gas%ti_end(i), dp)) - w_at(s%tl, real(s%gas%ti_beg(i), dp))
+        if (s%cfg%visc%switch_sound > 0.0_dp) then
+          h_c = s%gas%h(i)                          ! the Courant length (ASPH: shortest axis)
+          if (allocated(s%gas%h_lo)) h_c = s%gas%h_lo(i)
+          own = crossing_window(own, h_c, s%gas%cs(i), s%cfg%visc%switch_sound, horizon)
+        end if
+        opt%dt_own(i) = own
       end do
     end if
     if (expanding(s)) opt%hubble = s%hubble_tau

@@ -96,6 +96,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "switch_time": Key("float", 0.0, "shock tracking without expansion: t_ref (0: 10 t_end, so that the "
                            "horizon is the run's duration at the default switch_horizon)"),
         "switch_hold": Key("int", 5, "shock tracking: steps the switch stays on after it last fired"),
+        "switch_sound": Key("float", 0.0, "shock tracking's pair safety net: a converging pair that would "
+                            "meet within switch_sound x its kernel's sound-crossing time h/c (at most the "
+                            "horizon; ASPH: the shortest axis) fires the switch, besides one that would within "
+                            "a step; 0: within a step only (Paper I)"),
         "heating": Key("str", "switched", "shock tracking: a viscous pair's heat goes to the particle(s) whose "
                        "switch is on ('switched': no heating ahead of the shock), or half to each ('shared')",
                        choices=("switched", "shared")),
