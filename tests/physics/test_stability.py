@@ -37,4 +37,4 @@ def test_the_command_prints_the_table() -> None:
     assert proc.returncode == 0, proc.stderr + proc.stdout
     assert "noh1d_wall" in proc.stdout and "post-shock density" in proc.stdout
     assert "4 of 4 cases within their bounds" in proc.stdout
-    assert "pancake1d to 10 a_c" in proc.stdout     # the rows kept for the cases not met
+    assert "pancake2d tilted 64^2 to 5 a_c" in proc.stdout     # the rows kept for the cases not met

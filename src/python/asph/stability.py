@@ -47,6 +47,8 @@ class Case:
     particles: Callable[[Scene], object] | None = None   # GasParticles made here, else the scene's ic
     expect_error: bool = False                            # the run must stop with exit code 3
     slow: bool = False                                    # pytest: only in the slow suite (> ~10 s)
+    sample: Callable[[Scene, object], object] | None = None   # taken from the running Simulation ...
+    sample_every: float = 0.0                             # ... at the start and every this much time
 
 
 @dataclass
@@ -61,6 +63,7 @@ class Outcome:
     tensors: dict[str, np.ndarray] | None = None
     error: FortranError | None = None
     warnings: tuple[int, list[str]] = (0, [])             # the run's warnings (count, one line per kind)
+    samples: list = field(default_factory=list)          # the case's samples during the run
 
 
 @dataclass
@@ -91,7 +94,15 @@ def run_case(case: Case) -> CaseResult:
             sim = Simulation(scene)
             sim.load_gas(case.particles(scene))
         sim.on_warning = lambda line: None          # summarised in the table instead
-        sim.evolve_to(float(scene["time"]["t_end"]))
+        t_end = float(scene["time"]["t_end"])
+        if case.sample is not None:
+            out.samples.append(case.sample(scene, sim))
+            for t in np.arange(sim.time + case.sample_every, t_end, case.sample_every):
+                sim.evolve_to(float(t))
+                out.samples.append(case.sample(scene, sim))
+        sim.evolve_to(t_end)
+        if case.sample is not None:
+            out.samples.append(case.sample(scene, sim))
         out.gas = sim.gas()
         if scene["physics"]["hydro"] == "asph":
             out.tensors = sim.tensors()
@@ -370,6 +381,83 @@ def compression_measure(scene: Scene, out: Outcome) -> dict[str, float]:
             "min principal length": float(tens["h_min"].min())}
 
 
+def sheet_crossings(ids: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """1D: the places (in Lagrangian order) where neighbouring sheets are out of their
+    order, x_{k+1} < x_k (a crossing; the periodic seam, a jump of about -L, aside)."""
+    order = np.argsort(ids)                   # ids follow the lattice (Lagrangian) order
+    d = np.diff(x[order])
+    return np.nonzero((d < 0.0) & (d > -0.5))[0]
+
+
+def pancake1d_sample(scene: Scene, sim: object) -> int:
+    """The gas sheets out of their Lagrangian order now."""
+    g = sim.gas()
+    return int(sheet_crossings(g.ids, g.x[:, 0]).size)
+
+
+def pancake1d_measure(scene: Scene, out: Outcome) -> dict[str, float]:
+    """The 1D pancake: the most gas sheets out of their Lagrangian order at any sample
+    (every half a_c) and at the end."""
+    last = float(sheet_crossings(out.gas.ids, out.gas.x[:, 0]).size)
+    return {"sheets crossed (any sample)": float(max(out.samples, default=0)),
+            "sheets crossed at the end": last, "steps": float(out.steps)}
+
+
+def pancake1d_case_scene(name: str, a_over_ac: float, sets: tuple[str, ...]) -> str:
+    """runs/pancake1d.nml (N = 128) to a/a_c with `sets`, as scene text."""
+    from .resources import scene_file
+    a = a_over_ac / 7.0
+    return Scene.read(scene_file("pancake1d.nml"), [f"scene.name='{name}'", f"time.t_end={a!r}",
+                                                      f"time.outputs={a!r}", *sets]).to_text()
+
+
+def pancake2d_case_scene(name: str, n_side: int, a_over_ac: float, sets: tuple[str, ...]) -> str:
+    """runs/pancake2d_tilted.nml at n_side^2 gas + dark matter, mesh 2 n_side, to a/a_c."""
+    from .resources import scene_file
+    a = a_over_ac / 7.0
+    return Scene.read(scene_file("pancake2d_tilted.nml"),
+                      [f"scene.name='{name}'", f"zeldovich.n_side={n_side}", f"pm.n_mesh={2 * n_side}",
+                       f"time.t_end={a!r}", f"time.outputs={a!r}", *sets]).to_text()
+
+
+def pancake2d_sample(scene: Scene, sim: object) -> tuple[float, float, float, float]:
+    """(a, K, U, W) for the Layzer-Irvine residual (asph.analysis.pancake2d.energies)."""
+    from .probes import state_energies
+    return state_energies(scene, sim)
+
+
+def pancake2d_measure(scene: Scene, out: Outcome) -> dict[str, float]:
+    """The tilted pancake's last state: the rms gas velocity along the plane over that
+    along its normal, the tensors (positive definite, within aspect_max and the length
+    limits), and the largest Layzer-Irvine residual |C|/(a|W|) over the samples from the
+    caustic on (and, reported, before it: at 32^2 the residual's own mesh potential is
+    coarse, 1.5-3 % at a < 0.5 a_c, where the energies are small)."""
+    from .analysis.pancake2d import geometry, layzer_irvine
+    normal = np.asarray(geometry(scene).normal, dtype=float)
+    normal = normal / np.linalg.norm(normal)
+    along = np.array([-normal[1], normal[0]])
+    v = out.gas.v
+    ratio = math.sqrt(float(np.mean((v @ along) ** 2)) / float(np.mean((v @ normal) ** 2)))
+    H = out.tensors["H"]
+    lam = np.linalg.eigvalsh(0.5 * (H + np.transpose(H, (0, 2, 1))))
+    ap = scene["asph"]
+    side = min(scene["box"]["size"][:2])
+    h_min = ap["h_min"] or 1e-5 * max(scene["box"]["size"][:2])
+    h_max = ap["h_max"] or side / 8.0
+    lengths = np.concatenate([out.tensors["h_min"], out.tensors["h_max"]])
+    li = layzer_irvine(out.samples)
+    a = np.array([sample[0] for sample in out.samples[1:]])
+    a_c = float(scene["zeldovich"]["a_c"])
+    inside = bool(np.all(lengths >= h_min * (1 - 1e-9)) and np.all(lengths <= h_max * (1 + 1e-9)))
+    return {"along / normal v rms": ratio,
+            "smallest H eigenvalue": float(lam[:, 0].min()),
+            "max aspect ratio": float((lam[:, 1] / lam[:, 0]).max()),
+            "lengths within h_min, h_max": 1.0 if inside else 0.0,
+            "Layzer-Irvine residual": float(li[a >= a_c].max()),
+            "Layzer-Irvine before a_c": float(li[a < a_c].max()),
+            "steps": float(out.steps)}
+
+
 # --------------------------------------------------------------------------------- the suite
 def cases(quick: bool = False) -> list[Case]:
     """The suite.  Sizes are small: the whole suite runs in ~1-2 minutes on one core."""
@@ -448,6 +536,35 @@ def cases(quick: bool = False) -> list[Case]:
                      Metric("max aspect ratio", 1000.0 ** 0.9, 400.0, 1000.0 * (1 + 1e-9)),
                      Metric("min principal length", math.nan, lo=0.0)),
                     compression_measure, particles=compression_particles))
+    # caustics (issue 14): the 1D pancake to 10 a_c, no gas sheet out of its Lagrangian order
+    # at any sample; ASPH with the pair safety net widened to the kernel's sound-crossing time
+    # (switch_sound = 1; at the default 0 four sheets cross from 4 a_c), SPH with h_rule =
+    # 'density' (Paper I's pseudo3d h lets 16 cross at the centre); docs/stability.md
+    a_c = 1.0 / 7.0
+    out.append(Case("pancake1d_asph_10ac", "1D pancake N = 128 to 10 a_c, ASPH, switch_sound = 1",
+                    pancake1d_case_scene("pancake1d_asph_10ac", 10.0, ("viscosity.switch_sound=1.0",)),
+                    (Metric("sheets crossed (any sample)", 0.0, 0.0, 0.0),
+                     Metric("sheets crossed at the end", 0.0, 0.0, 0.0), Metric("steps", math.nan)),
+                    pancake1d_measure, slow=True, sample=pancake1d_sample, sample_every=0.5 * a_c))
+    out.append(Case("pancake1d_sph_10ac", "1D pancake N = 128 to 10 a_c, SPH + Monaghan, h_rule = 'density'",
+                    pancake1d_case_scene("pancake1d_sph_10ac", 10.0, (
+                        "physics.hydro='sph'", "physics.viscosity='monaghan'", "smoothing.h_rule='density'")),
+                    (Metric("sheets crossed (any sample)", 0.0, 0.0, 0.0),
+                     Metric("sheets crossed at the end", 0.0, 0.0, 0.0), Metric("steps", math.nan)),
+                    pancake1d_measure, slow=True, sample=pancake1d_sample, sample_every=0.5 * a_c))
+    # the tilted 2D pancake at 32^2 to 5 a_c (ASPH, switch_sound = 1): planar, every H
+    # positive definite within its limits, Layzer-Irvine residual < 1 % from a_c on (energies
+    # every 0.05 a_c)
+    out.append(Case("pancake2d_tilted_5ac", "tilted 2D pancake, 32^2 gas + DM, PM 64^2, to 5 a_c, ASPH, "
+                    "switch_sound = 1",
+                    pancake2d_case_scene("pancake2d_tilted_5ac", 32, 5.0, ("viscosity.switch_sound=1.0",)),
+                    (Metric("along / normal v rms", 0.0, 0.0, 1e-3),
+                     Metric("smallest H eigenvalue", math.nan, lo=1e-300),
+                     Metric("max aspect ratio", math.nan, 1.0, 1000.0 * (1 + 1e-9)),
+                     Metric("lengths within h_min, h_max", 1.0, 1.0, 1.0),
+                     Metric("Layzer-Irvine residual", 0.0, 0.0, 0.01),
+                     Metric("Layzer-Irvine before a_c", math.nan), Metric("steps", math.nan)),
+                    pancake2d_measure, slow=True, sample=pancake2d_sample, sample_every=0.05 * a_c))
     out.append(Case("collapsing_dt", "Sod whose step (7.5e-4 of the interval) is below a floor of 1e-2",
                     "&scene name = 'collapse' ndim = 1 ic = 'shocktube' /\n&box size = 2.0 /\n"
                     "&shocktube n_left = 200 /\n&time t_end = 0.2 dt_min_fraction = 0.01 /\n",
@@ -460,10 +577,12 @@ def cases(quick: bool = False) -> list[Case]:
 
 
 #: Cases of issue 14 not in the suite (they do not meet the issue's bounds); their rows are kept here.
-PENDING = [("pancake1d to 10 a_c", "measured, not fixed: 4-6 (ASPH: switch off at late shocks) / 15-19 (SPH: "
-                                   "pseudo3d h at the centre) sheets cross; none with switch_horizon 1.0; "
-                                   "docs/stability.md"),
-           ("pancake2d tilted to 5 a_c", "measured, not met: along-plane v 0.22 of normal at 5 a_c; docs/stability.md")]
+PENDING = [("pancake1d to 10 a_c, SPH pseudo3d", "a limitation of Paper I's h rule: 16 sheets cross within 0.04 h of "
+                                                "the centre; in the suite with h_rule 'density' (0); docs/stability.md"),
+           ("pancake1d to 10 a_c, ASPH", "in the suite with switch_sound = 1 (0 crossings); the default 0 (Paper I) "
+                                         "lets 4 cross; docs/stability.md"),
+           ("pancake2d tilted 64^2 to 5 a_c", "not met: along-plane v grows ~1e4 per 0.5 a_c from 1.5 a_c at 64^2 "
+                                              "with every switch variant; 32^2 in the suite; docs/stability.md")]
 
 
 def main(quick: bool = False) -> int:
@@ -572,8 +691,7 @@ def pancake1d_crossings(method: str = "asph", n_side: int = 128,
             g = run.sim.gas()
             order = np.argsort(g.ids)                 # ids follow the lattice (Lagrangian) order
             x = g.x[order, 0]
-            d = np.diff(x)
-            bad = np.nonzero((d < 0.0) & (d > -0.5))[0]
+            bad = sheet_crossings(g.ids, g.x[:, 0])
             where = np.abs(x[bad] - scene["zeldovich"]["centre"][0]) / g.h[order][bad]
             switch = np.maximum(g.viscosity_on[order][bad], g.viscosity_on[order][bad + 1])
             rows.append({"a_over_ac": s, "steps": run.sim.steps, "crossings": int(bad.size),
