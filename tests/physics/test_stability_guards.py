@@ -197,3 +197,12 @@ def test_times_below_1e_99_keep_their_exponent_letter() -> None:
         sim.evolve_to(0.2)
     assert "(t = 1.00000E-120, dt = " in str(info.value) and info.value.step == 2
     sim.close()
+
+
+def test_a_negative_switch_sound_is_refused(tmp_path: Path) -> None:
+    # &viscosity switch_sound widens the shock-tracking pair net to k h/c (docs/stability.md,
+    # Caustics); k < 0 has no meaning
+    proc = cli_run(tmp_path, "sod1d.nml", "physics.viscosity='shock_tracking'", "viscosity.switch_sound=-1")
+    assert proc.returncode == 2, proc.stderr
+    assert "switch_sound >= 0" in proc.stderr
+    assert not (tmp_path / "out").exists()
