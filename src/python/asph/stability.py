@@ -581,8 +581,9 @@ PENDING = [("pancake1d to 10 a_c, SPH pseudo3d", "a limitation of Paper I's h ru
                                                 "the centre; in the suite with h_rule 'density' (0); docs/stability.md"),
            ("pancake1d to 10 a_c, ASPH", "in the suite with switch_sound = 1 (0 crossings); the default 0 (Paper I) "
                                          "lets 4 cross; docs/stability.md"),
-           ("pancake2d tilted 64^2 to 5 a_c", "not met: along-plane v grows ~1e4 per 0.5 a_c from 1.5 a_c at 64^2 "
-                                              "with every switch variant; 32^2 in the suite; docs/stability.md")]
+           ("pancake2d tilted 64^2 to 5 a_c", "not met at the defaults (along-plane v 0.22 of normal: over-flattened "
+                                              "kernels in the sheet); met with aspect_max 20 + switch_sound 1 (1.9e-6, "
+                                              "1697 steps, 605 s); 32^2 in the suite; docs/stability.md")]
 
 
 def main(quick: bool = False) -> int:
