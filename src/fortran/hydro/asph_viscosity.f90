@@ -7,7 +7,8 @@
 !> root in (0, T], T = switch_horizon * t_ref, t_ref the Hubble time 1/(d ln a/d tau)
 !> with expansion, else switch_time (10 t_end when switch_time = 0, so that T = t_end at
 !> the defaults: the kernel would invert within the run's duration).  A pair
-!> about to cross within one step also fires it (the safety net of §4.1).  It stays on
+!> about to cross within one step also fires it (the safety net of §4.1; switch_sound
+!> widens the step to the kernel's sound-crossing time in hot gas, crossing_window).  It stays on
 !> for switch_hold further steps.  A pair is viscous if either particle's switch is on.
 !> Its viscous heat goes to the particles whose switch is on (heating = 'switched', the
 !> default: a pre-shock particle next to a shocked one is decelerated but not heated, which

@@ -981,7 +981,7 @@ contains
     integer, allocatable :: sub(:)
     logical, allocatable :: active(:)
     logical :: by_bins, needs(N_NEEDS)
-    real(dp) :: horizon, own, h_c
+    real(dp) :: horizon, own, h_c, dt_flavour
     by_bins = .false.
     if (present(bins)) by_bins = bins
     call refresh_and_check_pairs(s, ierr)
@@ -1014,8 +1014,8 @@ contains
         own = 0.0_dp
         if (by_bins) own = w_at(s%tl, real(s%gas%ti_end(i), dp)) - w_at(s%tl, real(s%gas%ti_beg(i), dp))
         if (s%cfg%visc%switch_sound > 0.0_dp) then
-          h_c = s%gas%h(i)                          ! the Courant length (ASPH: shortest axis)
-          if (allocated(s%gas%h_lo)) h_c = s%gas%h_lo(i)
+          ! the Courant length h_c (ASPH: the shortest axis); its step limit is not needed
+          call flavour_timestep(flavour(s), s%cfg%ndim, s%cfg%asph, s%gas, i, h_c, dt_flavour)
           own = crossing_window(own, h_c, s%gas%cs(i), s%cfg%visc%switch_sound, horizon)
         end if
         opt%dt_own(i) = own
