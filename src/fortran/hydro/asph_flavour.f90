@@ -26,6 +26,7 @@ module asph_flavour
   use asph_matrix, only: determinant
   use asph_smoothing, only: smoothing_params_t, h_from_density, predict_h
   use asph_htensor, only: asph_params_t, resolve_asph_limits, metric_from_h, derive_shape, evolve_metric, &
+                          outside_limits, impose_limits, &
                           impose_volume_and_limits, ideal_h_blend, max_strain_rate
   use asph_neighbours, only: neighbour_params_t, pairs_t, build_pairs, pairs_still_complete, rebuild_rows
   implicit none
@@ -112,10 +113,13 @@ contains
 
   !> The smoothing carried by the flow over dt between density evaluations: SPH
   !> h <- h exp(dt div v / D') (§2.4); ASPH M <- E^T M E with the last velocity gradient
-  !> (eq. 3.3) and the derived shape.
-  subroutine flavour_predict_smoothing(kind, ndim, sm, dt, gas)
+  !> (eq. 3.3) and the derived shape, held within the limits of §3.5 (a tensor carried
+  !> over many ticks of the time bins can leave them before its particle's next update;
+  !> within them nothing changes).
+  subroutine flavour_predict_smoothing(kind, ndim, sm, ap, dt, gas)
     integer, intent(in) :: kind, ndim
     type(smoothing_params_t), intent(in) :: sm
+    type(asph_params_t), intent(in) :: ap
     real(dp), intent(in) :: dt
     type(gas_t), intent(inout) :: gas
     integer :: i, n
@@ -125,6 +129,8 @@ contains
       do i = 1, n
         call evolve_metric(ndim, dt, gas%sigma(:, :, i), gas%metric(:, :, i))
         call derive_shape(ndim, gas%metric(:, :, i), gas%gmap(:, :, i), gas%h_lo(i), gas%h_hi(i), gas%h(i))
+        if (outside_limits(ap, gas%h_lo(i), gas%h_hi(i))) &
+          call impose_limits(ap, ndim, gas%metric(:, :, i), gas%gmap(:, :, i), gas%h_lo(i), gas%h_hi(i), gas%h(i))
       end do
     case default
       call predict_h(sm, ndim, dt, gas%divv(1:n), gas%h(1:n))

@@ -19,7 +19,7 @@ module asph_htensor
   private
   public :: asph_params_t, read_asph_nml, write_asph_nml, resolve_asph_limits, metric_from_h, &
             derive_shape, evolve_metric, impose_volume_and_limits, ideal_h_blend, length_tensor, &
-            max_strain_rate
+            max_strain_rate, outside_limits, impose_limits
 
   type :: asph_params_t
     real(dp) :: aspect_max = 1000.0_dp   !< largest allowed ratio of principal lengths
@@ -165,7 +165,7 @@ contains
     real(dp), intent(in) :: h_factor, mass, rho
     real(dp), intent(inout) :: m(ndim, ndim)
     real(dp), intent(out) :: g(ndim, ndim), h_lo, h_hi, h_mean
-    real(dp) :: lam(ndim), vec(ndim, ndim), h(ndim), target_volume, volume, floor_h
+    real(dp) :: lam(ndim), vec(ndim, ndim), h(ndim), target_volume, volume
     if (ndim == 1) then           ! 1D: h_x = h_factor m / rho (Paper I's h_x ∝ 1/rho)
       h(1) = min(max(h_factor*mass/rho, p%h_min), p%h_max)
       m(1, 1) = 1.0_dp/(h(1)*h(1))
@@ -180,15 +180,56 @@ contains
     target_volume = h_factor**ndim*mass/rho
     volume = product(h)
     h = h*(target_volume/volume)**(1.0_dp/ndim)
-    h = min(max(h, p%h_min), p%h_max)
-    floor_h = maxval(h)/p%aspect_max
-    h = max(h, floor_h)
+    call clamp_lengths(p, h)
     m = sym_function(ndim, vec, 1.0_dp/(h*h))
     g = sym_function(ndim, vec, 1.0_dp/h)
     h_lo = minval(h)
     h_hi = maxval(h)
     h_mean = product(h)**(1.0_dp/ndim)
   end subroutine impose_volume_and_limits
+
+  !> The limits of §3.5 on principal lengths h: each within [h_min, h_max], then none
+  !> shorter than the longest / aspect_max (so the ratio is at most aspect_max).
+  pure subroutine clamp_lengths(p, h)
+    type(asph_params_t), intent(in) :: p
+    real(dp), intent(inout) :: h(:)
+    h = min(max(h, p%h_min), p%h_max)
+    h = max(h, maxval(h)/p%aspect_max)
+  end subroutine clamp_lengths
+
+  !> Whether a shape (its shortest and longest principal lengths) breaks the limits of §3.5.
+  !> The tensor carried by the flow between density evaluations (M <- E^T M E) can: with
+  !> time bins an inactive particle is carried over many ticks before its next update.
+  pure logical function outside_limits(p, h_lo, h_hi)
+    type(asph_params_t), intent(in) :: p
+    real(dp), intent(in) :: h_lo, h_hi
+    outside_limits = h_lo < p%h_min .or. h_hi > p%h_max .or. h_hi > p%aspect_max*h_lo
+  end function outside_limits
+
+  !> The limits of §3.5 imposed on M without tying its volume to a density (for a carried
+  !> tensor that left them); also returns the derived shape, as derive_shape.
+  pure subroutine impose_limits(p, ndim, m, g, h_lo, h_hi, h_mean)
+    type(asph_params_t), intent(in) :: p
+    integer, intent(in) :: ndim
+    real(dp), intent(inout) :: m(ndim, ndim)
+    real(dp), intent(out) :: g(ndim, ndim), h_lo, h_hi, h_mean
+    real(dp) :: lam(ndim), vec(ndim, ndim), h(ndim)
+    if (ndim == 1) then
+      h(1) = 1.0_dp/sqrt(m(1, 1))
+      call clamp_lengths(p, h)
+      m(1, 1) = 1.0_dp/(h(1)*h(1))
+      g(1, 1) = 1.0_dp/h(1)
+    else
+      call sym_eigen(ndim, m, lam, vec)
+      h = 1.0_dp/sqrt(lam)
+      call clamp_lengths(p, h)
+      m = sym_function(ndim, vec, 1.0_dp/(h*h))
+      g = sym_function(ndim, vec, 1.0_dp/h)
+    end if
+    h_lo = minval(h)
+    h_hi = maxval(h)
+    h_mean = product(h)**(1.0_dp/ndim)
+  end subroutine impose_limits
 
   !> The ideal-H nudge of §3.4: psi is the W-weighted second moment of the neighbour
   !> directions in eta space; T = X/det(X)^(1/D), X = (D psi)^p; M_ideal = G T^2 G;

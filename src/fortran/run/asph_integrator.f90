@@ -997,7 +997,7 @@ contains
     if (present(bins)) by_bins = bins
     if (dt > 0.0_dp) then
       call timer_start(s%timers, PH_SMOOTHING)
-      call flavour_predict_smoothing(flavour(s), s%cfg%ndim, s%cfg%smoothing, dt, s%gas)
+      call flavour_predict_smoothing(flavour(s), s%cfg%ndim, s%cfg%smoothing, s%cfg%asph, dt, s%gas)
       if (by_bins) then
         where (s%gas%ti_end(1:n) /= s%tl%ti) s%gas%rho(1:n) = s%gas%rho(1:n)*exp(-dt*s%gas%divv(1:n))
       end if
