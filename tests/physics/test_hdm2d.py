@@ -295,6 +295,33 @@ def test_small_universe_is_healthy_to_z0(tmp_path) -> None:
         assert Path(res[key]).is_file()
 
 
+# ----------------------------------------------------------------------------- the aspect limit
+@pytest.mark.parametrize("timestep", ["global", pytest.param("bins", marks=pytest.mark.xfail(
+    strict=True, reason="bins: every particle's M is carried by the flow in hydro_forces "
+    "(flavour_predict_smoothing, no limits), only the active ones re-clamped; docs/hdm2d.md"))])
+def test_aspect_limit_holds_to_z_0_67(timestep: str) -> None:
+    """PHYSICS.md §3.5: every H's aspect ratio stays <= aspect_max (the tensor update clamps
+    it; asph_checks stops the run if it does not hold).  The small universe with aspect_max
+    = 10 (its own largest aspect is 27-32 at z = 0) to a = 0.67: on the global step the
+    clamp holds (measured: the run goes on to z = 0, 595 steps); on time bins the run stops
+    at a ~ 0.50, aspect 10.07-10.11 > 10 (the paper run stopped so at z = 0.42, 1002 > 1000)."""
+    from asph import FortranError
+    from asph.driver import Run
+    from conftest import RUNS
+    scene = Scene.read(RUNS / "hdm2d_small.nml", [f"time.timestep='{timestep}'", "asph.aspect_max=10",
+                                                  "time.t_end=0.6666666666666666",
+                                                  "time.outputs=0.6666666666666666"])
+    run = Run(scene)
+    try:
+        run.evolve(None, progress=False, figure=False)
+        t = run.sim.time
+    except FortranError as exc:
+        pytest.fail(f"the run stopped: {exc}")
+    finally:
+        run.close()
+    assert t == pytest.approx(2.0 / 3.0, rel=1e-12)
+
+
 # ----------------------------------------------------------------------------- large-scale growth
 def _evolve_power(extra: list[str], shift_cells: float, a_to: float = 0.2, top: int = 4
                   ) -> tuple[np.ndarray, np.ndarray, float, float, Scene, tuple]:
