@@ -296,15 +296,15 @@ def test_small_universe_is_healthy_to_z0(tmp_path) -> None:
 
 
 # ----------------------------------------------------------------------------- the aspect limit
-@pytest.mark.parametrize("timestep", ["global", pytest.param("bins", marks=pytest.mark.xfail(
-    strict=True, reason="bins: every particle's M is carried by the flow in hydro_forces "
-    "(flavour_predict_smoothing, no limits), only the active ones re-clamped; docs/hdm2d.md"))])
+@pytest.mark.parametrize("timestep", ["global", "bins"])
 def test_aspect_limit_holds_to_z_0_67(timestep: str) -> None:
     """PHYSICS.md §3.5: every H's aspect ratio stays <= aspect_max (the tensor update clamps
     it; asph_checks stops the run if it does not hold).  The small universe with aspect_max
     = 10 (its own largest aspect is 27-32 at z = 0) to a = 0.67: on the global step the
-    clamp holds (measured: the run goes on to z = 0, 595 steps); on time bins the run stops
-    at a ~ 0.50, aspect 10.07-10.11 > 10 (the paper run stopped so at z = 0.42, 1002 > 1000)."""
+    clamp holds (measured: the run goes on to z = 0, 595 steps); on time bins the run stopped
+    at a ~ 0.50, aspect 10.07-10.11 > 10 (the paper run stopped so at z = 0.42, 1002 > 1000),
+    until the tensor carried over the ticks of an inactive particle was held within the
+    limits too (flavour_predict_smoothing); now it reaches a = 0.67 (2.5 s)."""
     from asph import FortranError
     from asph.driver import Run
     from conftest import RUNS
