@@ -3,12 +3,14 @@ where its completeness test fails, it must still hold every pair that lies insid
 kernel.  Judged by brute force over all pairs (numpy), after runs in which partial
 rebuilds happened: a 2D Sedov blast (SPH) and the 1D pancake (ASPH, with expansion and
 sheet gravity); both periodic, so the re-searched particles take their build positions in
-their neighbourhood's frame.  (The check catches a list short of 10 of its pairs: 9 of
+their neighbourhood's frame.  The global step uses the same test and partial rebuild (one
+rank), so the first two tests run with both timesteps.  (The check catches a list short of 10 of its pairs: 9 of
 them lie inside a kernel.)
 """
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from asph.driver import Run
 from asph.scene import Scene
@@ -16,6 +18,7 @@ from asph.scene import Scene
 from conftest import RUNS
 
 BINS = "time.timestep='bins'"
+GLOBAL = "time.timestep='global'"
 ASPH = ["physics.hydro='asph'", "physics.viscosity='shock_tracking'", "smoothing.h_rule='density'"]
 
 
@@ -40,29 +43,54 @@ def missing_pairs(run: Run, box: np.ndarray, periodic: bool) -> tuple[int, int]:
     return len(need - listed), len(need)
 
 
-def test_sedov_pairs_complete_after_partial_rebuilds():
+@pytest.mark.parametrize("timestep", [BINS, GLOBAL])
+def test_sedov_pairs_complete_after_partial_rebuilds(timestep):
     scene = Scene.from_text("&scene name='sedov2d', ndim=2, ic='sedov' /\n&box size=1.0, 1.0 /\n"
-                            "&time t_end=0.02, cfl=0.15 /\n&sedov n_side=24 /\n").with_override(BINS)
+                            "&time t_end=0.02, cfl=0.15 /\n&sedov n_side=24 /\n").with_override(timestep)
     run = Run(scene)
     run.evolve(None, progress=False, figure=False)
     counts = run.sim.pairs()
     missing, needed = missing_pairs(run, np.array([1.0, 1.0]), scene["box"]["periodic"])
     run.close()
-    # measured: 6 partial and 3 whole rebuilds, 0 of 10,988 pairs inside a kernel missing
+    # measured: bins 6 partial and 3 whole rebuilds, global 8 and 2, 0 of 10,988 pairs
+    # inside a kernel missing
     assert counts["partial"] > 0
     assert needed > 1000 and missing == 0
 
 
-def test_pancake1d_asph_pairs_complete_after_partial_rebuilds():
-    scene = Scene.read(RUNS / "pancake1d.nml", ASPH + ["zeldovich.n_side=64", BINS])
+@pytest.mark.parametrize("timestep", [BINS, GLOBAL])
+def test_pancake1d_asph_pairs_complete_after_partial_rebuilds(timestep):
+    scene = Scene.read(RUNS / "pancake1d.nml", ASPH + ["zeldovich.n_side=64", timestep])
     run = Run(scene)
     run.evolve(None, progress=False, figure=False)
     counts = run.sim.pairs()
     missing, needed = missing_pairs(run, np.array([scene["box"]["size"][0]]), True)
     run.close()
-    # measured: 551 partial and 75 whole rebuilds, 0 of 486 pairs inside a kernel missing
+    # measured: bins 551 partial and 75 whole rebuilds, 0 of 486 pairs inside a kernel
+    # missing; global 549 and 57, 0 of 490
     assert counts["partial"] > 0
     assert needed > 100 and missing == 0
+
+
+def test_sedov_global_pairs_complete_every_step():
+    """The global step: after every step of a 2D Sedov blast (SPH, a thin skin and no
+    forced rebuilds, so that the list ages and is rebuilt per particle), every pair inside
+    either kernel is listed."""
+    scene = Scene.from_text("&scene name='sedov2d', ndim=2, ic='sedov' /\n&box size=1.0, 1.0 /\n"
+                            "&time t_end=0.02, cfl=0.15 /\n&sedov n_side=24 /\n"
+                            "&neighbours skin=0.05, max_reuse=100000 /\n").with_override(GLOBAL)
+    run = Run(scene)
+    worst, needed = 0, 0
+    for _ in run.sim.steps_to(0.02, chunk=1):
+        missing, need = missing_pairs(run, np.array([1.0, 1.0]), True)
+        worst = max(worst, missing)
+        needed += need
+    counts = run.sim.pairs()
+    run.close()
+    # measured: 49 steps, 522,088 needed pairs over them, 29 partial rebuilds and 1 whole
+    # (the first), none missing
+    assert needed > 100000 and worst == 0
+    assert counts["partial"] > 10
 
 
 def missing_active_pairs(run: Run, box: np.ndarray) -> tuple[int, int, int]:

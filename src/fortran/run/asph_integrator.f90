@@ -903,9 +903,12 @@ contains
   end function has_gas
 
   !> A pair list complete for kernel radii 3h: reused while it still is (on every rank:
-  !> the test uses the largest displacement of any particle), else rebuilt with radii
-  !> 3h (1 + skin): the particles migrate to their slabs, the halo is rebuilt for these
-  !> radii, and the pairs are listed.  Collective.
+  !> the test bounds the closing of a pair by the relative displacements around each
+  !> particle, pairs_still_complete's `local`), else rebuilt with radii 3h (1 + skin): on
+  !> one rank only the failing particles' rows where they are at most half (rebuild_rows),
+  !> otherwise in full: the particles migrate to their slabs, the halo is rebuilt for these
+  !> radii, and the pairs are listed.  Collective.  The partial rebuild changes the order
+  !> of the pairs, and so the sums, by round-off only.
   !> Time bins: `key` (the count of ticks: the positions) and `active` (the particles whose
   !> pairs are summed): only the particles those pairs need are tested, and a second test
   !> at the same positions and list (the force pass) retests only the active ones, whose
@@ -930,9 +933,12 @@ contains
     else
       d2max = max_across(s%dom, max_displacement2(s%cfg%box, s%gas%x, s%pairs))
     end if
-    local = s%cfg%time%timestep == 'bins'    ! the sharper, local test (the global step keeps its own)
-    ! bins on one rank: each particle is tested, and only the failing ones are re-searched
-    per_particle = local .and. s%dom%nranks == 1
+    ! the sharper, local test for both timesteps: with the global step's 2 d_max alone the
+    ! bulk infall of a pancake rebuilt the list at 7804 of 7814 steps (docs/timebins.md)
+    local = .true.
+    ! one rank: each particle is tested, and only the failing ones are re-searched (under
+    ! MPI the halo is built with the list: the whole rebuild)
+    per_particle = s%dom%nranks == 1
     ok = pairs_test(d2max)
     if (all_across(s%dom, ok)) then
       call count_reuse(s%pairs)
