@@ -3,6 +3,7 @@
 
     python tools/snapshot_identity.py make DIR [RANKS]  # run the scenes into DIR (before a change)
     python tools/snapshot_identity.py compare A B   # every particle dataset and its attributes
+    python tools/snapshot_identity.py rel A B       # the largest relative difference per file
 
 `make` runs sod1d, sod1d_asph, pancake1d (N = 64), the small 2D tilted pancake (32^2 + 32^2,
 mesh 64, to a/a_c = 0.5) and two scenes with time bins (a small sedov2d, pancake1d) with the Python driver (`asph run`, h5py writer) and with asphpm
@@ -11,7 +12,11 @@ moves particle records between ranks).  `compare` checks that the two trees hold
 files, each with the same groups and datasets, every dataset equal in dtype, shape and every
 byte, and every dataset attribute equal; /Code (timers, versions) is provenance, not the answer,
 and is left out.  Exit status 1 on any difference.  A refactoring that claims "nothing changes
-in the answers" runs `make` on the old commit, `make` on the new, and `compare`.
+in the answers" runs `make` on the old commit, `make` on the new, and `compare`.  A change
+that claims "the answers change by round-off only" (a different order of the pair sums)
+runs `rel`: per file, the largest difference of any floating-point particle dataset
+relative to that dataset's largest magnitude, the particles matched by ParticleIDs (the
+order of the particles may change too).
 """
 from __future__ import annotations
 
@@ -101,11 +106,47 @@ def compare(a: Path, b: Path) -> int:
     return 1 if bad else 0
 
 
+def _by_id(f: h5py.File) -> dict[str, np.ndarray]:
+    """Every floating-point particle dataset, its rows in ascending ParticleIDs."""
+    out: dict[str, np.ndarray] = {}
+    for group in (k for k in f if k.startswith("PartType")):
+        order = np.argsort(f[group]["ParticleIDs"][()])
+        for name, ds in f[group].items():
+            if ds.dtype.kind == "f":
+                out[f"{group}/{name}"] = ds[()][order]
+    return out
+
+
+def relative(a: Path, b: Path) -> int:
+    files = sorted(p.relative_to(a) for p in a.rglob("*.h5"))
+    worst_all = 0.0
+    for rel in files:
+        with h5py.File(a / rel, "r") as fa, h5py.File(b / rel, "r") as fb:
+            da, db = _by_id(fa), _by_id(fb)
+        if sorted(da) != sorted(db) or any(da[k].shape != db[k].shape for k in da):
+            print(f"{rel}: datasets differ")
+            return 1
+        worst, where = 0.0, ""
+        for k in da:
+            scale = float(np.max(np.abs(da[k]))) if da[k].size else 0.0
+            if scale == 0.0:
+                continue
+            d = float(np.max(np.abs(da[k] - db[k]))) / scale
+            if d > worst:
+                worst, where = d, k
+        worst_all = max(worst_all, worst)
+        print(f"{rel}: {worst:.2e} {where}")
+    print(f"{len(files)} files, largest relative difference {worst_all:.2e}")
+    return 0
+
+
 if __name__ == "__main__":
     if len(sys.argv) in (3, 4) and sys.argv[1] == "make":
         make(Path(sys.argv[2]), int(sys.argv[3]) if len(sys.argv) == 4 else 1)
     elif len(sys.argv) == 4 and sys.argv[1] == "compare":
         sys.exit(compare(Path(sys.argv[2]), Path(sys.argv[3])))
+    elif len(sys.argv) == 4 and sys.argv[1] == "rel":
+        sys.exit(relative(Path(sys.argv[2]), Path(sys.argv[3])))
     else:
         print(__doc__)
         sys.exit(2)
