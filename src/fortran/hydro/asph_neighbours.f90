@@ -957,6 +957,9 @@ contains
     nd = box%ndim
     ellip = present(metric) .and. present(eta_cut)
     done = .false.
+    ! no half-widths of the build (a checkpoint written before they were kept): the full build
+    if (.not. allocated(pairs%e_build)) return
+    if (size(pairs%e_build) /= n) return
     if (ellip) cut2 = eta_cut*eta_cut
     ! the failing particles' new build kernels (their half-widths first: a kernel reaching
     ! half the periodic box leaves the error to the full build)

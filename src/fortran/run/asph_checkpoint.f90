@@ -115,6 +115,8 @@ contains
     call r2(io, 'pairs/x_build', CK_LIST, nd, s%pairs%x_build)
     call r1(io, 'pairs/r_build', CK_LIST, s%pairs%r_build)
     call r3(io, 'pairs/m_build', CK_LIST, nd, s%pairs%m_build)
+    ! each build kernel's half-width: the per-particle rebuild (rebuild_rows) reads it
+    call r1(io, 'pairs/e_build', CK_LIST, s%pairs%e_build)
     call i4_1(io, 'halo/send_idx', CK_LIST, s%halo%send_idx)
     call i4_1(io, 'halo/scnt', CK_LIST, s%halo%scnt)
     call i4_1(io, 'halo/sdsp', CK_LIST, s%halo%sdsp)
