@@ -484,8 +484,11 @@ contains
         return
       end if
     end if
-    if (pairs%rows_version /= pairs%version .or. size(pairs%row_start) /= size(active) + 1) &
+    if (.not. allocated(pairs%row_start)) then   ! (after a restart: no rows yet; Fortran's
+      call index_rows(pairs, size(active))          !  .or. does not stop before size())
+    else if (pairs%rows_version /= pairs%version .or. size(pairs%row_start) /= size(active) + 1) then
       call index_rows(pairs, size(active))
+    end if
     cap = 0
     do p = 1, size(active)
       if (active(p)) cap = cap + pairs%row_start(p + 1) - pairs%row_start(p)
