@@ -344,13 +344,9 @@ contains
           do a1 = lo(1), hi(1)
             cc = [a1, a2, a3]
             inside = .true.
-            do d = 1, nd               ! the window spans < nc cells: one wrap (as modulo)
+            do d = 1, nd
               if (box%periodic) then
-                if (cc(d) < 0) then
-                  cc(d) = cc(d) + nc(d)
-                else if (cc(d) >= nc(d)) then
-                  cc(d) = cc(d) - nc(d)
-                end if
+                cc(d) = wrap_cell(cc(d), nc(d))
               else if (cc(d) < 0 .or. cc(d) >= nc(d)) then
                 inside = .false.
               end if
@@ -438,13 +434,9 @@ contains
         do a2 = lo(2), hi(2)
           do a1 = lo(1), hi(1)
             cc = [a1, a2, a3]
-            do d = 1, nd               ! the window spans < nc cells: one wrap (as modulo)
+            do d = 1, nd
               if (box%periodic) then
-                if (cc(d) < 0) then
-                  cc(d) = cc(d) + nc(d)
-                else if (cc(d) >= nc(d)) then
-                  cc(d) = cc(d) - nc(d)
-                end if
+                cc(d) = wrap_cell(cc(d), nc(d))
               else
                 cc(d) = min(max(cc(d), 0), nc(d) - 1)
               end if
@@ -1224,6 +1216,18 @@ contains
     lmax = lam(n)
   end function largest_eigenvalue
 
+
+  !> Cell c of a periodic row of n cells, for c within one row of it (-n <= c < 2n: the test's
+  !> windows span fewer than n cells); modulo's answer without its division (a hot loop).
+  integer pure function wrap_cell(c, n) result(w)
+    integer, intent(in) :: c, n
+    w = c
+    if (w < 0) then
+      w = w + n
+    else if (w >= n) then
+      w = w - n
+    end if
+  end function wrap_cell
 
   integer pure function cell_index(ci, nc)
     integer, intent(in) :: ci(max_dim), nc(max_dim)

@@ -923,7 +923,7 @@ contains
     real(dp), allocatable :: radius(:)
     logical, allocatable :: fail(:)
     real(dp), allocatable :: shift(:, :)
-    logical :: ok, local, per_particle, done, retest
+    logical :: ok, per_particle, done, retest
     ierr = 0
     call timer_start(s%timers, PH_NEIGHBOURS)
     retest = .false.
@@ -933,12 +933,12 @@ contains
     else
       d2max = max_across(s%dom, max_displacement2(s%cfg%box, s%gas%x, s%pairs))
     end if
-    ! the sharper, local test for both timesteps: with the global step's 2 d_max alone the
-    ! bulk infall of a pancake rebuilt the list at 7804 of 7814 steps (docs/timebins.md)
-    local = .true.
     ! one rank: each particle is tested, and only the failing ones are re-searched (under
     ! MPI the halo is built with the list: the whole rebuild)
     per_particle = s%dom%nranks == 1
+    ! pairs_test takes the sharper, local test for both timesteps: with the global step's
+    ! 2 d_max alone the bulk infall of a pancake rebuilt the list at 7804 of 7814 steps
+    ! (docs/timebins.md)
     ok = pairs_test(d2max)
     if (all_across(s%dom, ok)) then
       call count_reuse(s%pairs)
@@ -975,10 +975,10 @@ contains
       real(dp), intent(in) :: d2
       if (per_particle) then
         complete = flavour_pairs_complete(flavour(s), s%cfg%box, s%cfg%neighbours, s%gas, eta_max, s%pairs, d2, &
-                                          local, fail, key=key, active=active)
+                                          .true., fail, key=key, active=active)
       else
         complete = flavour_pairs_complete(flavour(s), s%cfg%box, s%cfg%neighbours, s%gas, eta_max, s%pairs, d2, &
-                                          local, key=key, active=active)
+                                          .true., key=key, active=active)
       end if
     end function pairs_test
   end subroutine ensure_pairs
